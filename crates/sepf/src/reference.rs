@@ -1,0 +1,176 @@
+//! The plain scalar reference: SEPF.md transcribed line by line, `powf` for
+//! every power, one point at a time, one rule at a time. Written to be read;
+//! the tests trust it and hold the fast paths to it. It is also the `naive`
+//! variant of `sepf-bench kernel`: what a direct port of the paper gives.
+
+use crate::geometry::{Sepf, SepfKind};
+use crate::params::Aggregate;
+use crate::step::{EvalPath, NearestPoint, StepOutput, StepSetup};
+use crate::{FAR_LIMIT_M, ORIGIN_LIMIT_M};
+use glam::Vec3;
+
+/// Why a point was left out of the step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Skip {
+    NonFinite,
+    Origin,
+    Far,
+}
+
+/// Classifies a point: `Ok(r)` with its distance when it is used.
+pub fn classify(p: Vec3) -> Result<f32, Skip> {
+    if !p.is_finite() {
+        return Err(Skip::NonFinite);
+    }
+    let r = p.length();
+    if !r.is_finite() || r > FAR_LIMIT_M {
+        return Err(Skip::Far);
+    }
+    if r < ORIGIN_LIMIT_M {
+        return Err(Skip::Origin);
+    }
+    Ok(r)
+}
+
+/// The strength in [0, 1] of point `p` (at distance `r`) in `sepf`:
+/// 0 outside the outer surface, 1 inside the inner one, linear between.
+pub fn strength(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> f32 {
+    let u = p / r;
+    let local = sepf.frame.to_local(u);
+    let r_o = sepf.outer.radius(n, local);
+    let r_i = sepf.inner.radius(n, local);
+    if r >= r_o {
+        0.0
+    } else if r <= r_i {
+        1.0
+    } else {
+        (r_o - r) / (r_o - r_i)
+    }
+}
+
+/// The vector `w` of point `p` in `sepf` (SEPF.md, "The vector from one point").
+pub fn point_vector(sepf: &Sepf, n: f32, p: Vec3) -> Vec3 {
+    match classify(p) {
+        Ok(r) => sepf.magnitude * strength(sepf, n, p, r) * (p / r),
+        Err(_) => Vec3::ZERO,
+    }
+}
+
+/// One step evaluated the plain way.
+pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
+    let n = setup.params.n;
+    let sepfs: Vec<&Sepf> = setup.sepfs().collect();
+    let mut diag = setup.diagnostics(EvalPath::Reference);
+
+    // Every used point gives one vector per existing SEPF.
+    let mut vectors: Vec<(usize, Vec3)> = Vec::new(); // (SEPF index, w)
+    let mut nearest: Option<(f32, usize)> = None;
+    let mut limiting: Option<(f32, usize, SepfKind)> = None;
+    for (index, &p) in points.iter().enumerate() {
+        let r = match classify(p) {
+            Ok(r) => r,
+            Err(Skip::NonFinite) => {
+                diag.skipped_nonfinite += 1;
+                continue;
+            }
+            Err(Skip::Origin) => {
+                diag.skipped_origin += 1;
+                continue;
+            }
+            Err(Skip::Far) => {
+                diag.skipped_far += 1;
+                continue;
+            }
+        };
+        diag.points_used += 1;
+        if nearest.is_none_or(|(best, _)| r < best) {
+            nearest = Some((r, index));
+        }
+        let mut active = false;
+        for (s, sepf) in sepfs.iter().enumerate() {
+            let k = strength(sepf, n, p, r);
+            if k > 0.0 {
+                active = true;
+                if limiting.is_none_or(|(best, _, _)| k > best) {
+                    limiting = Some((k, index, sepf.kind));
+                }
+            }
+            vectors.push((s, sepf.magnitude * k * (p / r)));
+        }
+        if active {
+            diag.points_active += 1;
+        }
+    }
+    diag.points_skipped = diag.skipped_nonfinite + diag.skipped_origin + diag.skipped_far;
+    diag.nearest = nearest.map(|(distance, index)| NearestPoint {
+        index,
+        point: points[index],
+        distance,
+        clearance: distance - setup.params.r_u,
+    });
+    if let Some((k, index, kind)) = limiting {
+        diag.limiting_strength = k;
+        diag.limiting_direction = Some(points[index].normalize());
+        diag.limiting_sepf = Some(kind);
+    }
+
+    let v_ca = if setup.invalid_input {
+        Vec3::ZERO
+    } else {
+        match setup.params.aggregate {
+            Aggregate::Axial => axial(setup, &sepfs, &vectors),
+            Aggregate::Extremal => extremal(vectors.iter().map(|(_, w)| *w)),
+            Aggregate::Sum => vectors.iter().map(|(_, w)| *w).sum(),
+            Aggregate::Mean => {
+                let nonzero: Vec<Vec3> = vectors
+                    .iter()
+                    .map(|(_, w)| *w)
+                    .filter(|w| *w != Vec3::ZERO)
+                    .collect();
+                if nonzero.is_empty() {
+                    Vec3::ZERO
+                } else {
+                    nonzero.iter().sum::<Vec3>() / nonzero.len() as f32
+                }
+            }
+        }
+    };
+    let (v_ref, reference_clamped) = setup.reference(v_ca);
+    diag.reference_clamped = reference_clamped;
+    StepOutput {
+        v_ca,
+        v_ref,
+        v_in: setup.v_in,
+        diagnostics: diag,
+    }
+}
+
+/// Per component: the largest positive plus the most negative value (0 when
+/// there is none of that sign).
+fn extremal(vectors: impl Iterator<Item = Vec3>) -> Vec3 {
+    let mut hi = Vec3::ZERO;
+    let mut lo = Vec3::ZERO;
+    for w in vectors {
+        hi = hi.max(w);
+        lo = lo.min(w);
+    }
+    hi + lo
+}
+
+/// The `axial` rule: in each SEPF's own frame, braking along the axis (never
+/// pushing forward) plus the lateral extremes; then the SEPFs combined with
+/// the extremal rule per axis of the command SEPF's frame.
+fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3)]) -> Vec3 {
+    let Some(frame) = setup.combination_frame() else {
+        return Vec3::ZERO;
+    };
+    let per_sepf = sepfs.iter().enumerate().map(|(s, sepf)| {
+        let f = sepf.frame;
+        let mine = || vectors.iter().filter(move |(i, _)| *i == s).map(|(_, w)| *w);
+        let along = mine().map(|w| w.dot(f.d)).fold(0.0f32, f32::max);
+        let lateral = extremal(mine().map(|w| Vec3::new(0.0, w.dot(f.e1), w.dot(f.e2))));
+        let v_sepf = along * f.d + lateral.y * f.e1 + lateral.z * f.e2;
+        frame.to_local(v_sepf)
+    });
+    frame.to_body(extremal(per_sepf))
+}
