@@ -2,7 +2,9 @@
 //! across lanes (no table, no libm call, selects instead of branches). Used
 //! for real exponents `n` (e.g. 3.3), where `powf` per point per term would
 //! dominate the step. Accuracy: a few ulp over the ranges the kernel uses
-//! (checked against `f32::log2`/`f32::exp2` in the tests below).
+//! (checked against `f32::log2`/`f32::exp2` in the tests below); `|t|^n` errs
+//! by about `1e-6 (1 + |n log2 t|)` relative, which matters only for terms far
+//! below 1 that the sum `S` does not feel.
 
 const SQRT_2: f32 = std::f32::consts::SQRT_2;
 const LOG2_E: f32 = std::f32::consts::LOG2_E;
@@ -97,7 +99,10 @@ mod tests {
             while t < 50.0 {
                 let want = t.powf(n);
                 if want < 1e37 {
-                    assert!(rel(pow_abs(-t, n), want) < 2e-6, "{t}^{n}");
+                    // f32 exp/log: the error grows with the exponent's size.
+                    let tol = 1e-6 * (1.0 + (n * t.log2()).abs());
+                    let e = rel(pow_abs(-t, n), want);
+                    assert!(e < tol, "{t}^{n}: {e} > {tol}");
                 }
                 t *= 1.031;
             }

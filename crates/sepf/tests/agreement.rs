@@ -1,0 +1,164 @@
+//! The fast paths agree with the plain reference to 1e-5 relative, on random
+//! clouds full of awkward values, for every rule and several exponents; and
+//! the `axial` rule is yaw-equivariant.
+
+use proptest::prelude::*;
+use sepf::{Aggregate, EvalPath, Filter, Params, StepOutput, Vec3};
+
+fn coord() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        20 => -12.0f32..12.0,
+        4 => -3.0f32..3.0,
+        1 => Just(0.0f32),
+        1 => Just(f32::NAN),
+        1 => Just(f32::INFINITY),
+        1 => Just(f32::NEG_INFINITY),
+        1 => Just(1e30f32),
+        1 => Just(-3e38f32),
+        1 => Just(1e-9f32),
+    ]
+}
+
+fn point() -> impl Strategy<Value = Vec3> {
+    prop_oneof![
+        30 => (-12.0f32..12.0, -12.0f32..12.0, -6.0f32..6.0).prop_map(|(x, y, z)| Vec3::new(x, y, z)),
+        3 => (coord(), coord(), coord()).prop_map(|(x, y, z)| Vec3::new(x, y, z)),
+        1 => Just(Vec3::ZERO),
+    ]
+}
+
+fn velocity() -> impl Strategy<Value = Vec3> {
+    prop_oneof![
+        6 => (-2.0f32..2.0, -2.0f32..2.0, -1.0f32..1.0).prop_map(|(x, y, z)| Vec3::new(x, y, z)),
+        1 => Just(Vec3::ZERO),
+        1 => (0.0f32..3.0).prop_map(|x| Vec3::new(x, 0.0, 0.0)),
+        1 => (-2.0f32..2.0).prop_map(|z| Vec3::new(0.0, 0.0, z)),
+    ]
+}
+
+fn rule() -> impl Strategy<Value = Aggregate> {
+    prop_oneof![
+        Just(Aggregate::Axial),
+        Just(Aggregate::Extremal),
+        Just(Aggregate::Sum),
+        Just(Aggregate::Mean)
+    ]
+}
+
+fn exponent() -> impl Strategy<Value = f32> {
+    prop_oneof![Just(2.0f32), Just(3.3), Just(4.0), Just(7.5), Just(6.0), Just(8.0)]
+}
+
+/// The scale an error is relative to: the largest SEPF magnitude (every
+/// vector is at most that long); for `sum`, that times the vectors summed.
+fn scale(out: &StepOutput, v: Vec3, rule: Aggregate) -> f32 {
+    let m = out.v_in.length().max(v.length()).max(1e-3);
+    match rule {
+        Aggregate::Sum => m * (2 * out.diagnostics.points_active).max(1) as f32,
+        _ => m,
+    }
+}
+
+fn assert_agree(reference: &StepOutput, other: &StepOutput, v: Vec3, rule: Aggregate) {
+    let tol = 1e-5 * scale(reference, v, rule);
+    let d = (reference.v_ca - other.v_ca).abs().max_element();
+    assert!(
+        d <= tol,
+        "{:?} v_ca {:?} vs reference {:?} (diff {d}, tol {tol})",
+        other.diagnostics.path,
+        other.v_ca,
+        reference.v_ca
+    );
+    let dr = (reference.v_ref - other.v_ref).abs().max_element();
+    assert!(dr <= tol, "{:?} v_ref {:?} vs {:?}", other.diagnostics.path, other.v_ref, reference.v_ref);
+    let (a, b) = (&reference.diagnostics, &other.diagnostics);
+    assert_eq!(
+        (a.points_used, a.skipped_nonfinite, a.skipped_origin, a.skipped_far),
+        (b.points_used, b.skipped_nonfinite, b.skipped_origin, b.skipped_far)
+    );
+    // Points within rounding of an outer surface may count on one path only.
+    assert!(a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 100);
+    assert_eq!((a.clamped, a.command_active, a.motion_active), (b.clamped, b.command_active, b.motion_active));
+    match (a.nearest, b.nearest) {
+        (Some(x), Some(y)) => assert!((x.distance - y.distance).abs() <= 1e-5 * x.distance),
+        (x, y) => assert_eq!(x.is_none(), y.is_none()),
+    }
+    assert!((a.limiting_strength - b.limiting_strength).abs() <= 1e-4);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+
+    #[test]
+    fn all_paths_agree_with_the_reference(
+        points in prop::collection::vec(point(), 0..300),
+        v in velocity(),
+        v_in in velocity(),
+        n in exponent(),
+        rule in rule(),
+    ) {
+        let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
+        let reference = f.step_with(EvalPath::Reference, &points, v, v_in);
+        for path in [EvalPath::Scalar, EvalPath::Batched, EvalPath::Parallel] {
+            let out = f.step_with(path, &points, v, v_in);
+            assert_agree(&reference, &out, v, rule);
+        }
+    }
+
+    #[test]
+    fn axial_is_yaw_equivariant(
+        points in prop::collection::vec(
+            (-10.0f32..10.0, -10.0f32..10.0, -3.0f32..3.0).prop_map(|(x, y, z)| Vec3::new(x, y, z)), 1..200),
+        v in velocity(),
+        v_in in velocity(),
+        yaw in -3.14f32..3.14,
+    ) {
+        // SEPF.md takes the lateral frame of a vertical axis from body x, which
+        // does not turn with the problem: with n != 2 the lateral section is a
+        // squircle, so equivariance cannot hold there (found by this test).
+        let vertical = |w: Vec3| w.length() > 1e-3 && w.truncate().length() < 1e-3 * w.length();
+        prop_assume!(!vertical(v) && !vertical(v_in));
+        let f = Filter::new(Params::default()).unwrap();
+        let rot = glam::Quat::from_rotation_z(yaw);
+        let out = f.step_with(EvalPath::Reference, &points, v, v_in);
+        let rotated: Vec<Vec3> = points.iter().map(|p| rot * *p).collect();
+        let out_r = f.step_with(EvalPath::Batched, &rotated, rot * v, rot * v_in);
+        let tol = 1e-4 * v.length().max(v_in.length()).max(1e-3);
+        prop_assert!((rot * out.v_ca - out_r.v_ca).abs().max_element() <= tol,
+            "v_ca {:?} rotated {:?} vs {:?}", out.v_ca, rot * out.v_ca, out_r.v_ca);
+        prop_assert!((rot * out.v_ref - out_r.v_ref).abs().max_element() <= tol);
+    }
+}
+
+/// Clouds bigger than one rayon block, so the parallel merge is exercised.
+#[test]
+fn parallel_merge_agrees_on_large_clouds() {
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let points: Vec<Vec3> = (0..70_000)
+        .map(|i| {
+            if i % 997 == 0 {
+                Vec3::new(f32::NAN, 1.0, 1.0)
+            } else {
+                Vec3::new(next() * 24.0 - 12.0, next() * 24.0 - 12.0, next() * 12.0 - 6.0)
+            }
+        })
+        .collect();
+    for rule in Aggregate::ALL {
+        for n in [4.0, 3.3] {
+            let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
+            let v = Vec3::new(1.2, 0.4, -0.1);
+            let v_in = Vec3::new(1.5, -0.5, 0.2);
+            let reference = f.step_with(EvalPath::Reference, &points, v, v_in);
+            for path in [EvalPath::Batched, EvalPath::Parallel] {
+                assert_agree(&reference, &f.step_with(path, &points, v, v_in), v, rule);
+            }
+            assert_eq!(reference.diagnostics.skipped_nonfinite, 71);
+        }
+    }
+}

@@ -1,0 +1,304 @@
+//! One filter step at a time: each behaviour of SEPF.md that a single step
+//! shows, on every evaluation path.
+
+use sepf::{Aggregate, EvalPath, Filter, Frame, Params, SuperEllipsoid, Vec3};
+
+const PATHS: [EvalPath; 4] = [
+    EvalPath::Reference,
+    EvalPath::Scalar,
+    EvalPath::Batched,
+    EvalPath::Parallel,
+];
+
+fn filter(aggregate: Aggregate) -> Filter {
+    Filter::new(Params {
+        aggregate,
+        ..Params::default()
+    })
+    .unwrap()
+}
+
+/// A wall across the x axis at `x`, symmetric in y and z, spacing 0.1 m.
+fn wall_ahead(x: f32, half: i32) -> Vec<Vec3> {
+    let mut pts = Vec::new();
+    for i in -half..=half {
+        for j in -half..=half {
+            pts.push(Vec3::new(x, i as f32 * 0.1, j as f32 * 0.1));
+        }
+    }
+    pts
+}
+
+fn close(a: Vec3, b: Vec3, tol: f32) -> bool {
+    (a - b).abs().max_element() <= tol
+}
+
+#[test]
+fn symmetric_wall_ahead_cancels_laterally_exactly() {
+    let pts = wall_ahead(2.5, 25);
+    for rule in [Aggregate::Axial, Aggregate::Extremal, Aggregate::Sum, Aggregate::Mean] {
+        let f = filter(rule);
+        for path in PATHS {
+            let out = f.step_with(path, &pts, Vec3::new(1.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0));
+            assert!(out.v_ca.x > 0.0, "{rule} {path:?}: brakes {:?}", out.v_ca);
+            if matches!(rule, Aggregate::Axial | Aggregate::Extremal) {
+                assert_eq!(out.v_ca.y, 0.0, "{rule} {path:?}");
+                assert_eq!(out.v_ca.z, 0.0, "{rule} {path:?}");
+            } else {
+                // Sums cancel up to rounding of the additions.
+                assert!(out.v_ca.y.abs() < 1e-4 && out.v_ca.z.abs() < 1e-4, "{rule} {path:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn no_command_and_no_motion_gives_zero_however_close_the_obstacle() {
+    let mut pts = wall_ahead(0.6, 10);
+    pts.extend(wall_ahead(-0.6, 10));
+    for rule in Aggregate::ALL {
+        let f = filter(rule);
+        for path in PATHS {
+            let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::ZERO);
+            assert_eq!(out.v_ca, Vec3::ZERO, "{rule} {path:?}");
+            assert_eq!(out.v_ref, Vec3::ZERO, "{rule} {path:?}");
+            assert!(!out.diagnostics.command_active && !out.diagnostics.motion_active);
+            assert_eq!(out.diagnostics.points_used, pts.len() as u64);
+            assert_eq!(out.diagnostics.points_active, 0);
+        }
+    }
+}
+
+#[test]
+fn command_away_from_the_obstacle_passes_unchanged() {
+    // Wall 3 m behind, inside the back half of the outer SEPF (b_o = 5 m).
+    let pts = wall_ahead(-3.0, 20);
+    let f = filter(Aggregate::Axial);
+    let v_in = Vec3::new(1.5, 0.0, 0.0);
+    for v in [Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0)] {
+        for path in PATHS {
+            let out = f.step_with(path, &pts, v, v_in);
+            assert!(out.diagnostics.points_active > 0, "the wall is seen");
+            assert_eq!(out.v_ca, Vec3::ZERO, "{path:?}");
+            assert_eq!(out.v_ref, v_in, "{path:?}");
+        }
+    }
+}
+
+#[test]
+fn literal_extremal_rule_lets_a_wall_behind_push_forward() {
+    // The flaw SEPF.md documents: the body-axis rule turns an obstacle behind
+    // into a push forward (v_ca.x < 0 means v_ref.x > v_in.x).
+    let pts = wall_ahead(-3.0, 20);
+    let f = filter(Aggregate::Extremal);
+    let out = f.step_with(EvalPath::Reference, &pts, Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0));
+    assert!(out.v_ca.x < 0.0, "{:?}", out.v_ca);
+    assert!(out.v_ref.x > 1.0);
+}
+
+#[test]
+fn linear_ramp_between_inner_and_outer_surfaces() {
+    // At rest, command 1 m/s along x: outer front = r_s = 10, inner front =
+    // r_u + d_s = 1. A point on the axis at 5.5 m is half way: w = 0.5 m/s.
+    let f = filter(Aggregate::Axial);
+    let v_in = Vec3::new(1.0, 0.0, 0.0);
+    for path in PATHS {
+        let half = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], Vec3::ZERO, v_in);
+        assert!(close(half.v_ca, Vec3::new(0.5, 0.0, 0.0), 1e-5), "{path:?} {:?}", half.v_ca);
+        assert!(close(half.v_ref, Vec3::new(0.5, 0.0, 0.0), 1e-5));
+        assert!((half.diagnostics.limiting_strength - 0.5).abs() < 1e-5);
+        let inside = f.step_with(path, &[Vec3::new(0.9, 0.0, 0.0)], Vec3::ZERO, v_in);
+        assert!(close(inside.v_ca, v_in, 1e-6), "{path:?} full strength inside the inner SEPF");
+        assert!(close(inside.v_ref, Vec3::ZERO, 1e-6));
+        let outside = f.step_with(path, &[Vec3::new(10.01, 0.0, 0.0)], Vec3::ZERO, v_in);
+        assert_eq!(outside.v_ca, Vec3::ZERO, "{path:?}");
+        assert_eq!(outside.diagnostics.points_active, 0);
+    }
+}
+
+#[test]
+fn braking_distance_grows_the_inner_surface() {
+    // At 2 m/s, d_min = 4 / 2 = 2 m: inner front = 3 m. A point at 2.9 m on
+    // the axis is inside it; at rest it would be on the ramp.
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(2.0, 0.0, 0.0);
+    for path in PATHS {
+        let out = f.step_with(path, &[Vec3::new(2.9, 0.0, 0.0)], v, v);
+        assert!(close(out.v_ref, Vec3::ZERO, 1e-5), "{path:?} {:?}", out.v_ref);
+        assert!((out.diagnostics.d_min - 2.0).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn motion_sepf_shrinks_to_the_width_when_the_pilot_lets_go() {
+    // Moving at 1 m/s with no command: motion SEPF front = b_o = 5 m.
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(1.0, 0.0, 0.0);
+    for path in PATHS {
+        let near = f.step_with(path, &[Vec3::new(4.0, 0.0, 0.0)], v, Vec3::ZERO);
+        assert!(near.v_ca.x > 0.0 && near.v_ref.x < 0.0, "{path:?}: decelerates");
+        assert!(near.diagnostics.motion_active && !near.diagnostics.command_active);
+        let far = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], v, Vec3::ZERO);
+        assert_eq!(far.v_ca, Vec3::ZERO, "{path:?}: beyond b_o");
+        // With a command the same point is inside (front = r_s).
+        let cmd = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], v, v);
+        assert!(cmd.v_ca.x > 0.0);
+    }
+}
+
+#[test]
+fn oblique_wall_pushes_away_from_the_wall_and_keeps_the_tangential_part() {
+    // A wall along x at y = -1.8 (to the right), command forward: the lateral
+    // push is to the left (away from the wall is +y; v_ca points towards the
+    // obstacle, so v_ca.y < 0 and v_ref.y > 0) and forward motion stays.
+    let pts: Vec<Vec3> = (0..200)
+        .flat_map(|i| (-5..=5).map(move |k| Vec3::new(-5.0 + i as f32 * 0.1, -1.8, k as f32 * 0.2)))
+        .collect();
+    let f = filter(Aggregate::Axial);
+    for path in PATHS {
+        let out = f.step_with(path, &pts, Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, -0.5, 0.0));
+        assert!(out.v_ref.y > -0.5, "{path:?}: the push towards the wall is reduced {:?}", out.v_ref);
+        assert!(out.v_ref.x > 0.5, "{path:?}: keeps going along the wall {:?}", out.v_ref);
+    }
+}
+
+#[test]
+fn command_is_clamped_to_v_max_and_so_is_the_reference() {
+    let f = filter(Aggregate::Axial);
+    let out = f.step(&[], Vec3::ZERO, Vec3::new(10.0, 0.0, 0.0));
+    assert!(out.diagnostics.command_clamped);
+    assert!(close(out.v_in, Vec3::new(2.0, 0.0, 0.0), 1e-6));
+    assert!(close(out.v_ref, Vec3::new(2.0, 0.0, 0.0), 1e-6));
+    // A wall behind with the extremal rule would push v_ref past v_max.
+    let f = filter(Aggregate::Extremal);
+    let out = f.step(&wall_ahead(-1.2, 10), Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0));
+    assert!(out.diagnostics.reference_clamped);
+    assert!(out.v_ref.length() <= 2.0 + 1e-5);
+}
+
+#[test]
+fn inner_front_is_clamped_below_the_outer_front_and_says_so() {
+    let f = filter(Aggregate::Axial);
+    // 5 m/s: d_min = 12.5 m > r_s - margin.
+    let out = f.step(&[], Vec3::new(5.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
+    assert!(out.diagnostics.clamped);
+    let out = f.step(&[], Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
+    assert!(!out.diagnostics.clamped);
+}
+
+#[test]
+fn bad_points_are_skipped_counted_and_harmless() {
+    let good = Vec3::new(1.5, 0.3, 0.0);
+    let pts = vec![
+        Vec3::new(f32::NAN, 0.0, 0.0),
+        Vec3::new(0.0, f32::INFINITY, 0.0),
+        Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+        Vec3::ZERO,
+        Vec3::new(1e-9, 0.0, 0.0),
+        Vec3::new(1e30, 0.0, 0.0),
+        Vec3::new(-2e6, 0.0, 0.0),
+        good,
+    ];
+    for rule in Aggregate::ALL {
+        let f = filter(rule);
+        let clean = f.step_with(EvalPath::Reference, &[good], Vec3::ZERO, Vec3::X);
+        for path in PATHS {
+            let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::X);
+            let d = out.diagnostics;
+            assert_eq!(
+                (d.skipped_nonfinite, d.skipped_origin, d.skipped_far, d.points_used),
+                (3, 2, 2, 1),
+                "{rule} {path:?}"
+            );
+            assert_eq!(d.points_skipped, 7);
+            assert!(out.v_ca.is_finite() && out.v_ref.is_finite());
+            assert!(close(out.v_ca, clean.v_ca, 1e-6), "{rule} {path:?}");
+            assert_eq!(d.nearest.unwrap().index, 7);
+        }
+    }
+}
+
+#[test]
+fn non_finite_velocity_or_command_brakes() {
+    let f = filter(Aggregate::Axial);
+    for (v, v_in) in [
+        (Vec3::new(f32::NAN, 0.0, 0.0), Vec3::X),
+        (Vec3::X, Vec3::new(0.0, f32::INFINITY, 0.0)),
+    ] {
+        for path in PATHS {
+            let out = f.step_with(path, &wall_ahead(3.0, 3), v, v_in);
+            assert!(out.diagnostics.invalid_input);
+            assert_eq!(out.v_ref, Vec3::ZERO);
+        }
+    }
+}
+
+#[test]
+fn mean_and_sum_rules() {
+    // Two points on the axis: strengths 0.5 and 1 (inside the inner SEPF).
+    let pts = [Vec3::new(5.5, 0.0, 0.0), Vec3::new(0.8, 0.0, 0.0), Vec3::new(20.0, 0.0, 0.0)];
+    for path in PATHS {
+        let sum = filter(Aggregate::Sum).step_with(path, &pts, Vec3::ZERO, Vec3::X);
+        assert!(close(sum.v_ca, Vec3::new(1.5, 0.0, 0.0), 1e-5), "{path:?} {:?}", sum.v_ca);
+        let mean = filter(Aggregate::Mean).step_with(path, &pts, Vec3::ZERO, Vec3::X);
+        assert!(close(mean.v_ca, Vec3::new(0.75, 0.0, 0.0), 1e-5), "{path:?} {:?}", mean.v_ca);
+    }
+}
+
+#[test]
+fn nearest_point_and_limiting_direction_are_reported() {
+    let pts = [Vec3::new(3.0, 4.0, 0.0), Vec3::new(0.0, -2.0, 0.0), Vec3::new(1.5, 0.0, 0.0)];
+    let f = filter(Aggregate::Axial);
+    for path in PATHS {
+        let d = f.step_with(path, &pts, Vec3::ZERO, Vec3::X).diagnostics;
+        let n = d.nearest.unwrap();
+        assert_eq!(n.index, 2, "{path:?}");
+        assert!((n.distance - 1.5).abs() < 1e-6 && (n.clearance - 1.0).abs() < 1e-6);
+        // The point straight ahead is the strongest (1.5 m on a 1..10 m ramp).
+        assert!(close(d.limiting_direction.unwrap(), Vec3::X, 1e-6), "{path:?}");
+        assert_eq!(d.limiting_sepf, Some(sepf::SepfKind::Command));
+    }
+}
+
+#[test]
+fn frames_are_right_handed_and_match_body_axes_along_x() {
+    let f = Frame::from_axis(Vec3::X);
+    assert_eq!((f.d, f.e1, f.e2), (Vec3::X, Vec3::Y, Vec3::Z));
+    let up = Frame::from_axis(Vec3::Z);
+    assert!(close(up.e2, Vec3::X, 1e-6) && close(up.e1, -Vec3::Y, 1e-6));
+    for d in [Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.1, -5.0), Vec3::new(0.0, 1e-8, -1.0)] {
+        let d = d.normalize();
+        let f = Frame::from_axis(d);
+        assert!((f.e1.length() - 1.0).abs() < 1e-6 && (f.e2.length() - 1.0).abs() < 1e-6);
+        assert!(f.d.dot(f.e1).abs() < 1e-6 && f.d.dot(f.e2).abs() < 1e-6 && f.e1.dot(f.e2).abs() < 1e-6);
+        assert!(close(f.d.cross(f.e1), f.e2, 1e-5), "right-handed");
+        let v = Vec3::new(0.3, -0.7, 1.1);
+        assert!(close(f.to_body(f.to_local(v)), v, 1e-5));
+    }
+}
+
+#[test]
+fn super_ellipsoid_radius_along_axes_and_as_a_sphere() {
+    let se = SuperEllipsoid { a_front: 10.0, a_back: 5.0, b: 4.0, c: 3.0 };
+    for n in [2.0, 3.3, 4.0, 7.5] {
+        assert!((se.radius(n, Vec3::X) - 10.0).abs() < 1e-5);
+        assert!((se.radius(n, -Vec3::X) - 5.0).abs() < 1e-5);
+        assert!((se.radius(n, Vec3::Y) - 4.0).abs() < 1e-5);
+        assert!((se.radius(n, -Vec3::Z) - 3.0).abs() < 1e-5);
+    }
+    let sphere = SuperEllipsoid { a_front: 2.0, a_back: 2.0, b: 2.0, c: 2.0 };
+    let u = Vec3::new(1.0, -2.0, 0.5).normalize();
+    assert!((sphere.radius(2.0, u) - 2.0).abs() < 1e-5);
+    // Flatter tips (larger n) reach farther along a diagonal.
+    let diag = Vec3::new(1.0, 1.0, 0.0).normalize();
+    assert!(sphere.radius(4.0, diag) > sphere.radius(2.0, diag) + 0.1);
+}
+
+#[test]
+fn auto_path_goes_parallel_only_above_the_crossover() {
+    let f = filter(Aggregate::Axial).with_parallel_min_points(100);
+    let small = f.step(&wall_ahead(3.0, 2), Vec3::X, Vec3::X);
+    assert_eq!(small.diagnostics.path, EvalPath::Batched);
+    let big = f.step(&wall_ahead(3.0, 10), Vec3::X, Vec3::X);
+    assert_eq!(big.diagnostics.path, EvalPath::Parallel);
+}
