@@ -1,1 +1,67 @@
-fn main() {}
+//! `sepf`: the user's command. Thin `main` (arguments, I/O, exit codes) over
+//! library code that the tests call directly.
+
+use clap::{Parser, Subcommand};
+use std::io::Read;
+use std::process::ExitCode;
+
+mod eval;
+
+#[derive(Parser)]
+#[command(name = "sepf", version, about = "SEPF collision avoidance for teleoperated multicopters")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// One filter step: a JSON request on stdin, the JSON response on stdout.
+    ///
+    /// Request: {"points": [[x,y,z],...], "v": [x,y,z], "v_in": [x,y,z],
+    /// "params": {...}} (body FLU, SI units; params optional, names as in
+    /// SEPF.md; a null coordinate stands for NaN).
+    Eval {
+        /// TOML file of parameters (request params override it).
+        #[arg(long, value_name = "FILE")]
+        params: Option<String>,
+        /// Evaluation path: auto, reference, scalar, batched or parallel.
+        #[arg(long, default_value = "auto")]
+        path: sepf::EvalPath,
+        /// Pretty-print the response.
+        #[arg(long)]
+        pretty: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match Cli::parse().command {
+        Command::Eval { params, path, pretty } => {
+            let file_params = match params.as_deref().map(eval::params_file).transpose() {
+                Ok(p) => p,
+                Err(e) => return fail("eval", &e),
+            };
+            let mut input = String::new();
+            if let Err(e) = std::io::stdin().read_to_string(&mut input) {
+                return fail("eval", &format!("cannot read stdin: {e}"));
+            }
+            match eval::eval(&input, file_params.as_ref(), path) {
+                Ok(out) => {
+                    if pretty {
+                        println!("{}", serde_json::to_string_pretty(&out).expect("serialises"));
+                    } else {
+                        println!("{}", eval::response_json(&out));
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail("eval", &e),
+            }
+        }
+    }
+}
+
+/// Prints `sepf <cmd>: error: ...` on stderr; exit status 2 (bad input).
+fn fail(cmd: &str, e: &dyn std::fmt::Display) -> ExitCode {
+    eprintln!("sepf {cmd}: error: {e}");
+    ExitCode::from(2)
+}
