@@ -157,7 +157,12 @@ pub fn run(args: &KernelArgs) -> Result<KernelReport> {
         };
         timed.push((name.clone(), t, runs));
     }
-    let find = |n: &str| timed.iter().find(|(v, _, _)| v == n).map(|(_, t, _)| t.as_secs_f64());
+    let find = |n: &str| {
+        timed
+            .iter()
+            .find(|(v, _, _)| v == n)
+            .map(|(_, t, _)| t.as_secs_f64())
+    };
     let naive = find("naive");
     let stream_t = find("stream");
     let results = timed

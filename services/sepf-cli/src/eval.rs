@@ -108,7 +108,13 @@ pub fn eval(
     let points: Vec<Vec3> = req
         .points
         .iter()
-        .map(|p| Vec3::new(p[0].unwrap_or(nan), p[1].unwrap_or(nan), p[2].unwrap_or(nan)))
+        .map(|p| {
+            Vec3::new(
+                p[0].unwrap_or(nan),
+                p[1].unwrap_or(nan),
+                p[2].unwrap_or(nan),
+            )
+        })
         .collect();
     Ok(filter.step_with(path, &points, Vec3::from(req.v), Vec3::from(req.v_in)))
 }

@@ -8,7 +8,11 @@ use std::process::ExitCode;
 mod eval;
 
 #[derive(Parser)]
-#[command(name = "sepf", version, about = "SEPF collision avoidance for teleoperated multicopters")]
+#[command(
+    name = "sepf",
+    version,
+    about = "SEPF collision avoidance for teleoperated multicopters"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -36,7 +40,11 @@ enum Command {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
-        Command::Eval { params, path, pretty } => {
+        Command::Eval {
+            params,
+            path,
+            pretty,
+        } => {
             let file_params = match params.as_deref().map(eval::params_file).transpose() {
                 Ok(p) => p,
                 Err(e) => return fail("eval", &e),
@@ -48,7 +56,10 @@ fn main() -> ExitCode {
             match eval::eval(&input, file_params.as_ref(), path) {
                 Ok(out) => {
                     if pretty {
-                        println!("{}", serde_json::to_string_pretty(&out).expect("serialises"));
+                        println!(
+                            "{}",
+                            serde_json::to_string_pretty(&out).expect("serialises")
+                        );
                     } else {
                         println!("{}", eval::response_json(&out));
                     }

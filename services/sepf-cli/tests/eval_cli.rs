@@ -13,7 +13,12 @@ fn sepf_eval(args: &[&str], stdin: &str) -> (i32, String, String) {
         .stderr(Stdio::piped())
         .spawn()
         .expect("run sepf");
-    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     (
         out.status.code().unwrap_or(-1),
@@ -31,11 +36,17 @@ fn vec3(v: &Value) -> [f32; 3] {
 fn analytic_ramp_point() {
     // At rest, command 1 m/s forward, one point half way between the inner
     // (1 m) and outer (10 m) front: v_ca = 0.5 forward.
-    let (code, out, err) = sepf_eval(&[], r#"{"points": [[5.5, 0, 0]], "v": [0,0,0], "v_in": [1,0,0]}"#);
+    let (code, out, err) = sepf_eval(
+        &[],
+        r#"{"points": [[5.5, 0, 0]], "v": [0,0,0], "v_in": [1,0,0]}"#,
+    );
     assert_eq!(code, 0, "{err}");
     let r: Value = serde_json::from_str(&out).unwrap();
     let v_ca = vec3(&r["v_ca"]);
-    assert!((v_ca[0] - 0.5).abs() < 1e-5 && v_ca[1] == 0.0 && v_ca[2] == 0.0, "{out}");
+    assert!(
+        (v_ca[0] - 0.5).abs() < 1e-5 && v_ca[1] == 0.0 && v_ca[2] == 0.0,
+        "{out}"
+    );
     assert_eq!(r["diagnostics"]["points_used"], 1);
     assert_eq!(r["diagnostics"]["points_skipped"], 0);
     assert_eq!(r["diagnostics"]["clamped"], false);
@@ -53,8 +64,9 @@ fn random_requests_match_the_library_reference() {
     let rules = ["axial", "extremal", "sum", "mean"];
     for case in 0..40 {
         let npts = (rnd(0.0, 400.0)) as usize;
-        let points: Vec<[f32; 3]> =
-            (0..npts).map(|_| [rnd(-11.0, 11.0), rnd(-11.0, 11.0), rnd(-4.0, 4.0)]).collect();
+        let points: Vec<[f32; 3]> = (0..npts)
+            .map(|_| [rnd(-11.0, 11.0), rnd(-11.0, 11.0), rnd(-4.0, 4.0)])
+            .collect();
         let v = [rnd(-2.0, 2.0), rnd(-2.0, 2.0), rnd(-0.5, 0.5)];
         let v_in = [rnd(-2.5, 2.5), rnd(-2.5, 2.5), rnd(-0.5, 0.5)];
         let n = [2.0, 3.3, 4.0, 7.5][case % 4];
@@ -78,11 +90,19 @@ fn random_requests_match_the_library_reference() {
             v.into(),
             v_in.into(),
         );
-        let scale = 2.5 * if rule == "sum" { want.diagnostics.points_active.max(1) as f32 * 2.0 } else { 1.0 };
+        let scale = 2.5
+            * if rule == "sum" {
+                want.diagnostics.points_active.max(1) as f32 * 2.0
+            } else {
+                1.0
+            };
         for (key, w) in [("v_ca", want.v_ca), ("v_ref", want.v_ref)] {
             let got = vec3(&r[key]);
             for j in 0..3 {
-                assert!((got[j] - w[j]).abs() <= 1e-5 * scale, "case {case} {key}: {got:?} vs {w:?}");
+                assert!(
+                    (got[j] - w[j]).abs() <= 1e-5 * scale,
+                    "case {case} {key}: {got:?} vs {w:?}"
+                );
             }
         }
         assert_eq!(r["diagnostics"]["points_used"], npts as u64);
@@ -99,11 +119,17 @@ fn params_file_then_request_overrides() {
     let (code, out, _) = sepf_eval(&["--params", f], req);
     assert_eq!(code, 0);
     let r: Value = serde_json::from_str(&out).unwrap();
-    assert!((vec3(&r["v_ref"])[0] - 1.0).abs() < 1e-6, "v_max from the file: {out}");
+    assert!(
+        (vec3(&r["v_ref"])[0] - 1.0).abs() < 1e-6,
+        "v_max from the file: {out}"
+    );
     let req = r#"{"points": [], "v": [0,0,0], "v_in": [3,0,0], "params": {"v_max": 1.5}}"#;
     let (_, out, _) = sepf_eval(&["--params", f], req);
     let r: Value = serde_json::from_str(&out).unwrap();
-    assert!((vec3(&r["v_ref"])[0] - 1.5).abs() < 1e-6, "the request wins: {out}");
+    assert!(
+        (vec3(&r["v_ref"])[0] - 1.5).abs() < 1e-6,
+        "the request wins: {out}"
+    );
     assert_eq!(r["diagnostics"]["command_clamped"], true);
 }
 
@@ -117,8 +143,16 @@ fn bad_input_is_refused_with_the_place_named() {
     let ok = r#"{"points": [], "v": [0,0,0], "v_in": [1,0,0]}"#;
     let cases: Vec<(Vec<String>, &str, Vec<&str>)> = vec![
         (vec![], "{not json", vec!["request (stdin)"]),
-        (vec![], r#"{"points": [], "v": [0,0]}"#, vec!["request (stdin)"]),
-        (vec![], r#"{"points": [], "v": [0,0,0], "v_in": [1,0,0], "extra": 1}"#, vec!["extra"]),
+        (
+            vec![],
+            r#"{"points": [], "v": [0,0]}"#,
+            vec!["request (stdin)"],
+        ),
+        (
+            vec![],
+            r#"{"points": [], "v": [0,0,0], "v_in": [1,0,0], "extra": 1}"#,
+            vec!["extra"],
+        ),
         (
             vec![],
             r#"{"points": [], "v": [0,0,0], "v_in": [1,0,0], "params": {"nn": 4}}"#,
@@ -139,9 +173,21 @@ fn bad_input_is_refused_with_the_place_named() {
             r#"{"points": [], "v": [0,0,0], "v_in": [1,0,0], "params": {"aggregate": "median"}}"#,
             vec!["median"],
         ),
-        (vec!["--params".into(), bad_toml.display().to_string()], ok, vec!["bad.toml"]),
-        (vec!["--params".into(), unknown.display().to_string()], ok, vec!["unknown.toml", "radius"]),
-        (vec!["--params".into(), "/nonexistent/p.toml".into()], ok, vec!["/nonexistent/p.toml", "cannot read"]),
+        (
+            vec!["--params".into(), bad_toml.display().to_string()],
+            ok,
+            vec!["bad.toml"],
+        ),
+        (
+            vec!["--params".into(), unknown.display().to_string()],
+            ok,
+            vec!["unknown.toml", "radius"],
+        ),
+        (
+            vec!["--params".into(), "/nonexistent/p.toml".into()],
+            ok,
+            vec!["/nonexistent/p.toml", "cannot read"],
+        ),
     ];
     for (args, stdin, needles) in cases {
         let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
@@ -149,7 +195,10 @@ fn bad_input_is_refused_with_the_place_named() {
         assert_eq!(code, 2, "{stdin}: {err}");
         assert!(out.is_empty(), "nothing on stdout on error");
         for n in needles {
-            assert!(err.contains(n), "stderr for {stdin:?} should name {n:?}: {err}");
+            assert!(
+                err.contains(n),
+                "stderr for {stdin:?} should name {n:?}: {err}"
+            );
         }
     }
 }
