@@ -42,12 +42,21 @@ use parry3d::query::Ray;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
 use serde::Deserialize;
 
 use crate::world::{rotation_from_rpy_deg, SpecError, World};
 
 /// Upper bound on rays per scan, so a typo cannot allocate gigabytes.
 pub const MAX_RAYS: u64 = 1 << 22;
+
+/// Scans with at least this many rays cast them on rayon's pool. Measured
+/// here (2 vCPU, 40 obstacles) at ≈ 100 ns per ray: a default 2 700-ray
+/// lidar scan takes ≈ 0.3 ms, where splitting gains nothing, while a
+/// 640 × 480 depth image takes ≈ 32 ms on one core. Only the casting is
+/// parallel; noise and dropout are applied afterwards in ray order, so the
+/// cloud for a seed does not depend on the thread count.
+pub const PARALLEL_MIN_RAYS: usize = 16_384;
 
 /// `kind = "lidar" | "depth"`.
 #[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
@@ -363,10 +372,18 @@ impl Sensor {
                 .cast_unit_ray(&ray, range * *s)
                 .map_or(f32::NAN, |(_, t)| t);
         };
-        self.hits
-            .iter_mut()
-            .zip(self.dirs.iter().zip(self.stretch.iter()))
-            .for_each(cast);
+        if self.hits.len() >= PARALLEL_MIN_RAYS {
+            self.hits
+                .par_iter_mut()
+                .zip(self.dirs.par_iter().zip(self.stretch.par_iter()))
+                .with_min_len(1024)
+                .for_each(cast);
+        } else {
+            self.hits
+                .iter_mut()
+                .zip(self.dirs.iter().zip(self.stretch.iter()))
+                .for_each(cast);
+        }
         true
     }
 

@@ -400,3 +400,49 @@ fn sensor_table_parses_with_defaults_and_refuses_bad_values() {
     assert_eq!(e.to_string(), "`width`: must be >= 1");
     assert!(toml::from_str::<SensorSpec>("kind = \"sonar\"").is_err());
 }
+
+/// Scans big enough to be cast in parallel give, ray by ray and in order,
+/// what `World::cast_ray` gives, and the same noisy cloud for the same seed.
+#[test]
+fn parallel_scans_match_per_ray_casts_in_order() {
+    use sepf_sim::sensor::PARALLEL_MIN_RAYS;
+    let w = world_of(&[
+        boxed([4.0, 1.0, 0.0], [0.5, 0.3, 2.0], [10.0, 0.0, 20.0]),
+        ball([-2.0, 3.0, 0.5], 0.7),
+        boxed([0.0, 0.0, -3.0], [20.0, 20.0, 0.1], [0.0; 3]),
+    ]);
+    let spec = SensorSpec {
+        h_rays: 512,
+        v_rays: 40,
+        mount_offset: [0.1, -0.05, 0.2],
+        mount_rpy_deg: [0.0, 10.0, 30.0],
+        ..SensorSpec::lidar()
+    };
+    let mut s = Sensor::from_spec(&spec).unwrap();
+    assert!(s.ray_count() >= PARALLEL_MIN_RAYS);
+    let pos = Vec3::new(0.2, -0.4, 0.3);
+    let q = yaw(37.0);
+    let mut ranges = Vec::new();
+    s.scan_ranges(&w, pos, q, &mut ranges);
+    let origin = pos + q * s.origin_body();
+    let mut hits = 0;
+    for (d, r) in s.ray_directions().iter().zip(&ranges) {
+        match w.cast_ray(origin, q * *d, spec.range_m) {
+            Some(t) => {
+                assert!((t - r).abs() < 1e-4, "{t} vs {r}");
+                hits += 1;
+            }
+            None => assert!(r.is_nan()),
+        }
+    }
+    assert!(hits > 5000, "{hits}");
+    let noisy_spec = SensorSpec {
+        noise_std_m: 0.03,
+        dropout: 0.2,
+        seed: 42,
+        ..spec
+    };
+    let a = scan(&noisy_spec, &w, pos, q);
+    let b = scan(&noisy_spec, &w, pos, q);
+    assert_eq!(a, b);
+}
