@@ -132,8 +132,18 @@ proptest! {
         };
         let reference = world_of(&[boxed([1.0, -2.0, 0.5], scale, rpy)]);
         let want = reference.clearance(p * 0.4, 0.0);
-        for file in ["cube.obj", "cube_inward.obj"] {
-            let w = World::from_specs(&[mesh(file)], &assets()).unwrap();
+        // The inward-wound file and a mirrored (negative) scale flip the
+        // winding; both must still be read as the same outward solid.
+        let mirrored = ObstacleSpec {
+            scale: Some(sepf_sim::world::Scale::PerAxis([-2.0, 1.0, 0.5])),
+            ..mesh("cube.obj")
+        };
+        for (file, spec) in [
+            ("cube.obj", mesh("cube.obj")),
+            ("cube_inward.obj", mesh("cube_inward.obj")),
+            ("cube.obj mirrored", mirrored),
+        ] {
+            let w = World::from_specs(&[spec], &assets()).unwrap();
             let got = w.clearance(p * 0.4, 0.0);
             prop_assert!((got - want).abs() < 1e-4, "{file}: got {got} want {want} at {}", p * 0.4);
         }
