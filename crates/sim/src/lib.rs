@@ -1,0 +1,26 @@
+//! sepf-sim: the simulator. A world of parry3d shapes, sensor models by ray
+//! casting, vehicle dynamics, ground-truth clearance, scenario files and the
+//! lockstep runner. No IPC.
+//!
+//! ```no_run
+//! use sepf_sim::{builtin_scenarios, run_scenario, RunOptions};
+//! for scenario in builtin_scenarios().unwrap() {
+//!     let result = run_scenario(&scenario, &RunOptions::default());
+//!     println!("{}: passed = {}", result.name, result.passed);
+//! }
+//! ```
+
+pub mod dynamics;
+pub mod lockstep;
+pub mod metrics;
+pub mod obj;
+pub mod scenario;
+pub mod sensor;
+pub mod world;
+
+pub use dynamics::{Command, VehicleModel, VehicleState};
+pub use lockstep::{effective_params, run_scenario, simulate, Run, RunOptions};
+pub use metrics::{Check, Metrics, Sample, ScenarioResult};
+pub use scenario::{builtin_scenarios, builtin_suite, Scenario, ScenarioError};
+pub use sensor::{Sensor, SensorSpec};
+pub use world::{ObstacleSpec, World};

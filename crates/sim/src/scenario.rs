@@ -1,0 +1,723 @@
+//! Scenario files (TOML, ARCHITECTURE.md "Scenario files"): parsing with
+//! serde (`deny_unknown_fields` everywhere), validation of every field, and
+//! the built-in suite.
+//!
+//! Every error names **the file, the field and the rule**:
+//! `scenarios/x.toml: obstacle[2].half_extents: all three must be finite and > 0`.
+//! Field paths use the TOML names; arrays of tables are indexed from 0 in
+//! file order (`obstacle[0]` is the first `[[obstacle]]`). TOML syntax and
+//! type errors name the field found at the error's position and end with the
+//! line and column.
+//!
+//! # Format
+//! ```toml
+//! name = "head-on"                 # required, non-empty
+//! description = "..."              # optional
+//! duration_s = 12.0                # simulated seconds, > 0
+//! [vehicle]
+//! start = [0.0, 0.0, 1.5]          # world ENU, m
+//! yaw_deg = 0.0                    # heading, deg (0 = east, CCW positive)
+//! model = "point_mass"             # point_mass | quadrotor
+//! # [vehicle.point_mass] / [vehicle.quadrotor]: optional model parameters
+//! [filter]                         # sepf Params overrides (SEPF.md names)
+//! aggregate = "axial"
+//! [sensor]                         # crate::sensor::SensorSpec
+//! [[obstacle]]                     # crate::world::ObstacleSpec
+//! [[command]]                      # operator script, piecewise constant
+//! from_s = 0.0                     # first must be 0, strictly increasing
+//! v = [2.0, 0.0, 0.0]              # heading frame FLU, m/s
+//! yaw_rate_dps = 0.0               # deg/s, CCW positive
+//! [expect]                         # see `Expectations`
+//! [lockstep]                       # see `LockstepSpec`
+//! ```
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use sepf::Params;
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::{PointMassParams, QuadrotorParams, VehicleModel};
+use crate::sensor::SensorSpec;
+use crate::world::{ObstacleSpec, World, WorldError};
+
+/// A scenario file that cannot be used: which file, which field, which rule.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub struct ScenarioError {
+    /// The file as given by the caller (for built-ins, `scenarios/<name>.toml`).
+    pub file: String,
+    /// Path of the field inside the file, e.g. `obstacle[2].half_extents`,
+    /// `command[1].from_s`, `filter.n`; empty when the whole file is at fault
+    /// (e.g. it cannot be read).
+    pub field: String,
+    /// The rule broken, in words (for parse errors: toml's message followed by
+    /// `(line L, column C)`).
+    pub rule: String,
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.field.is_empty() {
+            write!(f, "{}: {}", self.file, self.rule)
+        } else {
+            write!(f, "{}: {}: {}", self.file, self.field, self.rule)
+        }
+    }
+}
+
+/// Which vehicle model a file asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// [`VehicleModel::PointMass`].
+    #[default]
+    PointMass,
+    /// [`VehicleModel::Quadrotor`].
+    Quadrotor,
+}
+
+/// `[vehicle]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVehicle {
+    start: [f32; 3],
+    #[serde(default)]
+    yaw_deg: f32,
+    #[serde(default)]
+    model: ModelKind,
+    #[serde(default)]
+    point_mass: Option<PointMassParams>,
+    #[serde(default)]
+    quadrotor: Option<QuadrotorParams>,
+}
+
+/// The vehicle at the start of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct VehicleSpec {
+    /// Start position, world ENU, m.
+    pub start: Vec3,
+    /// Start heading, deg (0 = east, counter-clockwise positive).
+    pub yaw_deg: f32,
+    /// Dynamics model with its parameters.
+    pub model: VehicleModel,
+}
+
+/// One `[[command]]`: the operator's command from `from_s` until the next
+/// segment starts (or the run ends).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandSegment {
+    /// Start time, s from the start of the run.
+    pub from_s: f64,
+    /// Velocity command `v_in`, heading frame FLU (x forward, y left, z up), m/s.
+    pub v: [f32; 3],
+    /// Yaw rate, deg/s (counter-clockwise positive).
+    #[serde(default)]
+    pub yaw_rate_dps: f32,
+}
+
+/// An axis-aligned box in the world, for `final_position_within`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSpec {
+    /// Lowest corner, world ENU, m.
+    pub min: [f32; 3],
+    /// Highest corner, world ENU, m.
+    pub max: [f32; 3],
+}
+
+/// `progress_along`: the final displacement from the start, projected on a
+/// world direction, must be at least `at_least_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProgressSpec {
+    /// World ENU direction (any non-zero length; normalised).
+    pub direction: [f32; 3],
+    /// Minimum distance travelled along it, m.
+    pub at_least_m: f32,
+}
+
+/// A quantity that must stay within `[min, max]` during `[from_s, to_s]`
+/// (checked on the trajectory samples, i.e. at the filter rate).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindowRange {
+    /// Window start, s.
+    pub from_s: f64,
+    /// Window end, s.
+    pub to_s: f64,
+    /// Lowest allowed value (units of the quantity).
+    pub min: f32,
+    /// Highest allowed value (units of the quantity).
+    pub max: f32,
+}
+
+/// `[expect]`: what a run must show. Every check given is evaluated; absent
+/// ones are not (except `no_collision`, which defaults to `true`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Expectations {
+    /// The vehicle sphere (radius `r_u`) never touches an obstacle
+    /// (ground-truth clearance > 0 at every dynamics step). Default true.
+    pub no_collision: bool,
+    /// Smallest ground-truth gap over the run must be at least this, m.
+    pub min_clearance_m: Option<f32>,
+    /// Speed at the end of the run must be below this, m/s.
+    pub final_speed_below_mps: Option<f32>,
+    /// The final position must lie in this world box.
+    pub final_position_within: Option<BoxSpec>,
+    /// Distance travelled along a direction.
+    pub progress_along: Option<ProgressSpec>,
+    /// `[[expect.speed_window]]`: speed ranges (m/s) over time windows, e.g.
+    /// how fast the vehicle slides along a wall, or that it stays at rest.
+    pub speed_window: Vec<WindowRange>,
+    /// `[[expect.clearance_window]]`: clearance ranges (m) over time windows,
+    /// e.g. how far off a wall the vehicle slides.
+    pub clearance_window: Vec<WindowRange>,
+    /// The vehicle never moves farther than this from its start, m.
+    pub max_displacement_m: Option<f32>,
+    /// Speed never exceeds this, m/s.
+    pub max_speed_mps: Option<f32>,
+    /// Command-tracking fidelity over the filter steps with no obstacle
+    /// inside any outer SEPF must be at least this (1 = perfect).
+    pub min_tracking_free: Option<f32>,
+    /// `|v_ref - v_in|` never exceeds this over the run, m/s (the command is
+    /// passed through unchanged).
+    pub max_ref_deviation_mps: Option<f32>,
+}
+
+impl Default for Expectations {
+    fn default() -> Self {
+        Expectations {
+            no_collision: true,
+            min_clearance_m: None,
+            final_speed_below_mps: None,
+            final_position_within: None,
+            progress_along: None,
+            speed_window: Vec::new(),
+            clearance_window: Vec::new(),
+            max_displacement_m: None,
+            max_speed_mps: None,
+            min_tracking_free: None,
+            max_ref_deviation_mps: None,
+        }
+    }
+}
+
+/// `[lockstep]`: the simulated clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LockstepSpec {
+    /// Dynamics step, s: at most 0.01 (100 Hz) and at most the model's
+    /// [`VehicleModel::max_dt`].
+    pub dt_s: f64,
+    /// Fixed delay from a sensor scan to the actuation of the reference
+    /// computed from it, s (a FIFO of references). 0 = applied at once.
+    pub sensor_delay_s: f64,
+}
+
+impl Default for LockstepSpec {
+    fn default() -> Self {
+        LockstepSpec {
+            dt_s: 0.005,
+            sensor_delay_s: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default)]
+    description: String,
+    duration_s: f64,
+    vehicle: RawVehicle,
+    #[serde(default)]
+    filter: Params,
+    sensor: SensorSpec,
+    #[serde(default)]
+    obstacle: Vec<ObstacleSpec>,
+    command: Vec<CommandSegment>,
+    #[serde(default)]
+    expect: Expectations,
+    #[serde(default)]
+    lockstep: LockstepSpec,
+}
+
+/// A parsed and validated scenario, with its world built.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// `name`.
+    pub name: String,
+    /// `description` (may be empty).
+    pub description: String,
+    /// The file it came from, as given (errors and results name it).
+    pub file: String,
+    /// Directory relative mesh paths were resolved against.
+    pub base_dir: PathBuf,
+    /// Simulated duration, s.
+    pub duration_s: f64,
+    /// `[vehicle]`.
+    pub vehicle: VehicleSpec,
+    /// `[filter]`: the file's parameters (defaults where not given).
+    pub filter: Params,
+    /// `[sensor]`.
+    pub sensor: SensorSpec,
+    /// `[[obstacle]]`, in file order.
+    pub obstacles: Vec<ObstacleSpec>,
+    /// The world built from `obstacles`.
+    pub world: World,
+    /// `[[command]]`, validated: first at 0, strictly increasing.
+    pub commands: Vec<CommandSegment>,
+    /// `[expect]`.
+    pub expect: Expectations,
+    /// `[lockstep]`.
+    pub lockstep: LockstepSpec,
+}
+
+impl Scenario {
+    /// Reads, parses and validates `path`; mesh paths resolve against its
+    /// directory.
+    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            file: file.clone(),
+            field: String::new(),
+            rule: format!("cannot be read: {e}"),
+        })?;
+        let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        Scenario::from_toml_str(&text, &file, &base)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors and
+    /// results, `base_dir` resolves relative mesh paths.
+    pub fn from_toml_str(
+        text: &str,
+        file: &str,
+        base_dir: &Path,
+    ) -> Result<Scenario, ScenarioError> {
+        let raw: RawScenario = toml::from_str(text).map_err(|e| {
+            let (field, rule) = describe_toml_error(text, &e);
+            ScenarioError {
+                file: file.to_string(),
+                field,
+                rule,
+            }
+        })?;
+        let err = |field: String, rule: String| ScenarioError {
+            file: file.to_string(),
+            field,
+            rule,
+        };
+        let e = |field: &str, rule: &str| err(field.to_string(), rule.to_string());
+
+        if raw.name.trim().is_empty() {
+            return Err(e("name", "must not be empty"));
+        }
+        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 3600.0) {
+            return Err(e("duration_s", "must be finite, > 0 and <= 3600"));
+        }
+        let duration = raw.duration_s;
+
+        // [vehicle]
+        let rv = &raw.vehicle;
+        if !rv.start.iter().all(|x| x.is_finite()) {
+            return Err(e("vehicle.start", "all three must be finite"));
+        }
+        if !rv.yaw_deg.is_finite() {
+            return Err(e("vehicle.yaw_deg", "must be finite"));
+        }
+        let model = match rv.model {
+            ModelKind::PointMass => {
+                if rv.quadrotor.is_some() {
+                    return Err(e("vehicle.quadrotor", "not used by model = \"point_mass\""));
+                }
+                VehicleModel::PointMass(rv.point_mass.unwrap_or_default())
+            }
+            ModelKind::Quadrotor => {
+                if rv.point_mass.is_some() {
+                    return Err(e("vehicle.point_mass", "not used by model = \"quadrotor\""));
+                }
+                VehicleModel::Quadrotor(rv.quadrotor.unwrap_or_default())
+            }
+        };
+        if let Err((field, rule)) = model.validate() {
+            return Err(err(
+                format!("vehicle.{}.{field}", model.name()),
+                rule.to_string(),
+            ));
+        }
+
+        // [filter]
+        raw.filter.validate().map_err(|pe| {
+            err(
+                format!("filter.{}", pe.param),
+                format!("{} (got {})", pe.rule, pe.value),
+            )
+        })?;
+
+        // [sensor]
+        raw.sensor
+            .validate()
+            .map_err(|se| err(format!("sensor.{}", se.field), se.rule))?;
+
+        // [[obstacle]]
+        for (i, o) in raw.obstacle.iter().enumerate() {
+            o.validate()
+                .map_err(|se| err(format!("obstacle[{i}].{}", se.field), se.rule))?;
+        }
+
+        // [[command]]
+        if raw.command.is_empty() {
+            return Err(e("command", "at least one [[command]] is required"));
+        }
+        for (i, c) in raw.command.iter().enumerate() {
+            let f = |name: &str| format!("command[{i}].{name}");
+            if !c.from_s.is_finite() {
+                return Err(err(f("from_s"), "must be finite".into()));
+            }
+            if i == 0 && c.from_s != 0.0 {
+                return Err(err(f("from_s"), "the first command must start at 0".into()));
+            }
+            if i > 0 && c.from_s <= raw.command[i - 1].from_s {
+                return Err(err(
+                    f("from_s"),
+                    format!(
+                        "must be greater than command[{}].from_s ({})",
+                        i - 1,
+                        raw.command[i - 1].from_s
+                    ),
+                ));
+            }
+            if c.from_s >= duration {
+                return Err(err(
+                    f("from_s"),
+                    format!("must be < duration_s ({duration})"),
+                ));
+            }
+            if !c.v.iter().all(|x| x.is_finite()) {
+                return Err(err(f("v"), "all three must be finite".into()));
+            }
+            if !c.yaw_rate_dps.is_finite() {
+                return Err(err(f("yaw_rate_dps"), "must be finite".into()));
+            }
+        }
+
+        // [lockstep]
+        let ls = raw.lockstep;
+        let max_dt = (model.max_dt() as f64).min(0.01);
+        if !(ls.dt_s.is_finite() && ls.dt_s > 0.0 && ls.dt_s <= max_dt + 1e-12) {
+            return Err(err(
+                "lockstep.dt_s".into(),
+                format!(
+                    "must be > 0 and <= {max_dt} s (dynamics at 100 Hz or more, within what model = \"{}\" integrates accurately)",
+                    model.name()
+                ),
+            ));
+        }
+        let period = 1.0 / raw.sensor.rate_hz as f64;
+        if period < ls.dt_s {
+            return Err(err(
+                "sensor.rate_hz".into(),
+                format!(
+                    "must be <= the dynamics rate 1 / lockstep.dt_s ({} Hz)",
+                    1.0 / ls.dt_s
+                ),
+            ));
+        }
+        if !(ls.sensor_delay_s.is_finite()
+            && ls.sensor_delay_s >= 0.0
+            && ls.sensor_delay_s < duration)
+        {
+            return Err(e(
+                "lockstep.sensor_delay_s",
+                "must be finite, >= 0 and < duration_s",
+            ));
+        }
+
+        // [expect]
+        validate_expect(&raw.expect, duration)
+            .map_err(|(field, rule)| err(format!("expect.{field}"), rule))?;
+
+        // World, and a start outside every obstacle.
+        let world = World::from_specs(&raw.obstacle, base_dir).map_err(|we| match we {
+            WorldError::Spec { index, source } => {
+                err(format!("obstacle[{index}].{}", source.field), source.rule)
+            }
+            WorldError::Obj { index, source } => {
+                err(format!("obstacle[{index}].file"), source.to_string())
+            }
+            WorldError::Mesh {
+                index,
+                file,
+                message,
+            } => err(
+                format!("obstacle[{index}].file"),
+                format!("{}: {message}", file.display()),
+            ),
+        })?;
+        let start = Vec3::from_array(rv.start);
+        let gap = world.clearance(start, raw.filter.r_u);
+        if gap <= 0.0 {
+            return Err(err(
+                "vehicle.start".into(),
+                format!(
+                    "the vehicle sphere (radius filter.r_u = {} m) must start clear of every obstacle (gap {gap:.3} m)",
+                    raw.filter.r_u
+                ),
+            ));
+        }
+
+        Ok(Scenario {
+            name: raw.name,
+            description: raw.description,
+            file: file.to_string(),
+            base_dir: base_dir.to_path_buf(),
+            duration_s: duration,
+            vehicle: VehicleSpec {
+                start,
+                yaw_deg: rv.yaw_deg,
+                model,
+            },
+            filter: raw.filter,
+            sensor: raw.sensor,
+            obstacles: raw.obstacle,
+            world,
+            commands: raw.command,
+            expect: raw.expect,
+            lockstep: ls,
+        })
+    }
+
+    /// The operator's command at time `t` (s): `(v_in heading FLU m/s,
+    /// yaw rate rad/s)` of the last segment with `from_s <= t`.
+    pub fn command_at(&self, t: f64) -> (Vec3, f32) {
+        let seg = self
+            .commands
+            .iter()
+            .rev()
+            .find(|c| c.from_s <= t)
+            .unwrap_or(&self.commands[0]);
+        (Vec3::from_array(seg.v), seg.yaw_rate_dps.to_radians())
+    }
+}
+
+fn validate_expect(x: &Expectations, duration: f64) -> Result<(), (String, String)> {
+    let bad = |f: &str, r: &str| Err((f.to_string(), r.to_string()));
+    let finite_nonneg = |v: Option<f32>| v.is_none_or(|v| v.is_finite() && v >= 0.0);
+    if x.min_clearance_m.is_some_and(|v| !v.is_finite()) {
+        return bad("min_clearance_m", "must be finite");
+    }
+    if x.final_speed_below_mps
+        .is_some_and(|v| !(v.is_finite() && v > 0.0))
+    {
+        return bad("final_speed_below_mps", "must be finite and > 0");
+    }
+    if let Some(b) = &x.final_position_within {
+        if !b.min.iter().chain(b.max.iter()).all(|v| v.is_finite()) {
+            return bad("final_position_within", "min and max must be finite");
+        }
+        if (0..3).any(|k| b.min[k] > b.max[k]) {
+            return bad("final_position_within", "min must be <= max on every axis");
+        }
+    }
+    if let Some(p) = &x.progress_along {
+        let d = Vec3::from_array(p.direction);
+        if !(d.is_finite() && d.length() > 1e-6) {
+            return bad("progress_along.direction", "must be finite and non-zero");
+        }
+        if !p.at_least_m.is_finite() {
+            return bad("progress_along.at_least_m", "must be finite");
+        }
+    }
+    for (name, list) in [
+        ("speed_window", &x.speed_window),
+        ("clearance_window", &x.clearance_window),
+    ] {
+        for (i, w) in list.iter().enumerate() {
+            if !(w.from_s.is_finite() && 0.0 <= w.from_s && w.from_s < duration) {
+                return Err((
+                    format!("{name}[{i}].from_s"),
+                    format!("must be >= 0 and < duration_s ({duration})"),
+                ));
+            }
+            if !(w.to_s.is_finite() && w.from_s < w.to_s && w.to_s <= duration) {
+                return Err((
+                    format!("{name}[{i}].to_s"),
+                    format!("must be > from_s and <= duration_s ({duration})"),
+                ));
+            }
+            if !w.min.is_finite() {
+                return Err((format!("{name}[{i}].min"), "must be finite".into()));
+            }
+            if !(w.max.is_finite() && w.min <= w.max) {
+                return Err((
+                    format!("{name}[{i}].max"),
+                    "must be finite and >= min".into(),
+                ));
+            }
+        }
+    }
+    if !finite_nonneg(x.max_displacement_m) {
+        return bad("max_displacement_m", "must be finite and >= 0");
+    }
+    if !finite_nonneg(x.max_speed_mps) {
+        return bad("max_speed_mps", "must be finite and >= 0");
+    }
+    if !finite_nonneg(x.max_ref_deviation_mps) {
+        return bad("max_ref_deviation_mps", "must be finite and >= 0");
+    }
+    if x.min_tracking_free.is_some_and(|v| !v.is_finite()) {
+        return bad("min_tracking_free", "must be finite");
+    }
+    Ok(())
+}
+
+/// Turns a toml error into `(field path, rule with line and column)`.
+fn describe_toml_error(text: &str, e: &toml::de::Error) -> (String, String) {
+    let message = e.message().trim().to_string();
+    match e.span() {
+        Some(span) => {
+            let (line, col) = line_col(text, span.start);
+            let field = field_at(text, span.start);
+            (field, format!("{message} (line {line}, column {col})"))
+        }
+        None => (String::new(), message),
+    }
+}
+
+/// 1-based line and column (in characters) of byte `offset`.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..floor_char_boundary(text, offset)];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+fn floor_char_boundary(text: &str, mut i: usize) -> usize {
+    while i > 0 && !text.is_char_boundary(i) {
+        i -= 1;
+    }
+    i
+}
+
+/// The dotted path of the key at byte `offset` (e.g. `obstacle[1].center`),
+/// found by replaying the table headers before it. Good for the files this
+/// format uses (one key per line, `[table]` and `[[array]]` headers);
+/// returns the best prefix it can otherwise.
+fn field_at(text: &str, offset: usize) -> String {
+    let offset = floor_char_boundary(text, offset.min(text.len()));
+    let mut counts: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+    // The current table path, with array indices ("obstacle[2]").
+    let mut table = String::new();
+    // The last key seen at the start of a line in the current table.
+    let mut last_key: Option<String> = None;
+    let mut pos = 0usize;
+    for line in text.split_inclusive('\n') {
+        let line_start = pos;
+        pos += line.len();
+        let t = strip_comment(line).trim();
+        let is_error_line = offset < pos || pos >= text.len();
+        if let Some(name) = t.strip_prefix("[[").and_then(|s| s.strip_suffix("]]")) {
+            let name = unquote_path(name);
+            let n = counts.entry(name.clone()).or_insert(0);
+            table = format!("{name}[{n}]");
+            *n += 1;
+            last_key = None;
+        } else if let Some(name) = t.strip_prefix('[').and_then(|s| s.strip_suffix(']')) {
+            let name = unquote_path(name);
+            // A sub-table of the latest array element: `[obstacle.x]` after
+            // `[[obstacle]]`.
+            table = match name.split_once('.') {
+                Some((head, rest)) if counts.contains_key(head) => {
+                    format!("{head}[{}].{rest}", counts[head] - 1)
+                }
+                _ => name,
+            };
+            last_key = None;
+        } else if let Some((k, _)) = t.split_once('=') {
+            if !t.starts_with('"') || k.trim().ends_with('"') {
+                last_key = Some(unquote_path(k));
+            }
+        }
+        if is_error_line {
+            let _ = line_start;
+            return match (&last_key, table.is_empty()) {
+                (Some(k), true) => k.clone(),
+                (Some(k), false) => format!("{table}.{k}"),
+                (None, _) => table,
+            };
+        }
+    }
+    table
+}
+
+fn strip_comment(line: &str) -> &str {
+    // Good enough for keys and headers: a '#' before any quote starts a comment.
+    match (line.find('#'), line.find('"')) {
+        (Some(h), Some(q)) if h < q => &line[..h],
+        (Some(h), None) => &line[..h],
+        _ => line,
+    }
+}
+
+fn unquote_path(s: &str) -> String {
+    s.split('.')
+        .map(|p| p.trim().trim_matches('"').trim_matches('\'').to_string())
+        .collect::<Vec<_>>()
+        .join(".")
+}
+
+/// The built-in scenario suite: `(file name, TOML text)`, embedded at
+/// compile time. Obstacles are boxes only, so every file is self-contained.
+pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
+    macro_rules! s {
+        ($($f:literal),* $(,)?) => {
+            vec![$(($f, include_str!(concat!("../scenarios/", $f)))),*]
+        };
+    }
+    s![
+        "head_on.toml",
+        "oblique_30.toml",
+        "oblique_45.toml",
+        "oblique_60.toml",
+        "corner_diagonal.toml",
+        "corridor_end.toml",
+        "funnel_4m.toml",
+        "funnel_vertical.toml",
+        "hover_near_wall.toml",
+        "away_from_wall.toml",
+        "quad_head_on.toml",
+        "quad_corner.toml",
+        "quad_oblique_45.toml",
+        "delayed_head_on.toml",
+        "depth_head_on.toml",
+    ]
+}
+
+/// Parses every built-in scenario (file names `scenarios/<file>`).
+pub fn builtin_scenarios() -> Result<Vec<Scenario>, ScenarioError> {
+    builtin_suite()
+        .into_iter()
+        .map(|(f, text)| Scenario::from_toml_str(text, &format!("scenarios/{f}"), Path::new(".")))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn field_at_replays_headers() {
+        let t = "name = \"x\"\n[vehicle]\nstart = [0,0,0]\n[[obstacle]]\nshape = \"box\"\n[[obstacle]]\ncenter = [1,2]\n";
+        let at = |needle: &str| field_at(t, t.find(needle).unwrap());
+        assert_eq!(at("\"x\""), "name");
+        assert_eq!(at("[0,0,0]"), "vehicle.start");
+        assert_eq!(at("\"box\""), "obstacle[0].shape");
+        assert_eq!(at("[1,2]"), "obstacle[1].center");
+        assert_eq!(line_col(t, t.find("[1,2]").unwrap()), (7, 10));
+    }
+}
