@@ -1,0 +1,79 @@
+//! Finding and removing what a domain left on disk.
+//!
+//! iceoryx2 0.10 keeps a domain's resources as files named
+//! `<prefix><something>` in two places: shared memory (data segments,
+//! dynamic service configs, connections, node monitors) in `/dev/shm`, and
+//! static service and node descriptions under its root path (`/tmp/iceoryx2`
+//! by default: `services/`, `nodes/`). Dropping every port and node of a
+//! domain removes them; a SIGKILLed process leaves its share until a node of
+//! the same domain runs dead-node cleanup. The helpers here are for tests and
+//! the supervisor's final sweep, when no process of the domain is alive.
+
+use std::fs;
+use std::io;
+use std::path::{Path, PathBuf};
+
+use iceoryx2::config::Config;
+use sepf_msgs::DomainError;
+
+/// Where iceoryx2 puts shared memory on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+fn root_dir() -> PathBuf {
+    PathBuf::from(Config::global_config().global.root_path().to_string())
+}
+
+fn collect(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) -> io::Result<()> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e),
+    };
+    for entry in entries {
+        let entry = entry?;
+        let path = entry.path();
+        let matches = entry.file_name().to_string_lossy().starts_with(prefix);
+        if matches {
+            out.push(path);
+        } else if entry.file_type()?.is_dir() {
+            collect(&path, prefix, out)?;
+        }
+    }
+    Ok(())
+}
+
+/// The files (and directories) of `domain` that exist now, in `/dev/shm`
+/// and under iceoryx2's root path. Empty after a clean shutdown.
+pub fn domain_leftovers(domain: &str) -> Result<Vec<PathBuf>, io::Error> {
+    let prefix = sepf_msgs::iceoryx2_prefix(domain).map_err(invalid)?;
+    let mut found = Vec::new();
+    collect(Path::new(SHM_DIR), &prefix, &mut found)?;
+    collect(&root_dir(), &prefix, &mut found)?;
+    found.sort();
+    Ok(found)
+}
+
+/// Removes every file and directory of `domain` (see [`domain_leftovers`]);
+/// returns how many entries were removed. Only safe when no process of the
+/// domain runs: it pulls shared memory from under live ports.
+pub fn remove_domain_leftovers(domain: &str) -> Result<usize, io::Error> {
+    let found = domain_leftovers(domain)?;
+    let mut removed = 0;
+    for path in &found {
+        let result = if path.is_dir() {
+            fs::remove_dir_all(path)
+        } else {
+            fs::remove_file(path)
+        };
+        match result {
+            Ok(()) => removed += 1,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(removed)
+}
+
+fn invalid(e: DomainError) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidInput, e)
+}

@@ -1,0 +1,134 @@
+//! The iceoryx2 node of one process under the stack's domain.
+
+use core::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{CleanupState, NodeCreationFailure, NodeWaitFailure};
+use iceoryx2::prelude::{
+    FileName, Node, NodeBuilder, NodeName, SemanticString, SignalHandlingMode,
+};
+use sepf_msgs::{iceoryx2_prefix, DomainError, PROCESS_ID_LEN};
+
+use crate::Ipc;
+
+/// Why a [`NodeContext`] could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeContextError {
+    /// The domain breaks the domain rule (see `sepf_msgs::validate_domain`).
+    #[error("invalid domain {domain:?}: {source}")]
+    InvalidDomain {
+        /// The refused domain.
+        domain: String,
+        /// The rule it broke.
+        source: DomainError,
+    },
+    /// The process id is empty, longer than the heartbeat's 32 bytes,
+    /// contains a NUL, or is no valid iceoryx2 node name.
+    #[error("invalid process id {0:?}: 1..=32 bytes, no NUL")]
+    InvalidProcessId(String),
+    /// iceoryx2 refused to create the node.
+    #[error("iceoryx2 node creation failed: {0:?}")]
+    NodeCreation(NodeCreationFailure),
+    /// SIGINT/SIGTERM arrived before the node was up: the caller should exit.
+    #[error("termination requested during setup")]
+    TerminationRequested,
+}
+
+/// One process's iceoryx2 node under the stack's domain.
+///
+/// Every port made from it lives in the domain's iceoryx2 prefix
+/// (`<domain>.`), so two stacks (or two tests) with different domains never
+/// see each other.
+pub struct NodeContext {
+    node: Node<Ipc>,
+    config: Config,
+    domain: String,
+    process_id: String,
+}
+
+impl core::fmt::Debug for NodeContext {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("NodeContext")
+            .field("domain", &self.domain)
+            .field("process_id", &self.process_id)
+            .finish_non_exhaustive()
+    }
+}
+
+impl NodeContext {
+    /// Creates the node `process_id` in `domain`.
+    ///
+    /// Starts from iceoryx2's global config (its config file if one exists)
+    /// and sets the prefix from the domain. Node creation also removes the
+    /// resources of dead nodes of this domain (iceoryx2's
+    /// `cleanup_dead_nodes_on_creation`, on by default; it is forced on here
+    /// so a restarted service never trips over its killed predecessor). It
+    /// also installs iceoryx2's SIGINT/SIGTERM handler right away, so a
+    /// signal during setup is remembered instead of killing the process.
+    pub fn new(domain: &str, process_id: &str) -> Result<Self, NodeContextError> {
+        let prefix = iceoryx2_prefix(domain).map_err(|source| NodeContextError::InvalidDomain {
+            domain: domain.to_owned(),
+            source,
+        })?;
+        let invalid_id = || NodeContextError::InvalidProcessId(process_id.to_owned());
+        if process_id.is_empty() || process_id.len() > PROCESS_ID_LEN || process_id.contains('\0') {
+            return Err(invalid_id());
+        }
+        let node_name = NodeName::new(process_id).map_err(|_| invalid_id())?;
+
+        let mut config = Config::global_config().clone();
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|_| NodeContextError::InvalidDomain {
+                domain: domain.to_owned(),
+                source: DomainError::InvalidCharacter('?'),
+            })?;
+        config.global.node.cleanup_dead_nodes_on_creation = true;
+
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<Ipc>()
+            .map_err(NodeContextError::NodeCreation)?;
+
+        // A zero-length wait installs iceoryx2's signal handler (it is lazy)
+        // and reports a signal that already arrived.
+        if let Err(NodeWaitFailure::TerminationRequest) = node.wait(Duration::ZERO) {
+            return Err(NodeContextError::TerminationRequested);
+        }
+
+        Ok(Self {
+            node,
+            config,
+            domain: domain.to_owned(),
+            process_id: process_id.to_owned(),
+        })
+    }
+
+    /// The iceoryx2 node, for what this crate does not wrap.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The iceoryx2 config with the domain's prefix.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The domain.
+    pub fn domain(&self) -> &str {
+        &self.domain
+    }
+
+    /// This process's id in the stack.
+    pub fn process_id(&self) -> &str {
+        &self.process_id
+    }
+
+    /// Removes the resources of dead nodes of this domain (a SIGKILLed
+    /// process leaves its shared memory behind until someone does this).
+    /// The supervisor calls it before restarting a process.
+    pub fn cleanup_dead_nodes(&self) -> CleanupState {
+        self.node.try_cleanup_dead_nodes()
+    }
+}
