@@ -1,0 +1,463 @@
+//! The stack file (ARCHITECTURE.md, "Stack file"): schema, defaults and
+//! validation. Every error names the file, the field and the rule.
+
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// A stack file refused: where, which field, which rule.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}: {field}: {rule}")]
+pub struct StackError {
+    /// The file, as given (or `<embedded demo>`).
+    pub file: String,
+    /// A path to the field, e.g. `process[2].restart.backoff_ms`, or `toml`
+    /// (with line and column) for a syntax error.
+    pub field: String,
+    /// The rule broken, in words.
+    pub rule: String,
+}
+
+/// When a process that ended is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never restart.
+    Never,
+    /// Restart after a non-zero exit, a signal, a missed heartbeat or a
+    /// failed start; not after a clean exit 0.
+    OnFailure,
+    /// Restart whatever the reason.
+    Always,
+}
+
+/// Restart settings of one process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Restart {
+    pub policy: RestartPolicy,
+    /// Most restarts within `window_s`; one more and the process gives up.
+    pub max: u32,
+    pub window_s: u64,
+    /// First and largest delay before a restart (doubling in between), ms.
+    pub backoff_ms: [u64; 2],
+}
+
+/// Liveness settings of one process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Health {
+    /// Time from spawn to its first heartbeat ("ready"), ms.
+    pub startup_timeout_ms: u64,
+    /// Longest silence between heartbeats once ready, ms.
+    pub heartbeat_timeout_ms: u64,
+    /// Time between SIGTERM and SIGKILL when stopping, ms.
+    pub stop_grace_ms: u64,
+}
+
+/// One process of a validated stack.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProcessSpec {
+    pub id: String,
+    /// The program as written in the file.
+    pub bin: String,
+    pub args: Vec<String>,
+    pub env: BTreeMap<String, String>,
+    /// Working directory (default: the stack file's directory).
+    pub cwd: PathBuf,
+    /// If it gives up (restart limit), the whole stack stops, non-zero.
+    pub critical: bool,
+    /// Ids started (and ready) before this one.
+    pub after: Vec<String>,
+    /// Whether it sends heartbeats on `stack/health`; a process that does
+    /// not (a foreign publisher) is ready once spawned and watched by its
+    /// exit only.
+    pub heartbeat: bool,
+    pub restart: Restart,
+    pub health: Health,
+}
+
+/// A validated stack: what the supervisor runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stack {
+    pub name: String,
+    /// iceoryx2 domain (prefix) of every process of the stack.
+    pub domain: String,
+    /// The file it came from (for messages).
+    pub file: String,
+    /// The directory relative paths are resolved against.
+    pub base_dir: PathBuf,
+    /// In start order (dependencies first, file order otherwise).
+    pub processes: Vec<ProcessSpec>,
+}
+
+// ---- raw schema, as written in the file ----
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStack {
+    name: Option<String>,
+    domain: Option<String>,
+    #[serde(default)]
+    defaults: RawDefaults,
+    #[serde(default)]
+    process: Vec<RawProcess>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDefaults {
+    restart: Option<RawRestart>,
+    health: Option<RawHealth>,
+}
+
+#[derive(Debug, Default, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRestart {
+    policy: Option<RestartPolicy>,
+    max: Option<i64>,
+    window_s: Option<i64>,
+    backoff_ms: Option<Vec<i64>>,
+}
+
+#[derive(Debug, Default, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHealth {
+    startup_timeout_ms: Option<i64>,
+    heartbeat_timeout_ms: Option<i64>,
+    stop_grace_ms: Option<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProcess {
+    id: Option<String>,
+    bin: Option<String>,
+    #[serde(default)]
+    args: Vec<String>,
+    #[serde(default)]
+    env: BTreeMap<String, String>,
+    cwd: Option<String>,
+    #[serde(default)]
+    critical: bool,
+    #[serde(default)]
+    after: Vec<String>,
+    heartbeat: Option<bool>,
+    restart: Option<RawRestart>,
+    health: Option<RawHealth>,
+}
+
+/// Defaults when the file says nothing (ARCHITECTURE.md's sketch).
+pub const DEFAULT_RESTART: Restart = Restart {
+    policy: RestartPolicy::OnFailure,
+    max: 5,
+    window_s: 60,
+    backoff_ms: [100, 5000],
+};
+
+/// Defaults when the file says nothing.
+pub const DEFAULT_HEALTH: Health = Health {
+    startup_timeout_ms: 5000,
+    heartbeat_timeout_ms: 500,
+    stop_grace_ms: 2000,
+};
+
+/// Longest process id: it travels in `Heartbeat::process_id`.
+pub const PROCESS_ID_MAX_LEN: usize = sepf_msgs::PROCESS_ID_LEN;
+
+struct Ctx<'a> {
+    file: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: impl Into<String>, rule: impl Into<String>) -> StackError {
+        StackError {
+            file: self.file.to_string(),
+            field: field.into(),
+            rule: rule.into(),
+        }
+    }
+}
+
+fn merge_restart(
+    ctx: &Ctx,
+    base: Restart,
+    raw: Option<&RawRestart>,
+    field: &str,
+) -> Result<Restart, StackError> {
+    let Some(raw) = raw else { return Ok(base) };
+    let mut r = base;
+    if let Some(p) = raw.policy {
+        r.policy = p;
+    }
+    if let Some(m) = raw.max {
+        if !(0..=1_000_000).contains(&m) {
+            return Err(ctx.err(format!("{field}.max"), "must be between 0 and 1000000"));
+        }
+        r.max = m as u32;
+    }
+    if let Some(w) = raw.window_s {
+        if w <= 0 {
+            return Err(ctx.err(format!("{field}.window_s"), "must be > 0"));
+        }
+        r.window_s = w as u64;
+    }
+    if let Some(b) = &raw.backoff_ms {
+        if b.len() != 2 {
+            return Err(ctx.err(
+                format!("{field}.backoff_ms"),
+                "must be [first, largest] (two numbers, ms)",
+            ));
+        }
+        if b[0] <= 0 || b[1] < b[0] {
+            return Err(ctx.err(
+                format!("{field}.backoff_ms"),
+                "must satisfy 0 < first <= largest",
+            ));
+        }
+        r.backoff_ms = [b[0] as u64, b[1] as u64];
+    }
+    Ok(r)
+}
+
+fn merge_health(
+    ctx: &Ctx,
+    base: Health,
+    raw: Option<&RawHealth>,
+    field: &str,
+) -> Result<Health, StackError> {
+    let Some(raw) = raw else { return Ok(base) };
+    let mut h = base;
+    let positive = |v: Option<i64>, name: &str, slot: &mut u64| -> Result<(), StackError> {
+        if let Some(v) = v {
+            if v <= 0 {
+                return Err(ctx.err(format!("{field}.{name}"), "must be > 0"));
+            }
+            *slot = v as u64;
+        }
+        Ok(())
+    };
+    positive(
+        raw.startup_timeout_ms,
+        "startup_timeout_ms",
+        &mut h.startup_timeout_ms,
+    )?;
+    positive(
+        raw.heartbeat_timeout_ms,
+        "heartbeat_timeout_ms",
+        &mut h.heartbeat_timeout_ms,
+    )?;
+    positive(raw.stop_grace_ms, "stop_grace_ms", &mut h.stop_grace_ms)?;
+    Ok(h)
+}
+
+fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= PROCESS_ID_MAX_LEN
+        && id
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_')
+}
+
+/// Parses and validates a stack from its text. `file` names it in errors;
+/// `base_dir` resolves relative paths (cwd, bins with a `/`).
+pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, StackError> {
+    let ctx = Ctx { file };
+    let raw: RawStack = toml::from_str(text).map_err(|e| toml_error(file, text, &e))?;
+
+    let name = raw
+        .name
+        .ok_or_else(|| ctx.err("name", "required"))?
+        .trim()
+        .to_string();
+    if name.is_empty() {
+        return Err(ctx.err("name", "must not be empty"));
+    }
+    let domain = raw.domain.ok_or_else(|| ctx.err("domain", "required"))?;
+    sepf_msgs::validate_domain(&domain).map_err(|e| ctx.err("domain", e.to_string()))?;
+
+    let restart = merge_restart(
+        &ctx,
+        DEFAULT_RESTART,
+        raw.defaults.restart.as_ref(),
+        "defaults.restart",
+    )?;
+    let health = merge_health(
+        &ctx,
+        DEFAULT_HEALTH,
+        raw.defaults.health.as_ref(),
+        "defaults.health",
+    )?;
+
+    if raw.process.is_empty() {
+        return Err(ctx.err("process", "at least one [[process]] is required"));
+    }
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    let mut processes = Vec::new();
+    for (i, p) in raw.process.iter().enumerate() {
+        let f = format!("process[{i}]");
+        let id =
+            p.id.clone()
+                .ok_or_else(|| ctx.err(format!("{f}.id"), "required"))?;
+        if !valid_id(&id) {
+            return Err(ctx.err(
+                format!("{f}.id"),
+                format!("`{id}` must be 1 to {PROCESS_ID_MAX_LEN} characters of [a-z0-9_-]"),
+            ));
+        }
+        if let Some(j) = seen.insert(id.clone(), i) {
+            return Err(ctx.err(
+                format!("{f}.id"),
+                format!("`{id}` is already the id of process[{j}]"),
+            ));
+        }
+        let bin = p
+            .bin
+            .clone()
+            .ok_or_else(|| ctx.err(format!("{f}.bin"), "required"))?;
+        if bin.trim().is_empty() {
+            return Err(ctx.err(format!("{f}.bin"), "must not be empty"));
+        }
+        for k in p.env.keys() {
+            if k.is_empty() || k.contains('=') || k.contains('\0') {
+                return Err(ctx.err(
+                    format!("{f}.env"),
+                    format!("`{k}` is not a valid variable name"),
+                ));
+            }
+        }
+        let cwd = match &p.cwd {
+            Some(c) => base_dir.join(c),
+            None => base_dir.to_path_buf(),
+        };
+        processes.push(ProcessSpec {
+            id,
+            bin,
+            args: p.args.clone(),
+            env: p.env.clone(),
+            cwd,
+            critical: p.critical,
+            after: p.after.clone(),
+            heartbeat: p.heartbeat.unwrap_or(true),
+            restart: merge_restart(&ctx, restart, p.restart.as_ref(), &format!("{f}.restart"))?,
+            health: merge_health(&ctx, health, p.health.as_ref(), &format!("{f}.health"))?,
+        });
+    }
+    for (i, p) in processes.iter().enumerate() {
+        for (k, a) in p.after.iter().enumerate() {
+            if !seen.contains_key(a) {
+                return Err(ctx.err(
+                    format!("process[{i}].after[{k}]"),
+                    format!("`{a}` is not the id of any process"),
+                ));
+            }
+            if *a == p.id {
+                return Err(ctx.err(
+                    format!("process[{i}].after[{k}]"),
+                    "a process cannot start after itself",
+                ));
+            }
+        }
+    }
+    let processes = start_order(&ctx, processes)?;
+    Ok(Stack {
+        name,
+        domain,
+        file: file.to_string(),
+        base_dir: base_dir.to_path_buf(),
+        processes,
+    })
+}
+
+/// Dependencies first; among the free ones, file order.
+fn start_order(ctx: &Ctx, procs: Vec<ProcessSpec>) -> Result<Vec<ProcessSpec>, StackError> {
+    let index: HashMap<&str, usize> = procs
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (p.id.as_str(), i))
+        .collect();
+    let mut done: HashSet<usize> = HashSet::new();
+    let mut order = Vec::new();
+    while order.len() < procs.len() {
+        let next = (0..procs.len()).find(|i| {
+            !done.contains(i)
+                && procs[*i]
+                    .after
+                    .iter()
+                    .all(|a| done.contains(&index[a.as_str()]))
+        });
+        match next {
+            Some(i) => {
+                done.insert(i);
+                order.push(i);
+            }
+            None => {
+                let stuck = (0..procs.len()).find(|i| !done.contains(i)).unwrap();
+                return Err(ctx.err(
+                    format!("process[{stuck}].after"),
+                    "dependencies form a cycle",
+                ));
+            }
+        }
+    }
+    let mut slots: Vec<Option<ProcessSpec>> = procs.into_iter().map(Some).collect();
+    Ok(order
+        .into_iter()
+        .map(|i| slots[i].take().unwrap())
+        .collect())
+}
+
+/// A TOML error as a `StackError` with line and column.
+fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> StackError {
+    let msg = e.message().trim().to_string();
+    let field = match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before
+                .rsplit('\n')
+                .next()
+                .map(|l| l.chars().count())
+                .unwrap_or(0)
+                + 1;
+            format!("line {line}, column {col}")
+        }
+        None => "toml".to_string(),
+    };
+    StackError {
+        file: file.to_string(),
+        field,
+        rule: msg,
+    }
+}
+
+/// Reads, parses and validates a stack file.
+pub fn load_stack(path: &Path) -> Result<Stack, StackError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| StackError {
+        file: file.clone(),
+        field: "(file)".into(),
+        rule: format!("cannot be read: {e}"),
+    })?;
+    let base = path
+        .parent()
+        .map(|p| {
+            if p.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                p
+            }
+        })
+        .unwrap_or(Path::new("."));
+    let base = base.canonicalize().unwrap_or_else(|_| base.to_path_buf());
+    parse_stack(&text, &file, &base)
+}
+
+impl fmt::Display for RestartPolicy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            RestartPolicy::Never => "never",
+            RestartPolicy::OnFailure => "on-failure",
+            RestartPolicy::Always => "always",
+        })
+    }
+}

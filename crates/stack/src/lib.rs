@@ -1,0 +1,11 @@
+//! sepf-stack: stack files (schema, validation with errors that name the
+//! file, the field and the rule) and the supervisor as a library. The `sepf`
+//! command's `up` and `validate` are thin layers over this crate.
+
+pub mod config;
+pub mod supervisor;
+
+pub use config::{load_stack, parse_stack, ProcessSpec, Restart, RestartPolicy, Stack, StackError};
+pub use supervisor::{
+    run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, WaitOutcome,
+};

@@ -1,0 +1,749 @@
+//! The supervisor: starts a stack's processes in order, waits for each to be
+//! ready (its first heartbeat), forwards their logs with a prefix, restarts
+//! them by policy with backoff and limits, cleans up a dead process's
+//! iceoryx2 resources before its restart, and stops everything cleanly
+//! (SIGTERM to the process group, grace, SIGKILL).
+//!
+//! No orphans: every child is the leader of its own process group and has
+//! `PR_SET_PDEATHSIG = SIGKILL`, so even a SIGKILLed supervisor takes its
+//! children with it. The death signal is tied to the *thread* that spawned
+//! the child: run the supervisor on a thread that lives as long as it does
+//! (the main thread, in `sepf up`).
+//!
+//! Liveness comes from a [`HealthSource`]: the iceoryx2 heartbeat subscriber
+//! in the real stack, which is also where the supervisor waits (so SIGINT and
+//! SIGTERM end it cleanly).
+
+use crate::config::{ProcessSpec, RestartPolicy, Stack};
+use std::collections::{BTreeMap, VecDeque};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A heartbeat as the supervisor needs it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Beat {
+    pub process_id: String,
+    pub pid: u32,
+    /// The process says it is ready (not starting, not stopping).
+    pub ready: bool,
+}
+
+/// What ended a wait.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitOutcome {
+    /// Something may have happened, or the timeout passed.
+    Tick,
+    /// SIGINT or SIGTERM: stop the stack.
+    Terminate,
+}
+
+/// Where liveness comes from and where the supervisor waits.
+pub trait HealthSource {
+    /// Waits up to `timeout` for heartbeats (or a signal).
+    fn wait(&mut self, timeout: Duration) -> WaitOutcome;
+    /// Appends the heartbeats received since the last call.
+    fn drain(&mut self, out: &mut Vec<Beat>);
+    /// Removes the shared-memory resources of dead nodes of the domain.
+    fn cleanup_dead(&mut self);
+}
+
+/// Supervisor options beyond the stack file.
+#[derive(Clone)]
+pub struct Options {
+    /// Directories searched for a `bin` without a `/` before `PATH`
+    /// (default: the directory of the running executable).
+    pub bin_dirs: Vec<PathBuf>,
+    /// Stop cleanly after this long (`sepf up --duration`).
+    pub duration: Option<Duration>,
+    /// Extra environment for every child.
+    pub env: BTreeMap<String, String>,
+    /// Where the children's prefixed log lines go.
+    pub log: Arc<Mutex<dyn Write + Send>>,
+    /// The longest single wait (bounds reaction time to exits).
+    pub tick: Duration,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        let bin_dirs = std::env::current_exe()
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .into_iter()
+            .collect();
+        Options {
+            bin_dirs,
+            duration: None,
+            env: BTreeMap::new(),
+            log: Arc::new(Mutex::new(std::io::stderr())),
+            tick: Duration::from_millis(20),
+        }
+    }
+}
+
+/// What happened, as it happened (for status lines, logs and tests).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Spawned {
+        id: String,
+        pid: u32,
+    },
+    Ready {
+        id: String,
+        after: Duration,
+    },
+    Exited {
+        id: String,
+        status: String,
+        failure: bool,
+    },
+    Hung {
+        id: String,
+        silent_for: Duration,
+    },
+    StartTimeout {
+        id: String,
+    },
+    Restarting {
+        id: String,
+        attempt: u32,
+        delay: Duration,
+    },
+    GaveUp {
+        id: String,
+        critical: bool,
+    },
+    Stopping {
+        reason: String,
+    },
+    Stopped {
+        id: String,
+        killed: bool,
+    },
+}
+
+/// Why the supervisor stopped the stack.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StopReason {
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// `Options::duration` elapsed.
+    Duration,
+    /// Every process ended and none will be restarted.
+    AllExited,
+    /// A critical process exceeded its restart limit (or could not start).
+    CriticalGaveUp(String),
+}
+
+impl StopReason {
+    /// True when the stack ended as asked (exit status 0).
+    pub fn is_clean(&self) -> bool {
+        matches!(
+            self,
+            StopReason::Signal | StopReason::Duration | StopReason::AllExited
+        )
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::Signal => write!(f, "stop requested (signal)"),
+            StopReason::Duration => write!(f, "duration elapsed"),
+            StopReason::AllExited => write!(f, "all processes exited"),
+            StopReason::CriticalGaveUp(id) => {
+                write!(f, "critical process `{id}` exceeded its restart limit")
+            }
+        }
+    }
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub reason: StopReason,
+    /// Restarts per process id.
+    pub restarts: BTreeMap<String, u32>,
+    /// Time from each failure to the restarted process being ready again.
+    pub restart_to_ready: BTreeMap<String, Vec<Duration>>,
+    /// Processes that had to be SIGKILLed at stop (ignored SIGTERM).
+    pub killed_at_stop: Vec<String>,
+    pub elapsed: Duration,
+}
+
+/// Errors that keep a stack from starting at all.
+#[derive(Debug, thiserror::Error)]
+pub enum SuperviseError {
+    #[error("{file}: process[{index}].bin: `{bin}` not found ({searched})")]
+    BinNotFound {
+        file: String,
+        index: usize,
+        bin: String,
+        searched: String,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Spawned, waiting for the first heartbeat.
+    Starting {
+        since: Instant,
+    },
+    Ready {
+        last_beat: Instant,
+    },
+    /// Waiting out the backoff before a restart.
+    Backoff {
+        until: Instant,
+    },
+    /// Ended and will not be restarted.
+    Done,
+}
+
+struct Managed {
+    spec: ProcessSpec,
+    program: PathBuf,
+    child: Option<Child>,
+    phase: Phase,
+    /// Instants of recent restarts (for the limit).
+    recent: VecDeque<Instant>,
+    restarts: u32,
+    failed_at: Option<Instant>,
+}
+
+/// Resolves `bin` like a shell would, after `bin_dirs`.
+pub fn resolve_bin(bin: &str, base_dir: &Path, bin_dirs: &[PathBuf]) -> Result<PathBuf, String> {
+    if bin.contains('/') {
+        let p = base_dir.join(bin);
+        return if p.is_file() {
+            Ok(p)
+        } else {
+            Err(format!("no file {}", p.display()))
+        };
+    }
+    let path_dirs: Vec<PathBuf> = std::env::var_os("PATH")
+        .map(|p| std::env::split_paths(&p).collect())
+        .unwrap_or_default();
+    for dir in bin_dirs.iter().chain(path_dirs.iter()) {
+        let p = dir.join(bin);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(format!(
+        "searched {} and PATH",
+        bin_dirs
+            .iter()
+            .map(|d| d.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ))
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "ended".into(),
+    }
+}
+
+fn signal_group(pid: u32, sig: libc::c_int) {
+    // SAFETY: kill(2) with a negative pid signals the process group the
+    // child leads (it called setpgid(0, 0) before exec); no memory involved.
+    unsafe {
+        libc::kill(-(pid as libc::pid_t), sig);
+    }
+}
+
+/// Forwards a child's output line by line with a `[id]` prefix.
+fn forward(
+    id: &str,
+    stream: impl std::io::Read + Send + 'static,
+    log: Arc<Mutex<dyn Write + Send>>,
+) {
+    let prefix = format!("[{id}] ");
+    std::thread::Builder::new()
+        .name(format!("log-{id}"))
+        .spawn(move || {
+            let mut reader = BufReader::new(stream);
+            let mut line = Vec::new();
+            loop {
+                line.clear();
+                match reader.read_until(b'\n', &mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {
+                        let text = String::from_utf8_lossy(&line);
+                        let mut out = log.lock().unwrap_or_else(|e| e.into_inner());
+                        let _ = writeln!(out, "{prefix}{}", text.trim_end_matches(['\n', '\r']));
+                    }
+                }
+            }
+        })
+        .expect("spawn log thread");
+}
+
+/// Runs a stack until it is stopped. `on_event` sees every event as it
+/// happens.
+pub fn run<H: HealthSource>(
+    stack: &Stack,
+    health: &mut H,
+    opts: &Options,
+    mut on_event: impl FnMut(&Event),
+) -> Result<Report, SuperviseError> {
+    let started = Instant::now();
+    let mut procs = Vec::new();
+    for (index, spec) in stack.processes.iter().enumerate() {
+        let program =
+            resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs).map_err(|searched| {
+                SuperviseError::BinNotFound {
+                    file: stack.file.clone(),
+                    index,
+                    bin: spec.bin.clone(),
+                    searched,
+                }
+            })?;
+        procs.push(Managed {
+            spec: spec.clone(),
+            program,
+            child: None,
+            phase: Phase::Done,
+            recent: VecDeque::new(),
+            restarts: 0,
+            failed_at: None,
+        });
+    }
+    let parent_pid = std::process::id();
+    let mut beats = Vec::new();
+    let mut reason: Option<StopReason> = None;
+
+    // Start in order, each ready before the next.
+    for i in 0..procs.len() {
+        spawn(&mut procs[i], stack, opts, parent_pid, &mut on_event);
+        loop {
+            if let Some(r) = step(
+                &mut procs,
+                health,
+                opts,
+                stack,
+                parent_pid,
+                &mut beats,
+                &mut on_event,
+            ) {
+                reason = Some(r);
+                break;
+            }
+            if let Some(d) = opts.duration {
+                if started.elapsed() >= d {
+                    reason = Some(StopReason::Duration);
+                    break;
+                }
+            }
+            match procs[i].phase {
+                Phase::Ready { .. } | Phase::Done => break,
+                _ => {}
+            }
+        }
+        if reason.is_some() {
+            break;
+        }
+    }
+    // Watch.
+    while reason.is_none() {
+        if let Some(r) = step(
+            &mut procs,
+            health,
+            opts,
+            stack,
+            parent_pid,
+            &mut beats,
+            &mut on_event,
+        ) {
+            reason = Some(r);
+            break;
+        }
+        if let Some(d) = opts.duration {
+            if started.elapsed() >= d {
+                reason = Some(StopReason::Duration);
+            }
+        }
+        if procs.iter().all(|p| p.phase == Phase::Done) {
+            reason = Some(StopReason::AllExited);
+        }
+    }
+    let reason = reason.expect("set above");
+    on_event(&Event::Stopping {
+        reason: reason.to_string(),
+    });
+    let killed_at_stop = stop_all(&mut procs, health, &mut on_event);
+    health.cleanup_dead();
+
+    let mut restarts = BTreeMap::new();
+    for p in &procs {
+        restarts.insert(p.spec.id.clone(), p.restarts);
+    }
+    Ok(Report {
+        reason,
+        restarts,
+        restart_to_ready: RESTART_TIMES.with(|t| std::mem::take(&mut *t.borrow_mut())),
+        killed_at_stop,
+        elapsed: started.elapsed(),
+    })
+}
+
+thread_local! {
+    static RESTART_TIMES: std::cell::RefCell<BTreeMap<String, Vec<Duration>>> =
+        const { std::cell::RefCell::new(BTreeMap::new()) };
+}
+
+fn spawn(
+    p: &mut Managed,
+    stack: &Stack,
+    opts: &Options,
+    parent_pid: u32,
+    on_event: &mut impl FnMut(&Event),
+) {
+    let mut cmd = Command::new(&p.program);
+    cmd.args(&p.spec.args)
+        .current_dir(&p.spec.cwd)
+        .envs(&opts.env)
+        .envs(&p.spec.env)
+        .env("SEPF_DOMAIN", &stack.domain)
+        .env("SEPF_PROCESS_ID", &p.spec.id)
+        .env("SEPF_STACK", &stack.name)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let ppid = parent_pid as libc::pid_t;
+    // SAFETY: between fork and exec only async-signal-safe calls (setpgid,
+    // prctl, getppid, _exit), no allocation.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpgid(0, 0);
+            libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGKILL as libc::c_ulong,
+                0,
+                0,
+                0,
+            );
+            // The supervisor died before prctl took effect: do not outlive it.
+            if libc::getppid() != ppid {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let now = Instant::now();
+    match cmd.spawn() {
+        Ok(mut child) => {
+            if let Some(out) = child.stdout.take() {
+                forward(&p.spec.id, out, opts.log.clone());
+            }
+            if let Some(err) = child.stderr.take() {
+                forward(&p.spec.id, err, opts.log.clone());
+            }
+            on_event(&Event::Spawned {
+                id: p.spec.id.clone(),
+                pid: child.id(),
+            });
+            p.child = Some(child);
+            p.phase = if p.spec.heartbeat {
+                Phase::Starting { since: now }
+            } else {
+                on_event(&Event::Ready {
+                    id: p.spec.id.clone(),
+                    after: Duration::ZERO,
+                });
+                Phase::Ready { last_beat: now }
+            };
+        }
+        Err(e) => {
+            let mut log = opts.log.lock().unwrap_or_else(|e| e.into_inner());
+            let _ = writeln!(log, "[supervisor] cannot start `{}`: {e}", p.spec.id);
+            drop(log);
+            p.child = None;
+            p.phase = Phase::Done;
+            p.failed_at = Some(now);
+            // Treated as a failure: the policy decides.
+            schedule_restart(p, true, on_event);
+        }
+    }
+}
+
+/// Decides what follows the end of a process. Returns false when it gave up.
+fn schedule_restart(p: &mut Managed, failure: bool, on_event: &mut impl FnMut(&Event)) -> bool {
+    let restart = match p.spec.restart.policy {
+        RestartPolicy::Never => false,
+        RestartPolicy::OnFailure => failure,
+        RestartPolicy::Always => true,
+    };
+    if !restart {
+        p.phase = Phase::Done;
+        if failure {
+            // Failed and its policy says never: it is gone for good.
+            on_event(&Event::GaveUp {
+                id: p.spec.id.clone(),
+                critical: p.spec.critical,
+            });
+            return false;
+        }
+        return true;
+    }
+    let now = Instant::now();
+    let window = Duration::from_secs(p.spec.restart.window_s);
+    while p
+        .recent
+        .front()
+        .is_some_and(|t| now.duration_since(*t) > window)
+    {
+        p.recent.pop_front();
+    }
+    if p.recent.len() as u32 >= p.spec.restart.max {
+        p.phase = Phase::Done;
+        on_event(&Event::GaveUp {
+            id: p.spec.id.clone(),
+            critical: p.spec.critical,
+        });
+        return false;
+    }
+    let [first, largest] = p.spec.restart.backoff_ms;
+    let shift = (p.recent.len() as u32).min(20);
+    let delay = Duration::from_millis(first.saturating_mul(1u64 << shift).min(largest));
+    p.recent.push_back(now);
+    p.restarts += 1;
+    on_event(&Event::Restarting {
+        id: p.spec.id.clone(),
+        attempt: p.restarts,
+        delay,
+    });
+    p.phase = Phase::Backoff { until: now + delay };
+    true
+}
+
+/// Kills a process's group and reaps it (after a hang or a failed start).
+fn kill_now(p: &mut Managed) {
+    if let Some(mut child) = p.child.take() {
+        signal_group(child.id(), libc::SIGKILL);
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// One round of watching. Returns a stop reason when the stack must stop.
+fn step<H: HealthSource>(
+    procs: &mut [Managed],
+    health: &mut H,
+    opts: &Options,
+    stack: &Stack,
+    parent_pid: u32,
+    beats: &mut Vec<Beat>,
+    on_event: &mut impl FnMut(&Event),
+) -> Option<StopReason> {
+    // Sleep no longer than the nearest deadline.
+    let now = Instant::now();
+    let mut timeout = opts.tick;
+    for p in procs.iter() {
+        if let Phase::Backoff { until } = p.phase {
+            timeout = timeout.min(until.saturating_duration_since(now));
+        }
+    }
+    if health.wait(timeout) == WaitOutcome::Terminate {
+        return Some(StopReason::Signal);
+    }
+    beats.clear();
+    health.drain(beats);
+    let now = Instant::now();
+    for b in beats.iter() {
+        let Some(p) = procs.iter_mut().find(|p| p.spec.id == b.process_id) else {
+            continue;
+        };
+        // A beat from an earlier incarnation (pid differs) does not count.
+        if p.child.as_ref().map(|c| c.id()) != Some(b.pid) {
+            continue;
+        }
+        match p.phase {
+            Phase::Starting { since } if b.ready => {
+                p.phase = Phase::Ready { last_beat: now };
+                on_event(&Event::Ready {
+                    id: p.spec.id.clone(),
+                    after: now.duration_since(since),
+                });
+                if let Some(t) = p.failed_at.take() {
+                    let id = p.spec.id.clone();
+                    RESTART_TIMES.with(|m| {
+                        m.borrow_mut()
+                            .entry(id)
+                            .or_default()
+                            .push(now.duration_since(t))
+                    });
+                }
+            }
+            Phase::Ready { .. } => p.phase = Phase::Ready { last_beat: now },
+            _ => {}
+        }
+    }
+    for p in procs.iter_mut() {
+        // Exits.
+        if let Some(child) = p.child.as_mut() {
+            if let Ok(Some(status)) = child.try_wait() {
+                // Whatever is left of its group goes too.
+                signal_group(child.id(), libc::SIGKILL);
+                p.child = None;
+                let failure = !status.success();
+                on_event(&Event::Exited {
+                    id: p.spec.id.clone(),
+                    status: describe(status),
+                    failure,
+                });
+                p.failed_at = Some(now);
+                if !schedule_restart(p, failure, on_event) && p.spec.critical {
+                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                }
+                continue;
+            }
+        }
+        match p.phase {
+            Phase::Starting { since }
+                if now.duration_since(since)
+                    > Duration::from_millis(p.spec.health.startup_timeout_ms) =>
+            {
+                on_event(&Event::StartTimeout {
+                    id: p.spec.id.clone(),
+                });
+                kill_now(p);
+                p.failed_at.get_or_insert(now);
+                if !schedule_restart(p, true, on_event) && p.spec.critical {
+                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                }
+            }
+            Phase::Ready { last_beat }
+                if p.spec.heartbeat
+                    && now.duration_since(last_beat)
+                        > Duration::from_millis(p.spec.health.heartbeat_timeout_ms) =>
+            {
+                on_event(&Event::Hung {
+                    id: p.spec.id.clone(),
+                    silent_for: now.duration_since(last_beat),
+                });
+                kill_now(p);
+                p.failed_at = Some(now);
+                if !schedule_restart(p, true, on_event) && p.spec.critical {
+                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                }
+            }
+            Phase::Backoff { until } if now >= until => {
+                // Its shared memory must be gone before a new one is made.
+                health.cleanup_dead();
+                spawn(p, stack, opts, parent_pid, on_event);
+                if p.phase == Phase::Done && p.spec.critical {
+                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                }
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Stops every process, last started first: SIGTERM to its group, up to its
+/// grace time, then SIGKILL. Returns the ids that had to be killed.
+fn stop_all<H: HealthSource>(
+    procs: &mut [Managed],
+    health: &mut H,
+    on_event: &mut impl FnMut(&Event),
+) -> Vec<String> {
+    let mut killed = Vec::new();
+    for p in procs.iter().rev() {
+        if let Some(c) = &p.child {
+            signal_group(c.id(), libc::SIGTERM);
+        }
+    }
+    for p in procs.iter_mut().rev() {
+        let Some(mut child) = p.child.take() else {
+            continue;
+        };
+        let deadline = Instant::now() + Duration::from_millis(p.spec.health.stop_grace_ms);
+        let mut was_killed = false;
+        loop {
+            match child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => {
+                    // Keep draining heartbeats so the subscriber never backs up.
+                    let _ = health.wait(Duration::from_millis(10));
+                    let mut sink = Vec::new();
+                    health.drain(&mut sink);
+                }
+                _ => {
+                    signal_group(child.id(), libc::SIGKILL);
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    was_killed = true;
+                    break;
+                }
+            }
+        }
+        // Children of the child, if any, do not outlive it.
+        signal_group(child.id(), libc::SIGKILL);
+        p.phase = Phase::Done;
+        if was_killed {
+            killed.push(p.spec.id.clone());
+        }
+        on_event(&Event::Stopped {
+            id: p.spec.id.clone(),
+            killed: was_killed,
+        });
+    }
+    killed
+}
+
+/// A health source with no heartbeats: for stacks whose processes all have
+/// `heartbeat = false` and for tests of process handling. It catches SIGINT
+/// and SIGTERM itself.
+pub struct NoHeartbeats {
+    _private: (),
+}
+
+static TERMINATE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_terminate(_: libc::c_int) {
+    TERMINATE.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+impl NoHeartbeats {
+    /// Installs the SIGINT/SIGTERM handlers.
+    pub fn new() -> NoHeartbeats {
+        // SAFETY: installs a handler that only stores to an atomic
+        // (async-signal-safe); the sigaction struct is fully initialised.
+        unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_terminate as *const () as usize;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(libc::SIGINT, &sa, std::ptr::null_mut());
+            libc::sigaction(libc::SIGTERM, &sa, std::ptr::null_mut());
+        }
+        NoHeartbeats { _private: () }
+    }
+}
+
+impl Default for NoHeartbeats {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl HealthSource for NoHeartbeats {
+    fn wait(&mut self, timeout: Duration) -> WaitOutcome {
+        std::thread::sleep(timeout);
+        if TERMINATE.swap(false, std::sync::atomic::Ordering::SeqCst) {
+            WaitOutcome::Terminate
+        } else {
+            WaitOutcome::Tick
+        }
+    }
+    fn drain(&mut self, _out: &mut Vec<Beat>) {}
+    fn cleanup_dead(&mut self) {}
+}

@@ -1,0 +1,183 @@
+//! The supervisor on real processes (shell scripts, no heartbeats): restart
+//! policies and limits, clean stop with grace and SIGKILL, log prefixes, no
+//! process left behind.
+
+use sepf_stack::{parse_stack, run, Event, NoHeartbeats, Options, StopReason};
+use std::io::Write;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+#[derive(Clone, Default)]
+struct Sink(Arc<Mutex<Vec<u8>>>);
+impl Write for Sink {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+fn opts(sink: &Sink, duration_ms: u64) -> Options {
+    Options {
+        duration: Some(Duration::from_millis(duration_ms)),
+        log: Arc::new(Mutex::new(sink.clone())),
+        ..Options::default()
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks for existence.
+    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
+}
+
+fn stack(body: &str) -> sepf_stack::Stack {
+    let text = format!("name = \"t\"\ndomain = \"t_sup\"\n{body}");
+    parse_stack(&text, "test.toml", Path::new("/tmp")).unwrap()
+}
+
+#[test]
+fn failing_critical_process_is_restarted_then_stops_the_stack() {
+    let s = stack(
+        r#"
+[[process]]
+id = "crasher"
+bin = "sh"
+args = ["-c", "echo starting; exit 3"]
+critical = true
+heartbeat = false
+restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = [10, 40] }
+"#,
+    );
+    let sink = Sink::default();
+    let mut events = Vec::new();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
+        events.push(e.clone())
+    })
+    .unwrap();
+    assert_eq!(report.reason, StopReason::CriticalGaveUp("crasher".into()));
+    assert!(!report.reason.is_clean());
+    assert_eq!(report.restarts["crasher"], 3);
+    let exits = events
+        .iter()
+        .filter(|e| matches!(e, Event::Exited { failure: true, .. }))
+        .count();
+    assert_eq!(exits, 4, "first run + 3 restarts");
+    let delays: Vec<Duration> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Restarting { delay, .. } => Some(*delay),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        delays,
+        [10, 20, 40].map(Duration::from_millis),
+        "doubling backoff, capped"
+    );
+    assert!(events
+        .iter()
+        .any(|e| matches!(e, Event::GaveUp { critical: true, .. })));
+    let log = String::from_utf8(sink.0.lock().unwrap().clone()).unwrap();
+    assert_eq!(log.matches("[crasher] starting").count(), 4, "{log}");
+}
+
+#[test]
+fn clean_exit_is_not_restarted_on_failure_policy() {
+    let s = stack(
+        r#"
+[[process]]
+id = "oneshot"
+bin = "sh"
+args = ["-c", "exit 0"]
+heartbeat = false
+"#,
+    );
+    let sink = Sink::default();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 10_000), |_| {}).unwrap();
+    assert_eq!(report.reason, StopReason::AllExited);
+    assert_eq!(report.restarts["oneshot"], 0);
+}
+
+#[test]
+fn stop_terms_then_kills_what_ignores_sigterm_and_leaves_nothing() {
+    let s = stack(
+        r#"
+[[process]]
+id = "polite"
+bin = "sleep"
+args = ["30"]
+heartbeat = false
+
+[[process]]
+id = "stubborn"
+bin = "sh"
+args = ["-c", "trap '' TERM; echo ready; while true; do sleep 0.05; done"]
+heartbeat = false
+health = { stop_grace_ms = 300 }
+"#,
+    );
+    let sink = Sink::default();
+    let mut pids = Vec::new();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 600), |e| {
+        if let Event::Spawned { pid, .. } = e {
+            pids.push(*pid)
+        }
+    })
+    .unwrap();
+    assert_eq!(report.reason, StopReason::Duration);
+    assert!(report.reason.is_clean());
+    assert_eq!(report.killed_at_stop, vec!["stubborn".to_string()]);
+    assert_eq!(pids.len(), 2);
+    for pid in pids {
+        assert!(!alive(pid), "pid {pid} survived the stop");
+    }
+    // The stubborn one's `sleep` children were in its process group: gone too.
+    let out = std::process::Command::new("pgrep")
+        .args(["-f", "trap '' TERM"])
+        .output()
+        .unwrap();
+    assert!(
+        out.stdout.is_empty(),
+        "leftover: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+#[test]
+fn always_policy_restarts_clean_exits_until_the_limit() {
+    let s = stack(
+        r#"
+[[process]]
+id = "looper"
+bin = "sh"
+args = ["-c", "exit 0"]
+heartbeat = false
+restart = { policy = "always", max = 2, backoff_ms = [5, 5] }
+"#,
+    );
+    let sink = Sink::default();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 10_000), |_| {}).unwrap();
+    assert_eq!(report.restarts["looper"], 2);
+    assert_eq!(
+        report.reason,
+        StopReason::AllExited,
+        "not critical: the stack runs on until empty"
+    );
+}
+
+#[test]
+fn missing_binary_is_refused_before_anything_starts() {
+    let s = stack("[[process]]\nid = \"x\"\nbin = \"no-such-binary-sepf\"\n");
+    let sink = Sink::default();
+    let e = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 1000), |_| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("test.toml")
+            && msg.contains("process[0].bin")
+            && msg.contains("no-such-binary-sepf"),
+        "{msg}"
+    );
+}
