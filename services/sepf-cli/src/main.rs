@@ -6,6 +6,9 @@ use std::io::Read;
 use std::process::ExitCode;
 
 mod eval;
+mod plot;
+mod scenario_cmd;
+mod up;
 
 #[derive(Parser)]
 #[command(
@@ -36,6 +39,16 @@ enum Command {
         #[arg(long)]
         pretty: bool,
     },
+    /// Lockstep simulation runs: the built-in suite, scenario files, Monte Carlo.
+    #[command(subcommand)]
+    Scenario(scenario_cmd::ScenarioCmd),
+    /// Pictures of the SEPF itself.
+    #[command(subcommand)]
+    Plot(plot::PlotCmd),
+    /// Run a stack (without an argument: the embedded demo) until stopped.
+    Up(up::UpArgs),
+    /// Check a stack file without running it.
+    Validate(up::ValidateArgs),
 }
 
 fn main() -> ExitCode {
@@ -68,6 +81,10 @@ fn main() -> ExitCode {
                 Err(e) => fail("eval", &e),
             }
         }
+        Command::Scenario(cmd) => scenario_cmd::run(cmd),
+        Command::Plot(cmd) => plot::run(cmd),
+        Command::Up(args) => up::up(args),
+        Command::Validate(args) => up::validate(args),
     }
 }
 

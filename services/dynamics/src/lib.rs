@@ -1,0 +1,1 @@
+//! sepf-dynamics service library (being written).

@@ -1,0 +1,1 @@
+//! sepf-filter service library (being written).

@@ -1,0 +1,1 @@
+//! sepf-operator service library (being written).

@@ -1,0 +1,1 @@
+//! sepf-sensor-sim service library (being written).
