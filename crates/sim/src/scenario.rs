@@ -581,7 +581,24 @@ fn describe_toml_error(text: &str, e: &toml::de::Error) -> (String, String) {
     match e.span() {
         Some(span) => {
             let (line, col) = line_col(text, span.start);
-            let field = field_at(text, span.start);
+            let missing = message
+                .strip_prefix("missing field `")
+                .and_then(|m| m.split_once('`'))
+                .map(|(name, _)| name.to_string());
+            let field = match missing {
+                // The span is the table missing the field: a header, the
+                // whole document, or an inline table after its key.
+                Some(name) => {
+                    let inline = text.get(span.start..).is_some_and(|t| t.starts_with('{'));
+                    let table = field_at(text, span.start, inline);
+                    if table.is_empty() {
+                        name
+                    } else {
+                        format!("{table}.{name}")
+                    }
+                }
+                None => field_at(text, span.start, true),
+            };
             (field, format!("{message} (line {line}, column {col})"))
         }
         None => (String::new(), message),
@@ -605,10 +622,11 @@ fn floor_char_boundary(text: &str, mut i: usize) -> usize {
 }
 
 /// The dotted path of the key at byte `offset` (e.g. `obstacle[1].center`),
-/// found by replaying the table headers before it. Good for the files this
+/// found by replaying the table headers before it; with `with_key` false,
+/// only the table's path (`obstacle[1]`). Good for the files this
 /// format uses (one key per line, `[table]` and `[[array]]` headers);
 /// returns the best prefix it can otherwise.
-fn field_at(text: &str, offset: usize) -> String {
+fn field_at(text: &str, offset: usize, with_key: bool) -> String {
     let offset = floor_char_boundary(text, offset.min(text.len()));
     let mut counts: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
     // The current table path, with array indices ("obstacle[2]").
@@ -617,7 +635,6 @@ fn field_at(text: &str, offset: usize) -> String {
     let mut last_key: Option<String> = None;
     let mut pos = 0usize;
     for line in text.split_inclusive('\n') {
-        let line_start = pos;
         pos += line.len();
         let t = strip_comment(line).trim();
         let is_error_line = offset < pos || pos >= text.len();
@@ -644,7 +661,9 @@ fn field_at(text: &str, offset: usize) -> String {
             }
         }
         if is_error_line {
-            let _ = line_start;
+            if !with_key {
+                return table;
+            }
             return match (&last_key, table.is_empty()) {
                 (Some(k), true) => k.clone(),
                 (Some(k), false) => format!("{table}.{k}"),
@@ -713,7 +732,7 @@ mod tests {
     #[test]
     fn field_at_replays_headers() {
         let t = "name = \"x\"\n[vehicle]\nstart = [0,0,0]\n[[obstacle]]\nshape = \"box\"\n[[obstacle]]\ncenter = [1,2]\n";
-        let at = |needle: &str| field_at(t, t.find(needle).unwrap());
+        let at = |needle: &str| field_at(t, t.find(needle).unwrap(), true);
         assert_eq!(at("\"x\""), "name");
         assert_eq!(at("[0,0,0]"), "vehicle.start");
         assert_eq!(at("\"box\""), "obstacle[0].shape");

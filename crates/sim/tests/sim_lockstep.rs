@@ -1,0 +1,276 @@
+//! The lockstep runner: determinism, clock (rates, hold, delay), frames,
+//! options (no filter, aggregate override) and the JSON result shape.
+
+use std::path::Path;
+
+use glam::Vec3;
+use sepf::Aggregate;
+use sepf_sim::{builtin_suite, simulate, Run, RunOptions, Sample, Scenario};
+
+fn builtin(file: &str) -> &'static str {
+    builtin_suite()
+        .into_iter()
+        .find(|(f, _)| *f == file)
+        .unwrap_or_else(|| panic!("no built-in {file}"))
+        .1
+}
+
+fn parse(text: &str) -> Scenario {
+    Scenario::from_toml_str(text, "test.toml", Path::new(".")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Every float of every sample, as bits (NaN-safe, exact).
+fn bits(tr: &[Sample]) -> Vec<u64> {
+    let mut out = Vec::new();
+    for s in tr {
+        out.push(s.t.to_bits());
+        for v in [s.position, s.velocity, s.v_in, s.v_ca, s.v_ref] {
+            out.extend(v.to_array().map(|x| u64::from(x.to_bits())));
+        }
+        out.push(u64::from(s.yaw.to_bits()));
+        out.push(u64::from(s.clearance.to_bits()));
+        out.push(u64::from(s.points));
+        out.push(u64::from(s.points_active));
+        out.push(u64::from(s.clamped));
+    }
+    out
+}
+
+/// A noisy, dropping, delayed, yawing quadrotor run: everything that could
+/// break reproducibility at once.
+const NOISY: &str = r#"
+name = "noisy"
+duration_s = 8.0
+[vehicle]
+start = [0.0, 0.0, 1.5]
+model = "quadrotor"
+[sensor]
+h_rays = 120
+v_rays = 9
+rate_hz = 30.0
+noise_std_m = 0.03
+dropout = 0.1
+seed = 7
+[[obstacle]]
+shape = "box"
+center = [6.0, 1.0, 1.5]
+half_extents = [0.1, 20.0, 10.0]
+rotation_deg = [0.0, 0.0, 20.0]
+[[command]]
+from_s = 0.0
+v = [2.0, 0.3, 0.1]
+yaw_rate_dps = 5.0
+[lockstep]
+dt_s = 0.004
+sensor_delay_s = 0.05
+"#;
+
+#[test]
+fn same_file_and_seed_give_identical_output() {
+    let s = parse(NOISY);
+    let a = simulate(&s, &RunOptions::default());
+    let b = simulate(&s, &RunOptions::default());
+    assert_eq!(bits(&a.trajectory), bits(&b.trajectory));
+    assert_eq!(a.metrics, b.metrics);
+    assert_eq!(
+        serde_json::to_string(&a.result).unwrap(),
+        serde_json::to_string(&b.result).unwrap()
+    );
+    // Reparsing the text changes nothing either.
+    let c = simulate(&parse(NOISY), &RunOptions::default());
+    assert_eq!(bits(&a.trajectory), bits(&c.trajectory));
+    // Another seed draws other noise: the clouds, hence the run, differ.
+    let d = simulate(
+        &s,
+        &RunOptions {
+            seed: Some(8),
+            ..Default::default()
+        },
+    );
+    assert_ne!(bits(&a.trajectory), bits(&d.trajectory));
+    // The seed option replaces the file's seed: seed 7 given explicitly is the file.
+    let e = simulate(
+        &s,
+        &RunOptions {
+            seed: Some(7),
+            ..Default::default()
+        },
+    );
+    assert_eq!(bits(&a.trajectory), bits(&e.trajectory));
+}
+
+#[test]
+fn sensor_rate_is_kept_when_it_does_not_divide_the_dynamics_rate() {
+    // 30 Hz sensor on a 250 Hz clock for 8 s: 240 filter steps, at the first
+    // tick at or after k / 30 s.
+    let run = simulate(&parse(NOISY), &RunOptions::default());
+    assert_eq!(run.trajectory.len(), 240);
+    assert_eq!(run.metrics.filter_steps, 240);
+    assert_eq!(run.metrics.dynamics_steps, 2000);
+    for (k, s) in run.trajectory.iter().enumerate() {
+        let due = k as f64 / 30.0;
+        assert!(
+            s.t + 1e-9 >= due && s.t < due + 0.004,
+            "k {k}: t {} due {due}",
+            s.t
+        );
+    }
+}
+
+fn head_on(delay: f64, rate: f64) -> Scenario {
+    parse(&format!(
+        r#"
+name = "d"
+duration_s = 3.0
+[vehicle]
+start = [0.0, 0.0, 1.5]
+[sensor]
+h_rays = 36
+v_rays = 3
+rate_hz = {rate}
+[[command]]
+from_s = 0.0
+v = [1.0, 0.0, 0.0]
+[lockstep]
+dt_s = 0.005
+sensor_delay_s = {delay}
+"#
+    ))
+}
+
+#[test]
+fn references_wait_for_the_delay_and_are_held() {
+    // Free space: v_ref = v_in = 1 m/s forward from the first scan on.
+    let none = simulate(&head_on(0.0, 10.0), &RunOptions::default());
+    let late = simulate(&head_on(0.25, 10.0), &RunOptions::default());
+    // Without delay the first reference acts at t = 0: moving at the scan at 0.1 s.
+    assert!(none.trajectory[1].velocity.x > 0.2);
+    // With 0.25 s delay the vehicle is held at rest (v_ref = 0 fail-safe)
+    // until 0.25 s: still at rest at the scans of 0.1 and 0.2 s, moving at 0.3 s.
+    for s in &late.trajectory[..3] {
+        assert_eq!(s.velocity, Vec3::ZERO, "t {}", s.t);
+        assert_eq!(s.position, Vec3::new(0.0, 0.0, 1.5));
+    }
+    assert!(late.trajectory[3].velocity.x > 0.0);
+    // Delaying a constant command by 0.25 s shifts the whole response: at the
+    // end the delayed run is behind by 0.25 s x 1 m/s.
+    let lag = none.metrics.final_position.x - late.metrics.final_position.x;
+    assert!((lag - 0.25).abs() < 0.01, "lag {lag}");
+}
+
+#[test]
+fn zero_order_hold_between_slow_filter_steps() {
+    // A 2 Hz filter in front of a wall: the reference changes only at the
+    // scans, so the dynamics sees a staircase; the run is still safe here
+    // because the wall is far, but the samples show the hold.
+    let s = head_on(0.0, 2.0);
+    let run = simulate(&s, &RunOptions::default());
+    assert_eq!(run.trajectory.len(), 6);
+    assert!(run
+        .trajectory
+        .windows(2)
+        .all(|w| (w[1].t - w[0].t - 0.5).abs() < 1e-9));
+}
+
+#[test]
+fn no_filter_flies_into_the_wall_the_filter_stops_short_of() {
+    let s = parse(builtin("head_on.toml"));
+    let raw = simulate(
+        &s,
+        &RunOptions {
+            no_filter: true,
+            ..Default::default()
+        },
+    );
+    assert_eq!(raw.result.aggregate, "none");
+    assert!(raw.result.collided && raw.metrics.min_clearance_m <= 0.0);
+    assert!(!raw.result.passed);
+    // v_ref = v_in at every step, and the filter's diagnostics were still kept.
+    assert_eq!(raw.metrics.max_ref_deviation_mps, 0.0);
+    assert!(raw.trajectory.iter().any(|x| x.points_active > 0));
+    let filtered = simulate(&s, &RunOptions::default());
+    assert!(filtered.result.passed && !filtered.result.collided);
+}
+
+#[test]
+fn aggregate_override_is_used_and_reported() {
+    let s = parse(builtin("corner_diagonal.toml"));
+    let axial = simulate(&s, &RunOptions::default());
+    let extremal = simulate(
+        &s,
+        &RunOptions {
+            aggregate: Some(Aggregate::Extremal),
+            ..Default::default()
+        },
+    );
+    assert_eq!(axial.result.aggregate, "axial");
+    assert_eq!(extremal.result.aggregate, "extremal");
+    // SEPF.md: the literal rule flies through the diagonal corner, axial stops.
+    assert!(axial.result.passed, "{:?}", axial.result.checks);
+    assert!(extremal.result.collided, "{:?}", extremal.result.checks);
+}
+
+/// The same scenario turned by 90° about world z (walls, start heading)
+/// gives the same run turned by 90°: body commands follow the yaw.
+#[test]
+fn yawed_scenario_is_the_rotated_run() {
+    let east = parse(builtin("head_on.toml"));
+    let text = builtin("head_on.toml")
+        .replace("yaw_deg = 0.0", "yaw_deg = 90.0")
+        .replace("center = [16.1, 0.0, 1.5]", "center = [0.0, 16.1, 1.5]")
+        .replace(
+            "half_extents = [0.1, 20.0, 10.0]",
+            "half_extents = [20.0, 0.1, 10.0]",
+        )
+        .replace(
+            "min = [14.0, -0.05, 1.45], max = [15.5, 0.05, 1.55]",
+            "min = [-0.05, 14.0, 1.45], max = [0.05, 15.5, 1.55]",
+        )
+        .replace("direction = [1.0, 0.0, 0.0]", "direction = [0.0, 1.0, 0.0]");
+    let north = parse(&text);
+    let a = simulate(&east, &RunOptions::default());
+    let b = simulate(&north, &RunOptions::default());
+    assert!(b.result.passed, "{:?}", b.result.checks);
+    let pa = a.metrics.final_position;
+    let pb = b.metrics.final_position;
+    assert!(
+        (pa.x - pb.y).abs() < 1e-3 && (pa.y + pb.x).abs() < 1e-3,
+        "{pa} vs {pb}"
+    );
+    assert!((a.metrics.min_clearance_m - b.metrics.min_clearance_m).abs() < 1e-3);
+}
+
+#[test]
+fn result_json_has_the_architecture_shape() {
+    let run: Run = simulate(
+        &parse(builtin("hover_near_wall.toml")),
+        &RunOptions::default(),
+    );
+    let v = serde_json::to_value(&run.result).unwrap();
+    let obj = v.as_object().unwrap();
+    let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        [
+            "aggregate",
+            "checks",
+            "collided",
+            "duration_s",
+            "file",
+            "final_position",
+            "final_speed_mps",
+            "min_clearance_m",
+            "name",
+            "passed"
+        ]
+    );
+    assert_eq!(obj["file"], "test.toml");
+    assert_eq!(obj["final_position"].as_array().unwrap().len(), 3);
+    assert!((obj["duration_s"].as_f64().unwrap() - 10.0).abs() < 1e-9);
+    for c in obj["checks"].as_array().unwrap() {
+        let mut k: Vec<&str> = c.as_object().unwrap().keys().map(String::as_str).collect();
+        k.sort_unstable();
+        assert_eq!(k, ["detail", "name", "passed"]);
+    }
+}
