@@ -5,9 +5,13 @@
 //! dynamic service configs, connections, node monitors) in `/dev/shm`, and
 //! static service and node descriptions under its root path (`/tmp/iceoryx2`
 //! by default: `services/`, `nodes/`). Dropping every port and node of a
-//! domain removes them; a SIGKILLed process leaves its share until a node of
-//! the same domain runs dead-node cleanup. The helpers here are for tests and
-//! the supervisor's final sweep, when no process of the domain is alive.
+//! domain removes them, with one exception: iceoryx2 keeps a tiny
+//! persistent per-domain node counter,
+//! `/dev/shm/<prefix><hash>_node.<major>_<minor>_<patch>.global_mgmt`, that no
+//! drop removes (by design: it must outlive every node). A SIGKILLed process
+//! leaves its share until a node of the same domain runs dead-node cleanup.
+//! The helpers here are for tests and the supervisor's final sweep, when no
+//! process of the domain is alive: that sweep is what leaves nothing behind.
 
 use std::fs;
 use std::io;
@@ -18,6 +22,16 @@ use sepf_msgs::DomainError;
 
 /// Where iceoryx2 puts shared memory on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
+
+/// Suffix of iceoryx2's persistent per-domain management segment.
+pub const GLOBAL_MGMT_SUFFIX: &str = ".global_mgmt";
+
+/// Whether `path` is iceoryx2's persistent per-domain management segment,
+/// the one file a clean shutdown of every node leaves (see module docs).
+pub fn is_global_mgmt_segment(path: &Path) -> bool {
+    path.file_name()
+        .is_some_and(|name| name.to_string_lossy().ends_with(GLOBAL_MGMT_SUFFIX))
+}
 
 fn root_dir() -> PathBuf {
     PathBuf::from(Config::global_config().global.root_path().to_string())
@@ -54,10 +68,13 @@ pub fn domain_leftovers(domain: &str) -> Result<Vec<PathBuf>, io::Error> {
 }
 
 /// Removes every file and directory of `domain` (see [`domain_leftovers`]);
-/// returns how many entries were removed. Only safe when no process of the
-/// domain runs: it pulls shared memory from under live ports.
+/// returns how many entries were removed. Node directories
+/// (`<root>/nodes/<node id>/`, named without the prefix) that this empties
+/// are removed too. Only safe when no process of the domain runs: it pulls
+/// shared memory from under live ports.
 pub fn remove_domain_leftovers(domain: &str) -> Result<usize, io::Error> {
     let found = domain_leftovers(domain)?;
+    let root = root_dir();
     let mut removed = 0;
     for path in &found {
         let result = if path.is_dir() {
@@ -69,6 +86,17 @@ pub fn remove_domain_leftovers(domain: &str) -> Result<usize, io::Error> {
             Ok(()) => removed += 1,
             Err(e) if e.kind() == io::ErrorKind::NotFound => {}
             Err(e) => return Err(e),
+        }
+        // A directory below one of iceoryx2's own (`nodes/<id>/`) that is
+        // now empty belonged to this domain's node; `remove_dir` refuses
+        // non-empty ones, so another domain's node directory stays.
+        if let Some(parent) = path.parent() {
+            let below_root_subdir = parent
+                .strip_prefix(&root)
+                .is_ok_and(|rel| rel.components().count() >= 2);
+            if below_root_subdir {
+                let _ = fs::remove_dir(parent);
+            }
         }
     }
     Ok(removed)

@@ -44,7 +44,9 @@ mod heartbeat;
 mod ports;
 mod seq;
 
-pub use cleanup::{domain_leftovers, remove_domain_leftovers, SHM_DIR};
+pub use cleanup::{
+    domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,
+};
 pub use context::{NodeContext, NodeContextError};
 pub use event_loop::{Attachment, EventLoop, Flow, LoopError, LoopExit, Wake};
 pub use heartbeat::HeartbeatPublisher;
