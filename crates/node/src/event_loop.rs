@@ -42,11 +42,11 @@ pub enum LoopExit {
 }
 
 impl LoopExit {
-    /// The process exit status for this exit: 0 for both (a signal is the
-    /// normal way to stop a service; the supervisor tells its own SIGTERM
-    /// from a crash by the status).
+    /// The process exit status for this exit: [`crate::exit_code::OK`] for
+    /// both, since a signal is the normal way to stop a service (the
+    /// supervisor tells its own SIGTERM from a crash by the status).
     pub const fn exit_code(self) -> i32 {
-        0
+        crate::exit_code::OK
     }
 }
 

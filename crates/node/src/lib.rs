@@ -43,6 +43,7 @@ mod event_loop;
 mod heartbeat;
 mod ports;
 mod seq;
+mod staleness;
 
 pub use cleanup::{
     domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,
@@ -55,6 +56,7 @@ pub use ports::{
     PublishError, Publisher, Received, Subscriber, TakeError,
 };
 pub use seq::{SeqEvent, SeqStats, SeqTracker};
+pub use staleness::{age_ns, exit_code, is_stale};
 
 /// The iceoryx2 service type every sepf port uses: inter-process, not
 /// thread safe (cheaper; ports stay on their thread).
