@@ -73,6 +73,19 @@ pub fn effective_params(scenario: &Scenario, opts: &RunOptions) -> Params {
     p
 }
 
+/// Moves a cloud from the vehicle's full body frame (what
+/// [`Sensor::scan`] returns) into the heading frame the filter works in, by
+/// the vehicle's roll and pitch. A level vehicle (the point mass, always)
+/// leaves the cloud untouched, bit for bit.
+pub fn level_cloud(state: &VehicleState, cloud: &mut [Vec3]) {
+    let tilt = state.tilt();
+    if tilt != Quat::IDENTITY {
+        for p in cloud.iter_mut() {
+            *p = tilt * *p;
+        }
+    }
+}
+
 /// Runs `scenario` and evaluates its expectations.
 pub fn run_scenario(scenario: &Scenario, opts: &RunOptions) -> ScenarioResult {
     simulate(scenario, opts).result
@@ -113,12 +126,7 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
         if t + tick_eps >= scans as f64 * period {
             scans += 1;
             sensor.scan(world, state.position, state.orientation, &mut cloud);
-            let tilt = state.tilt();
-            if tilt != Quat::IDENTITY {
-                for p in cloud.iter_mut() {
-                    *p = tilt * *p;
-                }
-            }
+            level_cloud(&state, &mut cloud);
             let v = state.heading_velocity();
             let (v_in, yaw_rate) = scenario.command_at(t);
             let out = filter.step(&cloud, v, v_in);

@@ -706,6 +706,7 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "corner_diagonal.toml",
         "corridor_end.toml",
         "funnel_4m.toml",
+        "funnel_3m.toml",
         "funnel_vertical.toml",
         "hover_near_wall.toml",
         "away_from_wall.toml",
