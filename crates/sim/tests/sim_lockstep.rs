@@ -208,6 +208,16 @@ fn aggregate_override_is_used_and_reported() {
     // SEPF.md: the literal rule flies through the diagonal corner, axial stops.
     assert!(axial.result.passed, "{:?}", axial.result.checks);
     assert!(extremal.result.collided, "{:?}", extremal.result.checks);
+    // ... and through the end wall of the 3 m corridor.
+    let s = parse(builtin("corridor_end.toml"));
+    let extremal = simulate(
+        &s,
+        &RunOptions {
+            aggregate: Some(Aggregate::Extremal),
+            ..Default::default()
+        },
+    );
+    assert!(extremal.result.collided, "{:?}", extremal.result.checks);
 }
 
 /// The same scenario turned by 90° about world z (walls, start heading)
