@@ -46,7 +46,8 @@ pub fn exp2(y: f32) -> f32 {
         + x * (1.0
             + x * (0.5
                 + x * (1.0 / 6.0
-                    + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x * (1.0 / 720.0 + x * (1.0 / 5040.0)))))));
+                    + x * (1.0 / 24.0
+                        + x * (1.0 / 120.0 + x * (1.0 / 720.0 + x * (1.0 / 5040.0)))))));
     let scale = f32::from_bits(((i as i32 + 127) as u32) << 23);
     if y < -126.0 {
         0.0
@@ -55,8 +56,9 @@ pub fn exp2(y: f32) -> f32 {
     }
 }
 
-/// `|t|^n` for real `n >= 2`.
-#[inline(always)]
+/// `|t|^n` for real `n >= 2` (the kernel does this lane-wise with
+/// `n log2 |t|` shared between its outer and inner terms).
+#[cfg(test)]
 pub fn pow_abs(t: f32, n: f32) -> f32 {
     exp2(n * log2(t.abs()))
 }
@@ -75,7 +77,10 @@ mod tests {
         while x < 1e30 {
             let got = log2(x);
             let want = x.log2();
-            assert!((got - want).abs() <= 4e-7 * want.abs().max(1.0), "{x}: {got} vs {want}");
+            assert!(
+                (got - want).abs() <= 4e-7 * want.abs().max(1.0),
+                "{x}: {got} vs {want}"
+            );
             x *= 1.0173;
         }
         assert_eq!(log2(0.0), -1000.0);

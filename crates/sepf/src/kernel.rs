@@ -14,23 +14,27 @@
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
 
-use crate::fastmath;
 use crate::geometry::Sepf;
 use crate::params::Aggregate;
 use crate::reference::{classify, Skip};
+#[cfg(target_arch = "x86_64")]
+use crate::simd::Avx2;
+use crate::simd::{Lanes, Portable};
 use crate::step::StepSetup;
 use glam::Vec3;
 use rayon::prelude::*;
 
 /// Points per lane group of the batched kernel (one AVX2 register of f32).
 pub const LANES: usize = 8;
+const _: () = assert!(<Portable as Lanes>::N == LANES);
 
 /// Points per rayon block: big enough to amortise a task, small enough to
 /// balance two to a few dozen cores.
 pub const PARALLEL_BLOCK: usize = 8_192;
 
-/// Sequential kernels index lanes with u32; longer slices go in blocks.
-const MAX_SEQUENTIAL_BLOCK: usize = 1 << 30;
+/// Sequential kernels track group numbers in f32 (exact below 2^24);
+/// longer slices go in blocks.
+const MAX_SEQUENTIAL_BLOCK: usize = 1 << 24;
 
 /// The axial reduction of one SEPF, in its own frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -94,115 +98,281 @@ impl Accum {
     }
 }
 
-/// One SEPF as the kernel wants it: axis frame and inverse half-lengths.
+/// One SEPF's constants for the kernel, prepared once per step (f64 where it
+/// buys accuracy).
 #[derive(Debug, Clone, Copy)]
-struct SepfLanes {
+struct SepfK {
     slot: usize,
     m: f32,
-    d: Vec3,
-    e1: Vec3,
-    e2: Vec3,
-    // outer: 1/a_front, 1/a_back, 1/b, 1/c
-    o: [f32; 4],
-    // inner
-    i: [f32; 4],
+    /// `d`, `e1`, `e2`.
+    axes: [Vec3; 3],
+    /// `(1/len)^n` of the outer half-lengths `[a_front, a_back, b, c]`.
+    co: [f32; 4],
+    /// The same for the inner ones.
+    ci: [f32; 4],
+    /// `ci - co` (all > 0: the inner surface is inside the outer one).
+    dc: [f32; 4],
+    /// `1/len` of the outer half-lengths.
+    inv_o: [f32; 4],
+    /// `n log2(len_o / len_i)`: `n log2 |t_i| = n log2 |t_o| + lc`.
+    lc: [f32; 4],
 }
 
-impl SepfLanes {
-    fn new(slot: usize, s: &Sepf) -> SepfLanes {
-        SepfLanes {
+impl SepfK {
+    fn placeholder() -> SepfK {
+        SepfK {
+            slot: 0,
+            m: 0.0,
+            axes: [Vec3::X, Vec3::Y, Vec3::Z],
+            co: [0.0; 4],
+            ci: [0.0; 4],
+            dc: [0.0; 4],
+            inv_o: [0.0; 4],
+            lc: [0.0; 4],
+        }
+    }
+
+    fn new(slot: usize, s: &Sepf, n: f32) -> SepfK {
+        let o = [s.outer.a_front, s.outer.a_back, s.outer.b, s.outer.c].map(f64::from);
+        let i = [s.inner.a_front, s.inner.a_back, s.inner.b, s.inner.c].map(f64::from);
+        let n64 = f64::from(n);
+        let co = o.map(|l| l.recip().powf(n64));
+        let ci = i.map(|l| l.recip().powf(n64));
+        SepfK {
             slot,
             m: s.magnitude,
-            d: s.frame.d,
-            e1: s.frame.e1,
-            e2: s.frame.e2,
-            o: [
-                1.0 / s.outer.a_front,
-                1.0 / s.outer.a_back,
-                1.0 / s.outer.b,
-                1.0 / s.outer.c,
-            ],
-            i: [
-                1.0 / s.inner.a_front,
-                1.0 / s.inner.a_back,
-                1.0 / s.inner.b,
-                1.0 / s.inner.c,
-            ],
+            axes: [s.frame.d, s.frame.e1, s.frame.e2],
+            co: co.map(|c| c as f32),
+            ci: ci.map(|c| c as f32),
+            dc: std::array::from_fn(|j| (ci[j] - co[j]) as f32),
+            inv_o: o.map(|l| l.recip() as f32),
+            lc: std::array::from_fn(|j| (n64 * (o[j] / i[j]).log2()) as f32),
         }
     }
 }
 
-/// How `|t|^n` and `s^(1/n)` are computed, chosen once per step.
-trait Exponent: Copy {
-    fn pow<const L: usize>(&self, t: [f32; L]) -> [f32; L];
-    fn root<const L: usize>(&self, s: [f32; L]) -> [f32; L];
+/// [`SepfK`] splatted into lanes.
+#[derive(Clone, Copy)]
+struct SepfC<L: Lanes> {
+    m: L,
+    axes: [[L; 3]; 3],
+    co: [L; 4],
+    ci: [L; 4],
+    dc: [L; 4],
+    inv_o: [L; 4],
+    lc: [L; 4],
 }
 
-/// `n = 4`, the default: two squarings, two square roots.
+impl<L: Lanes> SepfC<L> {
+    // No closures: they would not inherit the caller's target features.
+    #[inline(always)]
+    fn new(k: &SepfK) -> Self {
+        #[inline(always)]
+        fn s3<L: Lanes>(a: Vec3) -> [L; 3] {
+            [L::splat(a.x), L::splat(a.y), L::splat(a.z)]
+        }
+        #[inline(always)]
+        fn s4<L: Lanes>(a: [f32; 4]) -> [L; 4] {
+            [
+                L::splat(a[0]),
+                L::splat(a[1]),
+                L::splat(a[2]),
+                L::splat(a[3]),
+            ]
+        }
+        SepfC {
+            m: L::splat(k.m),
+            axes: [s3(k.axes[0]), s3(k.axes[1]), s3(k.axes[2])],
+            co: s4(k.co),
+            ci: s4(k.ci),
+            dc: s4(k.dc),
+            inv_o: s4(k.inv_o),
+            lc: s4(k.lc),
+        }
+    }
+}
+
+/// `c[0]` in front (`x >= 0`), `c[1]` behind.
+#[inline(always)]
+fn fb<L: Lanes>(front: L::M, c: &[L; 4]) -> L {
+    L::select(front, c[0], c[1])
+}
+
+/// `a . c` with the front/back choice on x.
+#[inline(always)]
+fn dot_fb<L: Lanes>(p: &[L; 3], front: L::M, c: &[L; 4]) -> L {
+    p[0].mul_add(fb(front, c), p[1].mul_add(c[2], p[2].mul(c[3])))
+}
+
+/// The generic ramp `rho_i (1 - rho_o) / (rho_i - rho_o)`.
+#[inline(always)]
+fn ramp_generic<L: Lanes>(rho_o: L, rho_i: L) -> L {
+    let one = L::splat(1.0);
+    rho_i.mul(one.sub(rho_o)).div(rho_i.sub(rho_o))
+}
+
+/// How `S_o`, `S_i` and the ramp are computed for one exponent `n`, chosen
+/// once per step. Phase 1 is the cheap bound (no root, no log): a group
+/// whose lanes all have `bound >= 1` lies outside the outer SEPF.
+trait Exponent: Copy {
+    /// Whether the bound is `S_o` itself.
+    const EXACT: bool;
+    /// `(bound, saved)`: `bound <= S_o` where it matters (see the impls).
+    fn bound<L: Lanes>(&self, k: &SepfC<L>, l: &[L; 3], front: L::M) -> (L, [L; 3]);
+    /// `(S_o, S_i, ramp)`; `ramp` is only read where `S_o < 1 < S_i`.
+    fn ramp<L: Lanes>(
+        &self,
+        k: &SepfC<L>,
+        l: &[L; 3],
+        front: L::M,
+        bound: L,
+        saved: [L; 3],
+    ) -> (L, L, L);
+}
+
+/// `n = 4`, the default: `S` from `l^4` by two squarings, the fourth roots
+/// by two reciprocal square roots, and the ramp in a form that never
+/// subtracts two roots (so their rounding is not amplified where `R_o` and
+/// `R_i` are close): with `a^4 - b^4 = (a - b)(a + b)(a^2 + b^2)`,
+///
+/// `ramp = rho_i (1 - S_o)(rho_i + rho_o)(rho_i^2 + rho_o^2)
+///         / ((S_i - S_o)(1 + rho_o)(1 + rho_o^2))`
+///
+/// and `S_i - S_o = sum l^4 (ci - co)` has no cancellation either.
 #[derive(Clone, Copy)]
 struct Four;
 impl Exponent for Four {
+    const EXACT: bool = true;
     #[inline(always)]
-    fn pow<const L: usize>(&self, t: [f32; L]) -> [f32; L] {
-        t.map(|t| {
-            let t2 = t * t;
-            t2 * t2
-        })
+    fn bound<L: Lanes>(&self, k: &SepfC<L>, l: &[L; 3], front: L::M) -> (L, [L; 3]) {
+        let l2 = [l[0].mul(l[0]), l[1].mul(l[1]), l[2].mul(l[2])];
+        let l4 = [l2[0].mul(l2[0]), l2[1].mul(l2[1]), l2[2].mul(l2[2])];
+        (dot_fb(&l4, front, &k.co), l4)
     }
     #[inline(always)]
-    fn root<const L: usize>(&self, s: [f32; L]) -> [f32; L] {
-        s.map(|s| s.sqrt().sqrt())
+    fn ramp<L: Lanes>(
+        &self,
+        k: &SepfC<L>,
+        _l: &[L; 3],
+        front: L::M,
+        so: L,
+        l4: [L; 3],
+    ) -> (L, L, L) {
+        let one = L::splat(1.0);
+        let si = dot_fb(&l4, front, &k.ci);
+        let d = dot_fb(&l4, front, &k.dc);
+        let qo = so.rsqrt(); // S_o^(-1/2)
+        let qi = si.rsqrt();
+        let ro = qo.rsqrt(); // S_o^(1/4)
+        let ri = qi.rsqrt();
+        let ro2 = so.mul(qo); // S_o^(1/2)
+        let ri2 = si.mul(qi);
+        let num = ri.mul(one.sub(so)).mul(ri.add(ro)).mul(ri2.add(ro2));
+        let den = d.mul(one.add(ro)).mul(one.add(ro2));
+        (so, si, num.mul(den.recip()))
     }
 }
 
-/// Any even integer `n = 2k`: `k` multiplications of `t²`; the root by `j`
-/// square roots when `n = 2^j`, by `fastmath` otherwise.
+/// Any even integer `n = 2k`: `|l|^n` by multiplications (exact bound); the
+/// roots by square roots where `n` is a power of two, `fastmath` otherwise.
 #[derive(Clone, Copy)]
 struct EvenInt {
     k: u32,
     sqrt_steps: Option<u32>,
     inv_n: f32,
 }
-impl Exponent for EvenInt {
+impl EvenInt {
     #[inline(always)]
-    fn pow<const L: usize>(&self, t: [f32; L]) -> [f32; L] {
-        let t2 = t.map(|t| t * t);
-        let mut acc = t2;
-        for _ in 1..self.k {
-            for l in 0..L {
-                acc[l] *= t2[l];
-            }
-        }
-        acc
-    }
-    #[inline(always)]
-    fn root<const L: usize>(&self, mut s: [f32; L]) -> [f32; L] {
+    fn root<L: Lanes>(&self, mut s: L) -> L {
         match self.sqrt_steps {
             Some(j) => {
                 for _ in 0..j {
-                    s = s.map(f32::sqrt);
+                    s = s.sqrt();
                 }
                 s
             }
-            None => s.map(|s| fastmath::exp2(fastmath::log2(s) * self.inv_n)),
+            None => s.log2().mul(L::splat(self.inv_n)).exp2(),
         }
     }
 }
+impl Exponent for EvenInt {
+    const EXACT: bool = true;
+    #[inline(always)]
+    fn bound<L: Lanes>(&self, k: &SepfC<L>, l: &[L; 3], front: L::M) -> (L, [L; 3]) {
+        let l2 = [l[0].mul(l[0]), l[1].mul(l[1]), l[2].mul(l[2])];
+        let mut p = l2;
+        for _ in 1..self.k {
+            p = [p[0].mul(l2[0]), p[1].mul(l2[1]), p[2].mul(l2[2])];
+        }
+        (dot_fb(&p, front, &k.co), p)
+    }
+    #[inline(always)]
+    fn ramp<L: Lanes>(
+        &self,
+        k: &SepfC<L>,
+        _l: &[L; 3],
+        front: L::M,
+        so: L,
+        p: [L; 3],
+    ) -> (L, L, L) {
+        let si = dot_fb(&p, front, &k.ci);
+        (so, si, ramp_generic(self.root(so), self.root(si)))
+    }
+}
 
-/// Any real `n >= 2`: `exp2(n log2 |t|)`, vectorised.
+/// Any real `n >= 2`: `|t|^n = exp2(n log2 |t|)` on `t = l / len`, vectorised;
+/// the inner terms from the same logarithms (`+ lc`). The bound is
+/// `sum (t^2)^k` with `2k >= n` the next even integer: for `|t| <= 1` each
+/// term is at most `|t|^n`, and any `|t| > 1` puts the point outside anyway,
+/// so `bound >= 1` implies `S_o >= 1`.
 #[derive(Clone, Copy)]
 struct Real {
     n: f32,
     inv_n: f32,
+    half_m: u32,
 }
 impl Exponent for Real {
+    const EXACT: bool = false;
     #[inline(always)]
-    fn pow<const L: usize>(&self, t: [f32; L]) -> [f32; L] {
-        t.map(|t| fastmath::pow_abs(t, self.n))
+    fn bound<L: Lanes>(&self, k: &SepfC<L>, l: &[L; 3], front: L::M) -> (L, [L; 3]) {
+        let t = [
+            l[0].mul(fb(front, &k.inv_o)),
+            l[1].mul(k.inv_o[2]),
+            l[2].mul(k.inv_o[3]),
+        ];
+        let t2 = [t[0].mul(t[0]), t[1].mul(t[1]), t[2].mul(t[2])];
+        let mut b = t2;
+        for _ in 1..self.half_m {
+            b = [b[0].mul(t2[0]), b[1].mul(t2[1]), b[2].mul(t2[2])];
+        }
+        (b[0].add(b[1]).add(b[2]), t)
     }
     #[inline(always)]
-    fn root<const L: usize>(&self, s: [f32; L]) -> [f32; L] {
-        s.map(|s| fastmath::exp2(fastmath::log2(s) * self.inv_n))
+    fn ramp<L: Lanes>(
+        &self,
+        k: &SepfC<L>,
+        _l: &[L; 3],
+        front: L::M,
+        _bound: L,
+        t: [L; 3],
+    ) -> (L, L, L) {
+        let n = L::splat(self.n);
+        let y = [
+            n.mul(t[0].abs().log2()),
+            n.mul(t[1].abs().log2()),
+            n.mul(t[2].abs().log2()),
+        ];
+        let lc = [fb(front, &k.lc), k.lc[2], k.lc[3]];
+        let so = y[0].exp2().add(y[1].exp2()).add(y[2].exp2());
+        let si = y[0]
+            .add(lc[0])
+            .exp2()
+            .add(y[1].add(lc[1]).exp2())
+            .add(y[2].add(lc[2]).exp2());
+        let inv_n = L::splat(self.inv_n);
+        let ro = so.log2().mul(inv_n).exp2();
+        let ri = si.log2().mul(inv_n).exp2();
+        (so, si, ramp_generic(ro, ri))
     }
 }
 
@@ -210,280 +380,248 @@ const AXIAL: u8 = 0;
 const EXTREMAL: u8 = 1;
 const SUM: u8 = 2; // also mean: same sums, plus the non-zero count
 
-/// Per-lane state of a sequential run.
-struct LaneAcc<const L: usize> {
-    along_max: [[f32; L]; 2],
-    e1_max: [[f32; L]; 2],
-    e1_min: [[f32; L]; 2],
-    e2_max: [[f32; L]; 2],
-    e2_min: [[f32; L]; 2],
-    bmax: [[f32; L]; 3],
-    bmin: [[f32; L]; 3],
-    sum: [[f32; L]; 3],
-    nonzero: [u32; L],
-    active: [u32; L],
-    near_r2: [f32; L],
-    near_idx: [u32; L],
-    lim_k: [[f32; L]; 2],
-    lim_idx: [[u32; L]; 2],
+/// Per-lane state of a sequential run (registers, once inlined).
+struct State<L: Lanes, const NS: usize> {
+    /// Per SEPF (in `sepfs` order): along_max, e1_max, e1_min, e2_max, e2_min.
+    ax: [[L; 5]; NS],
+    bmax: [L; 3],
+    bmin: [L; 3],
+    sum: [L; 3],
+    near_r2: L,
+    /// Group number (exact in f32 below 2^24) of the nearest point; -1: none.
+    near_g: L,
+    lim_k: [L; NS],
+    lim_g: [L; NS],
+    nonzero: u64,
+    active: u64,
+    skipped: [u64; 3],
 }
 
-impl<const L: usize> LaneAcc<L> {
-    fn new() -> Self {
-        LaneAcc {
-            along_max: [[0.0; L]; 2],
-            e1_max: [[0.0; L]; 2],
-            e1_min: [[0.0; L]; 2],
-            e2_max: [[0.0; L]; 2],
-            e2_min: [[0.0; L]; 2],
-            bmax: [[0.0; L]; 3],
-            bmin: [[0.0; L]; 3],
-            sum: [[0.0; L]; 3],
-            nonzero: [0; L],
-            active: [0; L],
-            near_r2: [f32::INFINITY; L],
-            near_idx: [u32::MAX; L],
-            lim_k: [[0.0; L]; 2],
-            lim_idx: [[u32::MAX; L]; 2],
+/// `max(acc, w)` per lane keeping `acc` for NaN `w`, etc.: see [`Lanes`].
+#[inline(always)]
+fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
+    e: &E,
+    kc: &[SepfC<L>; NS],
+    pts: &[Vec3],
+    count: usize,
+    g: usize,
+    st: &mut State<L, NS>,
+) {
+    let zero = L::splat(0.0);
+    let one = L::splat(1.0);
+    let [mut x, mut y, mut z] = L::load_xyz(pts);
+    let r2 = x.mul_add(x, y.mul_add(y, z.mul(z)));
+    let lim_lo = crate::ORIGIN_LIMIT_M * crate::ORIGIN_LIMIT_M;
+    let lim_hi = crate::FAR_LIMIT_M * crate::FAR_LIMIT_M;
+    // NaN and overflow fail both comparisons.
+    let mut valid = L::and(r2.ge(L::splat(lim_lo)), r2.le(L::splat(lim_hi)));
+    if L::bits(valid) != L::FULL {
+        valid = fix_invalid::<L>(valid, pts, count, &mut st.skipped);
+        // Invalid lanes become the origin: finite, and masked below.
+        x = L::select(valid, x, zero);
+        y = L::select(valid, y, zero);
+        z = L::select(valid, z, zero);
+    }
+    let gv = L::splat(g as f32);
+    let r2m = L::select(valid, r2, L::splat(f32::INFINITY));
+    let closer = r2m.lt(st.near_r2);
+    st.near_r2 = L::select(closer, r2m, st.near_r2);
+    st.near_g = L::select(closer, gv, st.near_g);
+
+    // Phase 1: local coordinates and the cheap bound for every SEPF.
+    let mut loc = [[zero; 3]; NS];
+    let mut front = [L::lt(zero, one); NS];
+    let mut bound = [zero; NS];
+    let mut saved = [[zero; 3]; NS];
+    let mut cand = [valid; NS];
+    let mut any = 0u32;
+    for s in 0..NS {
+        let k = &kc[s];
+        let a = &k.axes;
+        let l = [
+            x.mul_add(a[0][0], y.mul_add(a[0][1], z.mul(a[0][2]))),
+            x.mul_add(a[1][0], y.mul_add(a[1][1], z.mul(a[1][2]))),
+            x.mul_add(a[2][0], y.mul_add(a[2][1], z.mul(a[2][2]))),
+        ];
+        front[s] = l[0].ge(zero);
+        let (b, sv) = e.bound(k, &l, front[s]);
+        cand[s] = L::and(valid, b.lt(one));
+        any |= L::bits(cand[s]);
+        loc[s] = l;
+        bound[s] = b;
+        saved[s] = sv;
+    }
+    if any == 0 {
+        return;
+    }
+
+    // Phase 2: the SEPFs some lane of this group is (maybe) inside of.
+    let inv_r = r2.rsqrt();
+    let mut act = 0u32;
+    for s in 0..NS {
+        if L::bits(cand[s]) == 0 {
+            continue;
+        }
+        let k = &kc[s];
+        let l = &loc[s];
+        let (so, si, ramp) = e.ramp(k, l, front[s], bound[s], saved[s]);
+        let inside_o = if E::EXACT {
+            cand[s]
+        } else {
+            L::and(cand[s], so.lt(one))
+        };
+        let inside_i = si.le(one);
+        let strength = L::select(inside_o, L::select(inside_i, one, ramp), zero);
+        let kk = L::select(inside_o, strength.mul(k.m.mul(inv_r)), zero);
+        let ob = L::bits(inside_o);
+        act |= ob;
+        let stronger = strength.gt(st.lim_k[s]);
+        st.lim_k[s] = L::select(stronger, strength, st.lim_k[s]);
+        st.lim_g[s] = L::select(stronger, gv, st.lim_g[s]);
+        match RULE {
+            AXIAL => {
+                let a = &mut st.ax[s];
+                let wa = kk.mul(l[0]);
+                let w1 = kk.mul(l[1]);
+                let w2 = kk.mul(l[2]);
+                a[0] = a[0].max_keep(wa);
+                a[1] = a[1].max_keep(w1);
+                a[2] = a[2].min_keep(w1);
+                a[3] = a[3].max_keep(w2);
+                a[4] = a[4].min_keep(w2);
+            }
+            EXTREMAL => {
+                for (j, c) in [x, y, z].into_iter().enumerate() {
+                    let w = kk.mul(c);
+                    st.bmax[j] = st.bmax[j].max_keep(w);
+                    st.bmin[j] = st.bmin[j].min_keep(w);
+                }
+            }
+            _ => {
+                // kk is 0 for lanes outside; x, y, z are finite.
+                for (j, c) in [x, y, z].into_iter().enumerate() {
+                    st.sum[j] = kk.mul_add(c, st.sum[j]);
+                }
+                st.nonzero += L::bits(kk.gt(zero)).count_ones() as u64;
+            }
         }
     }
+    st.active += act.count_ones() as u64;
 }
 
-/// `max` that keeps `acc` when `w` is NaN: one `maxps`, no NaN fix-up.
-#[inline(always)]
-fn fmax(acc: f32, w: f32) -> f32 {
-    if w > acc {
-        w
-    } else {
-        acc
+/// Rare: some lane failed the quick validity test (or is tail padding,
+/// lanes `count..`). Classifies the real ones with the reference's rules so
+/// the counts match exactly; returns the corrected mask.
+#[cold]
+#[inline(never)]
+fn fix_invalid<L: Lanes>(valid: L::M, pts: &[Vec3], count: usize, skipped: &mut [u64; 3]) -> L::M {
+    let mut vb = L::bits(valid);
+    for (l, p) in pts.iter().enumerate().take(count) {
+        if vb >> l & 1 == 0 {
+            match classify(*p) {
+                Err(Skip::NonFinite) => skipped[0] += 1,
+                Err(Skip::Origin) => skipped[1] += 1,
+                Err(Skip::Far) => skipped[2] += 1,
+                // Rounding at the very limit: the reference keeps it; so do
+                // we (it is far outside every SEPF anyway).
+                Ok(_) => vb |= 1 << l,
+            }
+        }
     }
-}
-/// `min` that keeps `acc` when `w` is NaN.
-#[inline(always)]
-fn fmin(acc: f32, w: f32) -> f32 {
-    if w < acc {
-        w
-    } else {
-        acc
-    }
+    vb &= L::FULL >> (L::N - count);
+    L::from_bits(vb)
 }
 
+/// The kernel proper: lanes `L`, `NS` SEPFs, one rule, one exponent.
 #[inline(always)]
-fn hmax<const L: usize>(a: &[f32; L]) -> f32 {
-    a.iter().copied().fold(0.0, f32::max)
-}
-#[inline(always)]
-fn hmin<const L: usize>(a: &[f32; L]) -> f32 {
-    a.iter().copied().fold(0.0, f32::min)
-}
-
-/// The kernel proper: `L` lanes, `NS` SEPFs, one rule, one exponent strategy.
-#[inline(always)]
-fn run<E: Exponent, const L: usize, const NS: usize, const RULE: u8>(
+fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     e: E,
-    sepfs: &[SepfLanes; NS],
+    ks: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    let mut st = LaneAcc::<L>::new();
-    let mut skipped = [0u64; 3];
-    let groups = points.len().div_ceil(L);
-
-    for g in 0..groups {
-        let start = g * L;
-        let end = (start + L).min(points.len());
-        let chunk = &points[start..end];
-        // Structure of arrays; the tail is padded with NaN (outside of every
-        // SEPF, not counted: we count invalid lanes only below `end`).
-        let mut x = [f32::NAN; L];
-        let mut y = [f32::NAN; L];
-        let mut z = [f32::NAN; L];
-        for (l, p) in chunk.iter().enumerate() {
-            x[l] = p.x;
-            y[l] = p.y;
-            z[l] = p.z;
-        }
-        let mut r2 = [0.0f32; L];
-        let mut valid = [false; L];
-        let lim_lo = crate::ORIGIN_LIMIT_M * crate::ORIGIN_LIMIT_M;
-        let lim_hi = crate::FAR_LIMIT_M * crate::FAR_LIMIT_M;
-        for l in 0..L {
-            r2[l] = x[l] * x[l] + y[l] * y[l] + z[l] * z[l];
-            // NaN and overflow fail both comparisons.
-            valid[l] = r2[l] >= lim_lo && r2[l] <= lim_hi;
-        }
-        let n_valid = valid.iter().filter(|v| **v).count();
-        if n_valid != L {
-            // Rare: classify the bad points one by one (same rules as the
-            // reference, so the counts match exactly).
-            for (l, p) in chunk.iter().enumerate() {
-                if !valid[l] {
-                    match classify(*p) {
-                        Err(Skip::NonFinite) => skipped[0] += 1,
-                        Err(Skip::Origin) => skipped[1] += 1,
-                        Err(Skip::Far) => skipped[2] += 1,
-                        // Rounding at the very limit: the reference keeps it;
-                        // so do we (it is far outside every SEPF anyway).
-                        Ok(_) => valid[l] = true,
-                    }
-                }
-            }
-        }
-        let idx0 = start as u32;
-        for l in 0..L {
-            let r2m = if valid[l] { r2[l] } else { f32::INFINITY };
-            if r2m < st.near_r2[l] {
-                st.near_r2[l] = r2m;
-                st.near_idx[l] = idx0 + l as u32;
-            }
-        }
-
-        // Local coordinates and the cheap box test against each outer SEPF.
-        let mut lx = [[0.0f32; L]; NS];
-        let mut ly = [[0.0f32; L]; NS];
-        let mut lz = [[0.0f32; L]; NS];
-        let mut in_box = [[false; L]; NS];
-        let mut any = false;
-        for s in 0..NS {
-            let k = &sepfs[s];
-            for l in 0..L {
-                lx[s][l] = x[l] * k.d.x + y[l] * k.d.y + z[l] * k.d.z;
-                ly[s][l] = x[l] * k.e1.x + y[l] * k.e1.y + z[l] * k.e1.z;
-                lz[s][l] = x[l] * k.e2.x + y[l] * k.e2.y + z[l] * k.e2.z;
-                let ia = if lx[s][l] >= 0.0 { k.o[0] } else { k.o[1] };
-                let b = (lx[s][l] * ia).abs() < 1.0
-                    && (ly[s][l] * k.o[2]).abs() < 1.0
-                    && (lz[s][l] * k.o[3]).abs() < 1.0;
-                in_box[s][l] = b && valid[l];
-            }
-            any |= in_box[s].iter().any(|b| *b);
-        }
-        if !any {
-            continue;
-        }
-
-        let mut inv_r = [0.0f32; L];
-        for l in 0..L {
-            inv_r[l] = 1.0 / r2[l].sqrt();
-        }
-        let mut act = [false; L];
-        for s in 0..NS {
-            let k = &sepfs[s];
-            let mut to = [[0.0f32; L]; 3];
-            let mut ti = [[0.0f32; L]; 3];
-            for l in 0..L {
-                let front = lx[s][l] >= 0.0;
-                to[0][l] = lx[s][l] * if front { k.o[0] } else { k.o[1] };
-                to[1][l] = ly[s][l] * k.o[2];
-                to[2][l] = lz[s][l] * k.o[3];
-                ti[0][l] = lx[s][l] * if front { k.i[0] } else { k.i[1] };
-                ti[1][l] = ly[s][l] * k.i[2];
-                ti[2][l] = lz[s][l] * k.i[3];
-            }
-            let po = [e.pow(to[0]), e.pow(to[1]), e.pow(to[2])];
-            let pi = [e.pow(ti[0]), e.pow(ti[1]), e.pow(ti[2])];
-            let mut so = [0.0f32; L];
-            let mut si = [0.0f32; L];
-            for l in 0..L {
-                so[l] = po[0][l] + po[1][l] + po[2][l];
-                si[l] = pi[0][l] + pi[1][l] + pi[2][l];
-            }
-            let rho_o = e.root(so);
-            let rho_i = e.root(si);
-            let mut kk = [0.0f32; L];
-            let mut strength = [0.0f32; L];
-            for l in 0..L {
-                let inside_outer = in_box[s][l] && so[l] < 1.0;
-                let inside_inner = si[l] <= 1.0;
-                let ramp = rho_i[l] * (1.0 - rho_o[l]) / (rho_i[l] - rho_o[l]);
-                let st_l = if inside_inner { 1.0 } else { ramp };
-                strength[l] = if inside_outer { st_l } else { 0.0 };
-                kk[l] = if inside_outer { k.m * st_l * inv_r[l] } else { 0.0 };
-                act[l] |= inside_outer;
-            }
-            let slot = k.slot;
-            for l in 0..L {
-                if strength[l] > st.lim_k[slot][l] {
-                    st.lim_k[slot][l] = strength[l];
-                    st.lim_idx[slot][l] = idx0 + l as u32;
-                }
-            }
-            match RULE {
-                AXIAL => {
-                    for l in 0..L {
-                        let wa = kk[l] * lx[s][l];
-                        let w1 = kk[l] * ly[s][l];
-                        let w2 = kk[l] * lz[s][l];
-                        st.along_max[slot][l] = fmax(st.along_max[slot][l], wa);
-                        st.e1_max[slot][l] = fmax(st.e1_max[slot][l], w1);
-                        st.e1_min[slot][l] = fmin(st.e1_min[slot][l], w1);
-                        st.e2_max[slot][l] = fmax(st.e2_max[slot][l], w2);
-                        st.e2_min[slot][l] = fmin(st.e2_min[slot][l], w2);
-                    }
-                }
-                EXTREMAL => {
-                    for l in 0..L {
-                        let w = [kk[l] * x[l], kk[l] * y[l], kk[l] * z[l]];
-                        for j in 0..3 {
-                            st.bmax[j][l] = fmax(st.bmax[j][l], w[j]);
-                            st.bmin[j][l] = fmin(st.bmin[j][l], w[j]);
-                        }
-                    }
-                }
-                _ => {
-                    for l in 0..L {
-                        // kk is 0 for the padding and skipped lanes.
-                        st.sum[0][l] += kk[l] * if kk[l] != 0.0 { x[l] } else { 0.0 };
-                        st.sum[1][l] += kk[l] * if kk[l] != 0.0 { y[l] } else { 0.0 };
-                        st.sum[2][l] += kk[l] * if kk[l] != 0.0 { z[l] } else { 0.0 };
-                        st.nonzero[l] += (kk[l] > 0.0) as u32;
-                    }
-                }
-            }
-        }
-        for l in 0..L {
-            st.active[l] += act[l] as u32;
-        }
+    debug_assert!(points.len() <= MAX_SEQUENTIAL_BLOCK);
+    let mut kc = [SepfC::<L>::new(&SepfK::placeholder()); NS];
+    for s in 0..NS {
+        kc[s] = SepfC::new(&ks[s]);
     }
+    let zero = L::splat(0.0);
+    let none = L::splat(-1.0);
+    let mut st = State::<L, NS> {
+        ax: [[zero; 5]; NS],
+        bmax: [zero; 3],
+        bmin: [zero; 3],
+        sum: [zero; 3],
+        near_r2: L::splat(f32::INFINITY),
+        near_g: none,
+        lim_k: [zero; NS],
+        lim_g: [none; NS],
+        nonzero: 0,
+        active: 0,
+        skipped: [0; 3],
+    };
+    let mut chunks = points.chunks_exact(L::N);
+    let mut g = 0usize;
+    for c in &mut chunks {
+        group::<L, E, NS, RULE>(&e, &kc, c, L::N, g, &mut st);
+        g += 1;
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        // NaN padding: invalid, not counted (lanes past `count`).
+        let mut buf = [Vec3::NAN; 16];
+        buf[..rest.len()].copy_from_slice(rest);
+        group::<L, E, NS, RULE>(&e, &kc, &buf[..L::N], rest.len(), g, &mut st);
+    }
+    finish(&st, ks, base)
+}
 
-    // Horizontal reduction of the lanes.
+/// Horizontal reduction of the lanes into an [`Accum`].
+fn finish<L: Lanes, const NS: usize>(st: &State<L, NS>, ks: &[SepfK; NS], base: usize) -> Accum {
+    let lanes = |v: L| {
+        let mut a = [0.0f32; 16];
+        v.store(&mut a);
+        a
+    };
+    let hmax = |v: L| lanes(v)[..L::N].iter().copied().fold(0.0, f32::max);
+    let hmin = |v: L| lanes(v)[..L::N].iter().copied().fold(0.0, f32::min);
+    let hsum = |v: L| lanes(v)[..L::N].iter().sum::<f32>();
+    let idx = |g: f32, l: usize| base + g as usize * L::N + l;
     let mut acc = Accum {
-        skipped_nonfinite: skipped[0],
-        skipped_origin: skipped[1],
-        skipped_far: skipped[2],
+        skipped_nonfinite: st.skipped[0],
+        skipped_origin: st.skipped[1],
+        skipped_far: st.skipped[2],
+        nonzero: st.nonzero,
+        active: st.active,
         ..Accum::default()
     };
-    for s in sepfs.iter() {
-        let slot = s.slot;
-        acc.axial[slot] = AxialAcc {
-            along_max: hmax(&st.along_max[slot]),
-            e1_max: hmax(&st.e1_max[slot]),
-            e1_min: hmin(&st.e1_min[slot]),
-            e2_max: hmax(&st.e2_max[slot]),
-            e2_min: hmin(&st.e2_min[slot]),
+    for (s, k) in ks.iter().enumerate() {
+        let a = &st.ax[s];
+        acc.axial[k.slot] = AxialAcc {
+            along_max: hmax(a[0]),
+            e1_max: hmax(a[1]),
+            e1_min: hmin(a[2]),
+            e2_max: hmax(a[3]),
+            e2_min: hmin(a[4]),
         };
-        for l in 0..L {
-            if st.lim_idx[slot][l] != u32::MAX {
+        let (lk, lg) = (lanes(st.lim_k[s]), lanes(st.lim_g[s]));
+        for l in 0..L::N {
+            if lg[l] >= 0.0 {
                 let cand = Accum {
-                    limiting: Some((st.lim_k[slot][l], base + st.lim_idx[slot][l] as usize, slot)),
+                    limiting: Some((lk[l], idx(lg[l], l), k.slot)),
                     ..Accum::default()
                 };
                 acc = acc.merge(cand);
             }
         }
     }
-    acc.body_max = Vec3::new(hmax(&st.bmax[0]), hmax(&st.bmax[1]), hmax(&st.bmax[2]));
-    acc.body_min = Vec3::new(hmin(&st.bmin[0]), hmin(&st.bmin[1]), hmin(&st.bmin[2]));
-    acc.sum = Vec3::new(
-        st.sum[0].iter().sum(),
-        st.sum[1].iter().sum(),
-        st.sum[2].iter().sum(),
-    );
-    acc.nonzero = st.nonzero.iter().map(|c| *c as u64).sum();
-    acc.active = st.active.iter().map(|c| *c as u64).sum();
-    for l in 0..L {
-        if st.near_idx[l] != u32::MAX {
-            let cand = (st.near_r2[l], base + st.near_idx[l] as usize);
+    acc.body_max = Vec3::from_array(st.bmax.map(hmax));
+    acc.body_min = Vec3::from_array(st.bmin.map(hmin));
+    acc.sum = Vec3::from_array(st.sum.map(hsum));
+    let (nr, ng) = (lanes(st.near_r2), lanes(st.near_g));
+    for l in 0..L::N {
+        if ng[l] >= 0.0 {
+            let cand = (nr[l], idx(ng[l], l));
             acc.nearest = Some(match acc.nearest {
                 Some(a) if (a.0, a.1) <= cand => a,
                 _ => cand,
@@ -496,18 +634,19 @@ fn run<E: Exponent, const L: usize, const NS: usize, const RULE: u8>(
 /// A step's kernel configuration: which SEPFs, which exponent, which rule.
 #[derive(Clone, Copy)]
 struct Plan {
-    sepfs: [Option<SepfLanes>; 2],
+    sepfs: [Option<SepfK>; 2],
     n: f32,
     rule: u8,
 }
 
 impl Plan {
     fn new(setup: &StepSetup) -> Plan {
+        let n = setup.params.n;
         let mut sepfs = [None, None];
         let mut i = 0;
         for (slot, s) in [setup.command, setup.motion].iter().enumerate() {
             if let Some(s) = s {
-                sepfs[i] = Some(SepfLanes::new(slot, s));
+                sepfs[i] = Some(SepfK::new(slot, s, n));
                 i += 1;
             }
         }
@@ -516,82 +655,95 @@ impl Plan {
             Aggregate::Extremal => EXTREMAL,
             Aggregate::Sum | Aggregate::Mean => SUM,
         };
-        Plan {
-            sepfs,
-            n: setup.params.n,
-            rule,
-        }
+        Plan { sepfs, n, rule }
     }
 }
 
-/// Picks the monomorphised kernel for a plan. `$call` receives the
-/// exponent, the SEPF array and the rule as generics.
+/// Picks the monomorphised kernel for a plan. `$f` receives the exponent,
+/// the SEPF array, the points and the base index; the SEPF count and the
+/// rule are const generics.
 macro_rules! dispatch {
-    ($plan:expr, $points:expr, $base:expr, $f:ident, $lanes:tt) => {{
+    ($plan:expr, $points:expr, $base:expr, $f:ident) => {{
         let plan: &Plan = $plan;
         let n = plan.n;
         let k2 = (n * 0.5) as u32;
         if n == 4.0 {
-            dispatch!(@ns plan, Four, $points, $base, $f, $lanes)
+            dispatch!(@ns plan, Four, $points, $base, $f)
         } else if n == (2 * k2) as f32 && (1..=32).contains(&k2) {
             let e = EvenInt {
                 k: k2,
                 sqrt_steps: (2 * k2).is_power_of_two().then(|| (2 * k2).trailing_zeros()),
                 inv_n: 1.0 / n,
             };
-            dispatch!(@ns plan, e, $points, $base, $f, $lanes)
+            dispatch!(@ns plan, e, $points, $base, $f)
         } else {
-            dispatch!(@ns plan, Real { n, inv_n: 1.0 / n }, $points, $base, $f, $lanes)
+            let e = Real { n, inv_n: 1.0 / n, half_m: ((n * 0.5).ceil() as u32).max(1) };
+            dispatch!(@ns plan, e, $points, $base, $f)
         }
     }};
-    (@ns $plan:ident, $e:expr, $points:expr, $base:expr, $f:ident, $lanes:tt) => {{
+    (@ns $plan:ident, $e:expr, $points:expr, $base:expr, $f:ident) => {{
         match $plan.sepfs {
-            [Some(a), Some(b)] => dispatch!(@rule $plan, $e, [a, b], 2, $points, $base, $f, $lanes),
-            [Some(a), None] => dispatch!(@rule $plan, $e, [a], 1, $points, $base, $f, $lanes),
-            _ => dispatch!(@rule $plan, $e, [], 0, $points, $base, $f, $lanes),
+            [Some(a), Some(b)] => dispatch!(@rule $plan, $e, [a, b], 2, $points, $base, $f),
+            [Some(a), None] => dispatch!(@rule $plan, $e, [a], 1, $points, $base, $f),
+            _ => dispatch!(@rule $plan, $e, [], 0, $points, $base, $f),
         }
     }};
-    (@rule $plan:ident, $e:expr, $s:expr, $ns:literal, $points:expr, $base:expr, $f:ident, $lanes:tt) => {{
-        let s: [SepfLanes; $ns] = $s;
+    (@rule $plan:ident, $e:expr, $s:expr, $ns:literal, $points:expr, $base:expr, $f:ident) => {{
+        let s: [SepfK; $ns] = $s;
         match $plan.rule {
-            AXIAL => $f::<_, $lanes, $ns, AXIAL>($e, &s, $points, $base),
-            EXTREMAL => $f::<_, $lanes, $ns, EXTREMAL>($e, &s, $points, $base),
-            _ => $f::<_, $lanes, $ns, SUM>($e, &s, $points, $base),
+            AXIAL => $f::<_, $ns, AXIAL>($e, &s, $points, $base),
+            EXTREMAL => $f::<_, $ns, EXTREMAL>($e, &s, $points, $base),
+            _ => $f::<_, $ns, SUM>($e, &s, $points, $base),
         }
     }};
 }
 
 #[inline(never)]
-fn run_plain<E: Exponent, const L: usize, const NS: usize, const RULE: u8>(
+fn run_scalar<E: Exponent, const NS: usize, const RULE: u8>(
     e: E,
-    sepfs: &[SepfLanes; NS],
+    sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<E, L, NS, RULE>(e, sepfs, points, base)
+    run::<f32, E, NS, RULE>(e, sepfs, points, base)
 }
 
-/// The same kernel compiled for AVX2 + FMA (chosen at run time).
+#[inline(never)]
+fn run_portable<E: Exponent, const NS: usize, const RULE: u8>(
+    e: E,
+    sepfs: &[SepfK; NS],
+    points: &[Vec3],
+    base: usize,
+) -> Accum {
+    run::<Portable, E, NS, RULE>(e, sepfs, points, base)
+}
+
+/// The kernel on `__m256` lanes, compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA ([`has_avx2_fma`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_avx2<E: Exponent, const L: usize, const NS: usize, const RULE: u8>(
+unsafe fn run_avx2<E: Exponent, const NS: usize, const RULE: u8>(
     e: E,
-    sepfs: &[SepfLanes; NS],
+    sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<E, L, NS, RULE>(e, sepfs, points, base)
+    run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
 }
 
 #[cfg(target_arch = "x86_64")]
-fn run_avx2_safe<E: Exponent, const L: usize, const NS: usize, const RULE: u8>(
+fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
     e: E,
-    sepfs: &[SepfLanes; NS],
+    sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    // SAFETY: only called after `has_avx2_fma()` returned true.
-    unsafe { run_avx2::<E, L, NS, RULE>(e, sepfs, points, base) }
+    assert!(has_avx2_fma());
+    // SAFETY: AVX2 and FMA are present (asserted; callers check first, so
+    // the assertion is a cached flag load that never fails).
+    unsafe { run_avx2::<E, NS, RULE>(e, sepfs, points, base) }
 }
 
 /// Whether this CPU runs the AVX2 + FMA build of the kernel.
@@ -610,10 +762,10 @@ fn batched_block(plan: &Plan, points: &[Vec3], base: usize) -> Accum {
     #[cfg(target_arch = "x86_64")]
     {
         if has_avx2_fma() {
-            return dispatch!(plan, points, base, run_avx2_safe, LANES);
+            return dispatch!(plan, points, base, run_avx2_checked);
         }
     }
-    dispatch!(plan, points, base, run_plain, LANES)
+    dispatch!(plan, points, base, run_portable)
 }
 
 fn in_blocks(points: &[Vec3], f: impl Fn(&[Vec3], usize) -> Accum) -> Accum {
@@ -627,7 +779,7 @@ fn in_blocks(points: &[Vec3], f: impl Fn(&[Vec3], usize) -> Accum) -> Accum {
 /// The fast formulas one point at a time.
 pub(crate) fn scalar(setup: &StepSetup, points: &[Vec3]) -> Accum {
     let plan = Plan::new(setup);
-    in_blocks(points, |c, base| dispatch!(&plan, c, base, run_plain, 1))
+    in_blocks(points, |c, base| dispatch!(&plan, c, base, run_scalar))
 }
 
 /// Lane groups of [`LANES`] points, AVX2 + FMA when available.
@@ -636,12 +788,150 @@ pub(crate) fn batched(setup: &StepSetup, points: &[Vec3]) -> Accum {
     in_blocks(points, |c, base| batched_block(&plan, c, base))
 }
 
+/// The portable 8-lane kernel whatever the CPU (what SSE2-only x86-64 and
+/// aarch64 run); for tests.
+#[cfg(test)]
+pub(crate) fn batched_portable(setup: &StepSetup, points: &[Vec3]) -> Accum {
+    let plan = Plan::new(setup);
+    in_blocks(points, |c, base| dispatch!(&plan, c, base, run_portable))
+}
+
 /// The batched kernel over rayon blocks of [`PARALLEL_BLOCK`] points.
 pub(crate) fn parallel(setup: &StepSetup, points: &[Vec3]) -> Accum {
     let plan = Plan::new(setup);
     points
         .par_chunks(PARALLEL_BLOCK)
         .enumerate()
-        .map(|(i, c)| batched_block(&plan, c, i * PARALLEL_BLOCK))
+        .fold(Accum::default, |acc, (i, c)| {
+            acc.merge(batched_block(&plan, c, i * PARALLEL_BLOCK))
+        })
         .reduce(Accum::default, Accum::merge)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+    use crate::reference;
+
+    fn cloud(n: usize, seed: u64) -> Vec<Vec3> {
+        let mut state = seed;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        (0..n)
+            .map(|i| match i % 101 {
+                0 => Vec3::new(f32::NAN, 1.0, 0.0),
+                1 => Vec3::ZERO,
+                2 => Vec3::new(1e30, 0.0, 0.0),
+                _ => Vec3::new(
+                    next() * 24.0 - 12.0,
+                    next() * 24.0 - 12.0,
+                    next() * 12.0 - 6.0,
+                ),
+            })
+            .collect()
+    }
+
+    /// The portable lanes (not run by the integration tests on an AVX2
+    /// machine) agree with the reference like the other paths.
+    #[test]
+    fn portable_lanes_agree_with_the_reference() {
+        let setups = [
+            (Vec3::new(1.2, 0.4, -0.1), Vec3::new(1.5, -0.5, 0.2)),
+            (Vec3::new(2.9, 0.0, 0.0), Vec3::ZERO),
+            (Vec3::ZERO, Vec3::new(0.0, 1.0, 0.0)),
+            (Vec3::ZERO, Vec3::ZERO),
+        ];
+        for rule in Aggregate::ALL {
+            for n in [2.0, 3.3, 4.0, 6.0, 7.5, 8.0] {
+                for (i, &(v, v_in)) in setups.iter().enumerate() {
+                    let params = Params {
+                        n,
+                        aggregate: rule,
+                        ..Params::default()
+                    };
+                    let setup = StepSetup::new(&params, v, v_in);
+                    let pts = cloud(2_000 + i, 0x1234_5678 + i as u64);
+                    let want = reference::step(&setup, &pts);
+                    for (name, acc) in [
+                        ("portable", batched_portable(&setup, &pts)),
+                        ("batched", batched(&setup, &pts)),
+                        ("scalar", scalar(&setup, &pts)),
+                    ] {
+                        let got = setup.finish(&pts, &acc, crate::EvalPath::Batched);
+                        let m = v.length().max(v_in.length()).max(1e-3);
+                        let tol = 1e-5
+                            * m
+                            * if rule == Aggregate::Sum {
+                                (2 * want.diagnostics.points_active).max(1) as f32
+                            } else {
+                                1.0
+                            };
+                        let d = (want.v_ca - got.v_ca).abs().max_element();
+                        assert!(
+                            d <= tol,
+                            "{name} {rule:?} n={n} {i}: {:?} vs {:?}",
+                            got.v_ca,
+                            want.v_ca
+                        );
+                        let (a, b) = (&want.diagnostics, &got.diagnostics);
+                        assert_eq!(
+                            (a.skipped_nonfinite, a.skipped_origin, a.skipped_far),
+                            (b.skipped_nonfinite, b.skipped_origin, b.skipped_far),
+                            "{name}"
+                        );
+                        assert!(
+                            a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 100
+                        );
+                        assert!(
+                            (a.limiting_strength - b.limiting_strength).abs() <= 1e-4,
+                            "{name}"
+                        );
+                        assert_eq!(a.limiting_sepf.is_some(), b.limiting_sepf.is_some());
+                        let (x, y) = (a.nearest.unwrap(), b.nearest.unwrap());
+                        assert!(
+                            (x.distance - y.distance).abs() <= 1e-5 * x.distance,
+                            "{name}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Tail groups of every length, indices of nearest and limiting points.
+    #[test]
+    fn tails_and_indices() {
+        let params = Params::default();
+        let setup = StepSetup::new(&params, Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
+        for len in 0..40 {
+            let mut pts: Vec<Vec3> = (0..len)
+                .map(|i| Vec3::new(20.0 + i as f32, 0.0, 0.0))
+                .collect();
+            if len > 0 {
+                pts[len - 1] = Vec3::new(1.5, 0.1, 0.0);
+            }
+            for acc in [
+                batched(&setup, &pts),
+                batched_portable(&setup, &pts),
+                scalar(&setup, &pts),
+            ] {
+                assert_eq!(
+                    acc.skipped_nonfinite + acc.skipped_origin + acc.skipped_far,
+                    0
+                );
+                if len > 0 {
+                    assert_eq!(acc.nearest.unwrap().1, len - 1);
+                    assert_eq!(acc.limiting.unwrap().1, len - 1);
+                    assert_eq!(acc.active, 1);
+                } else {
+                    assert!(acc.nearest.is_none() && acc.limiting.is_none());
+                }
+            }
+        }
+    }
 }

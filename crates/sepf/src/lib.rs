@@ -26,12 +26,13 @@ pub mod geometry;
 mod kernel;
 pub mod params;
 pub mod reference;
+mod simd;
 mod step;
 
 pub use geometry::{Frame, Sepf, SepfKind, SuperEllipsoid, EPS_SPEED};
 pub use glam::Vec3;
-pub use params::{Aggregate, ParamError, Params};
 pub use kernel::has_avx2_fma;
+pub use params::{Aggregate, ParamError, Params};
 pub use step::{Diagnostics, EvalPath, Filter, NearestPoint, StepOutput, StepSetup};
 
 /// Points farther than this from the vehicle (m) are garbage from any real

@@ -1,0 +1,682 @@
+//! Lanes of f32 for the batched kernel: one small trait, written against by
+//! the kernel once, and three implementations of it:
+//!
+//! * [`f32`]: one lane, the scalar path;
+//! * [`Portable`]: `[f32; 8]` with plain loops, for every target (SSE2
+//!   x86-64, aarch64, ...): correct everywhere, vectorised where LLVM manages;
+//! * [`Avx2`] (x86-64 only): `__m256` with AVX2 + FMA intrinsics. Its methods
+//!   may only run inside a function compiled with
+//!   `#[target_feature(enable = "avx2,fma")]` that is reached after
+//!   [`crate::has_avx2_fma`] returned true; the kernel's entry guarantees it.
+//!
+//! Every method is `#[inline(always)]` so that the whole kernel becomes one
+//! function with its accumulators in registers.
+//!
+//! `log2`/`exp2` follow `fastmath.rs` operation for operation.
+
+use glam::Vec3;
+
+/// A group of `N` f32 lanes with the operations the kernel needs.
+pub(crate) trait Lanes: Copy {
+    /// Lanes per value.
+    const N: usize;
+    /// All lanes set in [`Lanes::bits`].
+    const FULL: u32 = if Self::N == 32 {
+        u32::MAX
+    } else {
+        (1u32 << Self::N) - 1
+    };
+    /// A per-lane boolean.
+    type M: Copy;
+
+    fn splat(v: f32) -> Self;
+    /// `N` points (exactly) deinterleaved into x, y, z lanes.
+    fn load_xyz(p: &[Vec3]) -> [Self; 3];
+    /// The lanes, first `N` entries of `out`.
+    fn store(self, out: &mut [f32]);
+
+    fn add(self, o: Self) -> Self;
+    fn sub(self, o: Self) -> Self;
+    fn mul(self, o: Self) -> Self;
+    fn div(self, o: Self) -> Self;
+    /// `self * b + c` (fused where the target has it).
+    fn mul_add(self, b: Self, c: Self) -> Self;
+    fn abs(self) -> Self;
+    fn sqrt(self) -> Self;
+    /// `1 / sqrt(self)` to about 3e-7 relative.
+    fn rsqrt(self) -> Self;
+    /// `1 / self` to about 3e-7 relative.
+    fn recip(self) -> Self;
+    /// `max(self, w)`, keeping `self` when `w` is NaN.
+    fn max_keep(self, w: Self) -> Self;
+    /// `min(self, w)`, keeping `self` when `w` is NaN.
+    fn min_keep(self, w: Self) -> Self;
+
+    /// Ordered comparisons: false when either side is NaN.
+    fn lt(self, o: Self) -> Self::M;
+    fn le(self, o: Self) -> Self::M;
+    fn ge(self, o: Self) -> Self::M;
+    fn gt(self, o: Self) -> Self::M;
+    /// `m ? a : b` per lane.
+    fn select(m: Self::M, a: Self, b: Self) -> Self;
+    fn and(a: Self::M, b: Self::M) -> Self::M;
+    /// Bit `l` set when lane `l` is true.
+    fn bits(m: Self::M) -> u32;
+    fn from_bits(b: u32) -> Self::M;
+
+    /// `fastmath::log2` per lane.
+    fn log2(self) -> Self;
+    /// `fastmath::exp2` per lane.
+    fn exp2(self) -> Self;
+}
+
+// ---------------------------------------------------------------- one lane
+
+impl Lanes for f32 {
+    const N: usize = 1;
+    type M = bool;
+    #[inline(always)]
+    fn splat(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn load_xyz(p: &[Vec3]) -> [Self; 3] {
+        [p[0].x, p[0].y, p[0].z]
+    }
+    #[inline(always)]
+    fn store(self, out: &mut [f32]) {
+        out[0] = self;
+    }
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self + o
+    }
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        self - o
+    }
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        self * o
+    }
+    #[inline(always)]
+    fn div(self, o: Self) -> Self {
+        self / o
+    }
+    #[inline(always)]
+    fn mul_add(self, b: Self, c: Self) -> Self {
+        // Not `f32::mul_add`: without hardware FMA that is a libm call.
+        self * b + c
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f32::abs(self)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+    #[inline(always)]
+    fn rsqrt(self) -> Self {
+        1.0 / f32::sqrt(self)
+    }
+    #[inline(always)]
+    fn recip(self) -> Self {
+        1.0 / self
+    }
+    #[inline(always)]
+    fn max_keep(self, w: Self) -> Self {
+        if w > self {
+            w
+        } else {
+            self
+        }
+    }
+    #[inline(always)]
+    fn min_keep(self, w: Self) -> Self {
+        if w < self {
+            w
+        } else {
+            self
+        }
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> bool {
+        self < o
+    }
+    #[inline(always)]
+    fn le(self, o: Self) -> bool {
+        self <= o
+    }
+    #[inline(always)]
+    fn ge(self, o: Self) -> bool {
+        self >= o
+    }
+    #[inline(always)]
+    fn gt(self, o: Self) -> bool {
+        self > o
+    }
+    #[inline(always)]
+    fn select(m: bool, a: Self, b: Self) -> Self {
+        if m {
+            a
+        } else {
+            b
+        }
+    }
+    #[inline(always)]
+    fn and(a: bool, b: bool) -> bool {
+        a & b
+    }
+    #[inline(always)]
+    fn bits(m: bool) -> u32 {
+        m as u32
+    }
+    #[inline(always)]
+    fn from_bits(b: u32) -> bool {
+        b & 1 != 0
+    }
+    #[inline(always)]
+    fn log2(self) -> Self {
+        crate::fastmath::log2(self)
+    }
+    #[inline(always)]
+    fn exp2(self) -> Self {
+        crate::fastmath::exp2(self)
+    }
+}
+
+// ---------------------------------------------------------------- portable
+
+/// Eight lanes as a plain array: the fallback for every target.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Portable(pub [f32; 8]);
+
+macro_rules! map2 {
+    ($a:expr, $b:expr, |$x:ident, $y:ident| $e:expr) => {{
+        let (a, b) = ($a.0, $b.0);
+        let mut out = [0.0f32; 8];
+        for l in 0..8 {
+            let ($x, $y) = (a[l], b[l]);
+            out[l] = $e;
+        }
+        Portable(out)
+    }};
+}
+
+macro_rules! cmp {
+    ($a:expr, $b:expr, $op:tt) => {{
+        let (a, b) = ($a.0, $b.0);
+        let mut out = [false; 8];
+        for l in 0..8 {
+            out[l] = a[l] $op b[l];
+        }
+        out
+    }};
+}
+
+impl Lanes for Portable {
+    const N: usize = 8;
+    type M = [bool; 8];
+    #[inline(always)]
+    fn splat(v: f32) -> Self {
+        Portable([v; 8])
+    }
+    #[inline(always)]
+    fn load_xyz(p: &[Vec3]) -> [Self; 3] {
+        let p: &[Vec3; 8] = p.try_into().expect("8 points");
+        [
+            Portable(p.map(|p| p.x)),
+            Portable(p.map(|p| p.y)),
+            Portable(p.map(|p| p.z)),
+        ]
+    }
+    #[inline(always)]
+    fn store(self, out: &mut [f32]) {
+        out[..8].copy_from_slice(&self.0);
+    }
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        map2!(self, o, |a, b| a + b)
+    }
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        map2!(self, o, |a, b| a - b)
+    }
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        map2!(self, o, |a, b| a * b)
+    }
+    #[inline(always)]
+    fn div(self, o: Self) -> Self {
+        map2!(self, o, |a, b| a / b)
+    }
+    #[inline(always)]
+    fn mul_add(self, b: Self, c: Self) -> Self {
+        self.mul(b).add(c)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        Portable(self.0.map(f32::abs))
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        Portable(self.0.map(f32::sqrt))
+    }
+    #[inline(always)]
+    fn rsqrt(self) -> Self {
+        Portable(self.0.map(|x| 1.0 / x.sqrt()))
+    }
+    #[inline(always)]
+    fn recip(self) -> Self {
+        Portable(self.0.map(|x| 1.0 / x))
+    }
+    #[inline(always)]
+    fn max_keep(self, w: Self) -> Self {
+        map2!(self, w, |a, w| if w > a { w } else { a })
+    }
+    #[inline(always)]
+    fn min_keep(self, w: Self) -> Self {
+        map2!(self, w, |a, w| if w < a { w } else { a })
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> [bool; 8] {
+        cmp!(self, o, <)
+    }
+    #[inline(always)]
+    fn le(self, o: Self) -> [bool; 8] {
+        cmp!(self, o, <=)
+    }
+    #[inline(always)]
+    fn ge(self, o: Self) -> [bool; 8] {
+        cmp!(self, o, >=)
+    }
+    #[inline(always)]
+    fn gt(self, o: Self) -> [bool; 8] {
+        cmp!(self, o, >)
+    }
+    #[inline(always)]
+    fn select(m: [bool; 8], a: Self, b: Self) -> Self {
+        let mut out = [0.0f32; 8];
+        for l in 0..8 {
+            out[l] = if m[l] { a.0[l] } else { b.0[l] };
+        }
+        Portable(out)
+    }
+    #[inline(always)]
+    fn and(a: [bool; 8], b: [bool; 8]) -> [bool; 8] {
+        let mut out = [false; 8];
+        for l in 0..8 {
+            out[l] = a[l] & b[l];
+        }
+        out
+    }
+    #[inline(always)]
+    fn bits(m: [bool; 8]) -> u32 {
+        let mut b = 0;
+        for (l, m) in m.iter().enumerate() {
+            b |= (*m as u32) << l;
+        }
+        b
+    }
+    #[inline(always)]
+    fn from_bits(b: u32) -> [bool; 8] {
+        std::array::from_fn(|l| (b >> l) & 1 != 0)
+    }
+    #[inline(always)]
+    fn log2(self) -> Self {
+        Portable(self.0.map(crate::fastmath::log2))
+    }
+    #[inline(always)]
+    fn exp2(self) -> Self {
+        Portable(self.0.map(crate::fastmath::exp2))
+    }
+}
+
+// ---------------------------------------------------------------- AVX2
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) use avx2::Avx2;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Lanes;
+    use core::arch::x86_64::*;
+    use glam::Vec3;
+
+    /// Eight lanes in one AVX register. Only constructed and used inside
+    /// functions compiled with `avx2,fma` after runtime detection (see the
+    /// module docs); every `unsafe` below relies on that alone.
+    #[derive(Clone, Copy, Debug)]
+    pub(crate) struct Avx2(pub(super) __m256);
+
+    const SQRT_2: f32 = std::f32::consts::SQRT_2;
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN_2: f32 = std::f32::consts::LN_2;
+
+    /// `_MM_SHUFFLE` (not const-stable yet).
+    const fn shuf(z: i32, y: i32, x: i32, w: i32) -> i32 {
+        (z << 6) | (y << 4) | (x << 2) | w
+    }
+
+    macro_rules! avx {
+        ($e:expr) => {
+            // SAFETY: the CPU has AVX2 and FMA: `Avx2` values exist only in
+            // code reached after `has_avx2_fma()` (module docs).
+            unsafe { $e }
+        };
+    }
+
+    impl Avx2 {
+        #[inline(always)]
+        fn c(v: f32) -> Avx2 {
+            Avx2(avx!(_mm256_set1_ps(v)))
+        }
+    }
+
+    impl Lanes for Avx2 {
+        const N: usize = 8;
+        type M = __m256;
+        #[inline(always)]
+        fn splat(v: f32) -> Self {
+            Avx2::c(v)
+        }
+        #[inline(always)]
+        fn load_xyz(p: &[Vec3]) -> [Self; 3] {
+            assert!(p.len() == 8);
+            let f = p.as_ptr() as *const f32;
+            // SAFETY: 8 `Vec3` are 24 contiguous f32 (glam's Vec3 is three
+            // f32, size 12, align 4); every load below stays inside them.
+            // AVX is present (module docs).
+            unsafe {
+                // Points 0..3 in the low halves, 4..7 in the high halves.
+                let m03 = _mm256_castps128_ps256(_mm_loadu_ps(f)); // x0 y0 z0 x1
+                let m14 = _mm256_castps128_ps256(_mm_loadu_ps(f.add(4))); // y1 z1 x2 y2
+                let m25 = _mm256_castps128_ps256(_mm_loadu_ps(f.add(8))); // z2 x3 y3 z3
+                let m03 = _mm256_insertf128_ps::<1>(m03, _mm_loadu_ps(f.add(12)));
+                let m14 = _mm256_insertf128_ps::<1>(m14, _mm_loadu_ps(f.add(16)));
+                let m25 = _mm256_insertf128_ps::<1>(m25, _mm_loadu_ps(f.add(20)));
+                let xy = _mm256_shuffle_ps::<{ shuf(2, 1, 3, 2) }>(m14, m25); // x2 y2 x3 y3
+                let yz = _mm256_shuffle_ps::<{ shuf(1, 0, 2, 1) }>(m03, m14); // y0 z0 y1 z1
+                let x = _mm256_shuffle_ps::<{ shuf(2, 0, 3, 0) }>(m03, xy);
+                let y = _mm256_shuffle_ps::<{ shuf(3, 1, 2, 0) }>(yz, xy);
+                let z = _mm256_shuffle_ps::<{ shuf(3, 0, 3, 1) }>(yz, m25);
+                [Avx2(x), Avx2(y), Avx2(z)]
+            }
+        }
+        #[inline(always)]
+        fn store(self, out: &mut [f32]) {
+            assert!(out.len() >= 8);
+            // SAFETY: `out` holds at least 8 f32 (checked); AVX is present.
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), self.0) }
+        }
+        #[inline(always)]
+        fn add(self, o: Self) -> Self {
+            Avx2(avx!(_mm256_add_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn sub(self, o: Self) -> Self {
+            Avx2(avx!(_mm256_sub_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn mul(self, o: Self) -> Self {
+            Avx2(avx!(_mm256_mul_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn div(self, o: Self) -> Self {
+            Avx2(avx!(_mm256_div_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            Avx2(avx!(_mm256_fmadd_ps(self.0, b.0, c.0)))
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            Avx2(avx!(_mm256_andnot_ps(_mm256_set1_ps(-0.0), self.0)))
+        }
+        #[inline(always)]
+        fn sqrt(self) -> Self {
+            Avx2(avx!(_mm256_sqrt_ps(self.0)))
+        }
+        #[inline(always)]
+        fn rsqrt(self) -> Self {
+            // 12-bit estimate and one Newton step: y (3 - x y²) / 2.
+            avx!({
+                let y = _mm256_rsqrt_ps(self.0);
+                let xy = _mm256_mul_ps(self.0, y);
+                let t = _mm256_fnmadd_ps(xy, y, _mm256_set1_ps(3.0));
+                _mm256_mul_ps(_mm256_mul_ps(y, _mm256_set1_ps(0.5)), t)
+            })
+            .into()
+        }
+        #[inline(always)]
+        fn recip(self) -> Self {
+            // 12-bit estimate and one Newton step: y (2 - x y).
+            avx!({
+                let y = _mm256_rcp_ps(self.0);
+                let t = _mm256_fnmadd_ps(self.0, y, _mm256_set1_ps(2.0));
+                _mm256_mul_ps(y, t)
+            })
+            .into()
+        }
+        #[inline(always)]
+        fn max_keep(self, w: Self) -> Self {
+            // maxps returns its second operand when either is NaN.
+            Avx2(avx!(_mm256_max_ps(w.0, self.0)))
+        }
+        #[inline(always)]
+        fn min_keep(self, w: Self) -> Self {
+            Avx2(avx!(_mm256_min_ps(w.0, self.0)))
+        }
+        #[inline(always)]
+        fn lt(self, o: Self) -> __m256 {
+            avx!(_mm256_cmp_ps::<_CMP_LT_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn le(self, o: Self) -> __m256 {
+            avx!(_mm256_cmp_ps::<_CMP_LE_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn ge(self, o: Self) -> __m256 {
+            avx!(_mm256_cmp_ps::<_CMP_GE_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn gt(self, o: Self) -> __m256 {
+            avx!(_mm256_cmp_ps::<_CMP_GT_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn select(m: __m256, a: Self, b: Self) -> Self {
+            Avx2(avx!(_mm256_blendv_ps(b.0, a.0, m)))
+        }
+        #[inline(always)]
+        fn and(a: __m256, b: __m256) -> __m256 {
+            avx!(_mm256_and_ps(a, b))
+        }
+        #[inline(always)]
+        fn bits(m: __m256) -> u32 {
+            avx!(_mm256_movemask_ps(m)) as u32
+        }
+        #[inline(always)]
+        fn from_bits(b: u32) -> __m256 {
+            avx!({
+                let lane = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+                let hit = _mm256_and_si256(_mm256_set1_epi32(b as i32), lane);
+                _mm256_castsi256_ps(_mm256_cmpeq_epi32(hit, lane))
+            })
+        }
+        #[inline(always)]
+        fn log2(self) -> Self {
+            // fastmath::log2, lane-wise.
+            avx!({
+                let x = self.0;
+                let bits = _mm256_castps_si256(x);
+                let e = _mm256_sub_epi32(
+                    _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xff)),
+                    _mm256_set1_epi32(127),
+                );
+                let m = _mm256_castsi256_ps(_mm256_or_si256(
+                    _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
+                    _mm256_set1_epi32(0x3f80_0000),
+                ));
+                let one = _mm256_set1_ps(1.0);
+                let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(SQRT_2));
+                let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
+                let e = _mm256_add_ps(_mm256_cvtepi32_ps(e), _mm256_and_ps(big, one));
+                let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
+                let s2 = _mm256_mul_ps(s, s);
+                // 1 + s2 (1/3 + s2 (1/5 + s2 (1/7 + s2 / 9))), the same
+                // operations as fastmath (a product then a sum, unfused).
+                let mut p = _mm256_mul_ps(s2, _mm256_set1_ps(1.0 / 9.0));
+                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 7.0), p));
+                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 5.0), p));
+                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 3.0), p));
+                p = _mm256_add_ps(one, p);
+                let r = _mm256_add_ps(
+                    e,
+                    _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(2.0 * LOG2_E), s), p),
+                );
+                let tiny = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(1e-37));
+                _mm256_blendv_ps(r, _mm256_set1_ps(-1000.0), tiny)
+            })
+            .into()
+        }
+        #[inline(always)]
+        fn exp2(self) -> Self {
+            // fastmath::exp2, lane-wise.
+            avx!({
+                let y0 = self.0;
+                // clamp(-127, 127); NaN stays NaN as in f32::clamp.
+                let y = _mm256_min_ps(
+                    _mm256_max_ps(y0, _mm256_set1_ps(-127.0)),
+                    _mm256_set1_ps(127.0),
+                );
+                let nan = _mm256_cmp_ps::<_CMP_UNORD_Q>(y0, y0);
+                let y = _mm256_blendv_ps(y, y0, nan);
+                let magic = _mm256_set1_ps(12_582_912.0);
+                let i = _mm256_sub_ps(_mm256_add_ps(y, magic), magic);
+                let f = _mm256_sub_ps(y, i);
+                let x = _mm256_mul_ps(f, _mm256_set1_ps(LN_2));
+                // 1 + x (1 + x (1/2 + ... + x / 5040)), unfused as in fastmath.
+                let mut q = _mm256_mul_ps(x, _mm256_set1_ps(1.0 / 5040.0));
+                for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0] {
+                    q = _mm256_mul_ps(x, _mm256_add_ps(_mm256_set1_ps(c), q));
+                }
+                let p = _mm256_add_ps(_mm256_set1_ps(1.0), q);
+                let ii = _mm256_cvtps_epi32(i);
+                let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+                    ii,
+                    _mm256_set1_epi32(127),
+                )));
+                let r = _mm256_mul_ps(p, scale);
+                let under = _mm256_cmp_ps::<_CMP_LT_OQ>(y, _mm256_set1_ps(-126.0));
+                _mm256_andnot_ps(under, r)
+            })
+            .into()
+        }
+    }
+
+    impl From<__m256> for Avx2 {
+        #[inline(always)]
+        fn from(v: __m256) -> Avx2 {
+            Avx2(v)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloud() -> Vec<Vec3> {
+        (0..8)
+            .map(|i| Vec3::new(i as f32, 10.0 + i as f32, 20.0 + i as f32))
+            .collect()
+    }
+
+    fn check<L: Lanes>(lanes: [L; 3]) {
+        let mut out = [[0.0f32; 8]; 3];
+        for (o, l) in out.iter_mut().zip(lanes) {
+            l.store(o);
+        }
+        for (j, o) in out.iter().enumerate() {
+            for (l, v) in o.iter().take(L::N).enumerate() {
+                assert_eq!(*v, 10.0 * j as f32 + l as f32);
+            }
+        }
+    }
+
+    #[test]
+    fn deinterleave_keeps_lane_order() {
+        let pts = cloud();
+        check(Portable::load_xyz(&pts));
+        check(<f32 as Lanes>::load_xyz(&pts[..1]));
+        #[cfg(target_arch = "x86_64")]
+        if crate::has_avx2_fma() {
+            // SAFETY: AVX2 and FMA were detected just above.
+            unsafe { avx2_checks(&pts) }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2_checks(pts: &[Vec3]) {
+        check(Avx2::load_xyz(pts));
+        // log2/exp2/rsqrt/recip against the scalar versions.
+        let mut x = 1e-30f32;
+        while x < 1e30 {
+            let xs = [x, x * 1.1, x * 1.3, x * 1.5, x * 1.7, x * 1.9, 0.0, 1.0];
+            let mut v = [0.0; 8];
+            Avx2(unsafe_load(&xs)).log2().store(&mut v);
+            for l in 0..8 {
+                assert_eq!(v[l], crate::fastmath::log2(xs[l]), "log2 {}", xs[l]);
+            }
+            Avx2(unsafe_load(&xs)).rsqrt().store(&mut v);
+            for l in 0..6 {
+                let want = 1.0 / (xs[l] as f64).sqrt();
+                assert!(
+                    ((v[l] as f64 - want) / want).abs() < 4e-7,
+                    "rsqrt {}",
+                    xs[l]
+                );
+            }
+            Avx2(unsafe_load(&xs)).recip().store(&mut v);
+            for l in 0..6 {
+                if xs[l] < 1e37 && xs[l] > 1e-37 {
+                    let want = 1.0 / xs[l] as f64;
+                    assert!(
+                        ((v[l] as f64 - want) / want).abs() < 4e-7,
+                        "recip {}",
+                        xs[l]
+                    );
+                }
+            }
+            x *= 1.37;
+        }
+        let mut y = -200.0f32;
+        while y < 200.0 {
+            let ys = [
+                y,
+                y + 0.1,
+                y + 0.2,
+                y + 0.3,
+                y + 0.4,
+                y + 0.5,
+                y + 0.6,
+                y + 0.7,
+            ];
+            let mut v = [0.0; 8];
+            Avx2(unsafe_load(&ys)).exp2().store(&mut v);
+            for l in 0..8 {
+                assert_eq!(v[l], crate::fastmath::exp2(ys[l]), "exp2 {}", ys[l]);
+            }
+            y += 0.77;
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn unsafe_load(v: &[f32; 8]) -> core::arch::x86_64::__m256 {
+        // SAFETY: 8 f32; AVX present (caller's target feature).
+        unsafe { core::arch::x86_64::_mm256_loadu_ps(v.as_ptr()) }
+    }
+}
