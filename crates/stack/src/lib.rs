@@ -3,8 +3,10 @@
 //! command's `up` and `validate` are thin layers over this crate.
 
 pub mod config;
+pub mod health;
 pub mod supervisor;
 
+pub use health::{HealthError, IpcHealth};
 pub use config::{load_stack, parse_stack, ProcessSpec, Restart, RestartPolicy, Stack, StackError};
 pub use supervisor::{
     run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, WaitOutcome,

@@ -65,6 +65,9 @@ pub struct Options {
     pub log: Arc<Mutex<dyn Write + Send>>,
     /// The longest single wait (bounds reaction time to exits).
     pub tick: Duration,
+    /// Consulted when a `bin` is found nowhere: may name a program and
+    /// leading arguments that provide it (e.g. a multi-call binary).
+    pub bin_fallback: Option<Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>>,
 }
 
 impl Default for Options {
@@ -80,6 +83,7 @@ impl Default for Options {
             env: BTreeMap::new(),
             log: Arc::new(Mutex::new(std::io::stderr())),
             tick: Duration::from_millis(20),
+            bin_fallback: None,
         }
     }
 }
@@ -206,6 +210,8 @@ enum Phase {
 struct Managed {
     spec: ProcessSpec,
     program: PathBuf,
+    /// Arguments before the spec's own (from `Options::bin_fallback`).
+    lead_args: Vec<String>,
     child: Option<Child>,
     phase: Phase,
     /// Instants of recent restarts (for the limit).
@@ -297,18 +303,24 @@ pub fn run<H: HealthSource>(
     let started = Instant::now();
     let mut procs = Vec::new();
     for (index, spec) in stack.processes.iter().enumerate() {
-        let program =
-            resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs).map_err(|searched| {
-                SuperviseError::BinNotFound {
+        let (program, lead_args) = match resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs)
+        {
+            Ok(p) => (p, Vec::new()),
+            Err(searched) => opts
+                .bin_fallback
+                .as_ref()
+                .and_then(|f| f(&spec.bin))
+                .ok_or_else(|| SuperviseError::BinNotFound {
                     file: stack.file.clone(),
                     index,
                     bin: spec.bin.clone(),
                     searched,
-                }
-            })?;
+                })?,
+        };
         procs.push(Managed {
             spec: spec.clone(),
             program,
+            lead_args,
             child: None,
             phase: Phase::Done,
             recent: VecDeque::new(),
@@ -407,7 +419,8 @@ fn spawn(
     on_event: &mut impl FnMut(&Event),
 ) {
     let mut cmd = Command::new(&p.program);
-    cmd.args(&p.spec.args)
+    cmd.args(&p.lead_args)
+        .args(&p.spec.args)
         .current_dir(&p.spec.cwd)
         .envs(&opts.env)
         .envs(&p.spec.env)

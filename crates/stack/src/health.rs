@@ -1,0 +1,80 @@
+//! Liveness over iceoryx2: the supervisor's own node in the stack's domain,
+//! subscribed to `stack/health`. Waiting happens in `Node::wait`, so SIGINT
+//! and SIGTERM reach the supervisor as a clean stop request.
+
+use crate::supervisor::{Beat, HealthSource, WaitOutcome};
+use iceoryx2::node::NodeWaitFailure;
+use sepf_msgs::{Heartbeat, HeartbeatState};
+use sepf_node::{NodeContext, NodeContextError, PortError, Subscriber};
+use std::time::Duration;
+
+/// Why the supervisor's health port could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum HealthError {
+    #[error(transparent)]
+    Node(#[from] NodeContextError),
+    #[error("cannot subscribe to stack/health: {0}")]
+    Port(#[from] PortError),
+}
+
+/// Heartbeats of every process of the domain.
+pub struct IpcHealth {
+    ctx: NodeContext,
+    beats: Subscriber<Heartbeat>,
+    /// Extra work done after each wait (e.g. the `sepf up` monitor draining
+    /// its own subscribers); it runs on the supervisor's thread.
+    on_tick: Option<Box<dyn FnMut(&NodeContext)>>,
+}
+
+impl IpcHealth {
+    /// The supervisor's node (`process_id`, e.g. "supervisor") in `domain`.
+    pub fn new(domain: &str, process_id: &str) -> Result<IpcHealth, HealthError> {
+        let ctx = NodeContext::new(domain, process_id)?;
+        let beats = ctx.subscriber::<Heartbeat>()?;
+        Ok(IpcHealth {
+            ctx,
+            beats,
+            on_tick: None,
+        })
+    }
+
+    /// The node, to create more ports on the supervisor's thread.
+    pub fn context(&self) -> &NodeContext {
+        &self.ctx
+    }
+
+    /// Runs `f` after every wait.
+    pub fn set_on_tick(&mut self, f: impl FnMut(&NodeContext) + 'static) {
+        self.on_tick = Some(Box::new(f));
+    }
+}
+
+impl HealthSource for IpcHealth {
+    fn wait(&mut self, timeout: Duration) -> WaitOutcome {
+        let outcome = match self.ctx.node().wait(timeout) {
+            Err(NodeWaitFailure::TerminationRequest) => WaitOutcome::Terminate,
+            _ => WaitOutcome::Tick,
+        };
+        if let Some(f) = self.on_tick.as_mut() {
+            f(&self.ctx);
+        }
+        outcome
+    }
+
+    fn drain(&mut self, out: &mut Vec<Beat>) {
+        let _ = self.beats.for_each(|r| {
+            let hb = r.msg;
+            if let Some(id) = hb.process_id_str() {
+                out.push(Beat {
+                    process_id: id.to_string(),
+                    pid: hb.pid,
+                    ready: hb.state() == Ok(HeartbeatState::Ready),
+                });
+            }
+        });
+    }
+
+    fn cleanup_dead(&mut self) {
+        let _ = self.ctx.cleanup_dead_nodes();
+    }
+}
