@@ -715,6 +715,7 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "quad_oblique_45.toml",
         "delayed_head_on.toml",
         "depth_head_on.toml",
+        "demo_room.toml",
     ]
 }
 
