@@ -114,7 +114,7 @@ struct SepfK {
     dc: [f32; 4],
     /// `1/len` of the outer half-lengths.
     inv_o: [f32; 4],
-    /// `n log2(len_o / len_i)`: `n log2 |t_i| = n log2 |t_o| + lc`.
+    /// `(len_o / len_i)^n`: `|t_i|^n = |t_o|^n lc`.
     lc: [f32; 4],
 }
 
@@ -146,7 +146,7 @@ impl SepfK {
             ci: ci.map(|c| c as f32),
             dc: std::array::from_fn(|j| (ci[j] - co[j]) as f32),
             inv_o: o.map(|l| l.recip() as f32),
-            lc: std::array::from_fn(|j| (n64 * (o[j] / i[j]).log2()) as f32),
+            lc: std::array::from_fn(|j| (o[j] / i[j]).powf(n64) as f32),
         }
     }
 }
@@ -321,7 +321,7 @@ impl Exponent for EvenInt {
 }
 
 /// Any real `n >= 2`: `|t|^n = exp2(n log2 |t|)` on `t = l / len`, vectorised;
-/// the inner terms from the same logarithms (`+ lc`). The bound is
+/// the inner terms from the same powers (times `(len_o / len_i)^n`). The bound is
 /// `sum (t^2)^k` with `2k >= n` the next even integer: for `|t| <= 1` each
 /// term is at most `|t|^n`, and any `|t| > 1` puts the point outside anyway,
 /// so `bound >= 1` implies `S_o >= 1`.
@@ -362,18 +362,31 @@ impl Exponent for Real {
             n.mul(t[1].abs().log2()),
             n.mul(t[2].abs().log2()),
         ];
-        let lc = [fb(front, &k.lc), k.lc[2], k.lc[3]];
-        let so = y[0].exp2().add(y[1].exp2()).add(y[2].exp2());
-        let si = y[0]
-            .add(lc[0])
-            .exp2()
-            .add(y[1].add(lc[1]).exp2())
-            .add(y[2].add(lc[2]).exp2());
+        let p = [y[0].exp2(), y[1].exp2(), y[2].exp2()];
+        let so = p[0].add(p[1]).add(p[2]);
+        let si = dot_fb(&p, front, &k.lc);
         let inv_n = L::splat(self.inv_n);
         let ro = so.log2().mul(inv_n).exp2();
         let ri = si.log2().mul(inv_n).exp2();
         (so, si, ramp_generic(ro, ri))
     }
+}
+
+/// `$body` for `$s` = 0 and 1 below `$ns` (at most two SEPFs), with the
+/// index a constant: the per-SEPF state then lives in registers (a loop
+/// over `s` kept it in memory, with masked stores).
+macro_rules! unroll {
+    ($ns:expr, |$s:ident| $body:block) => {{
+        const { assert!($ns <= 2) };
+        if $ns > 0 {
+            let $s = 0;
+            $body
+        }
+        if $ns > 1 {
+            let $s = 1;
+            $body
+        }
+    }};
 }
 
 const AXIAL: u8 = 0;
@@ -435,7 +448,7 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     let mut saved = [[zero; 3]; NS];
     let mut cand = [valid; NS];
     let mut any = 0u32;
-    for s in 0..NS {
+    unroll!(NS, |s| {
         let k = &kc[s];
         let a = &k.axes;
         let l = [
@@ -450,7 +463,7 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
         loc[s] = l;
         bound[s] = b;
         saved[s] = sv;
-    }
+    });
     if any == 0 {
         return;
     }
@@ -458,54 +471,53 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     // Phase 2: the SEPFs some lane of this group is (maybe) inside of.
     let inv_r = r2.rsqrt();
     let mut act = 0u32;
-    for s in 0..NS {
-        if L::bits(cand[s]) == 0 {
-            continue;
-        }
-        let k = &kc[s];
-        let l = &loc[s];
-        let (so, si, ramp) = e.ramp(k, l, front[s], bound[s], saved[s]);
-        let inside_o = if E::EXACT {
-            cand[s]
-        } else {
-            L::and(cand[s], so.lt(one))
-        };
-        let inside_i = si.le(one);
-        let strength = L::select(inside_o, L::select(inside_i, one, ramp), zero);
-        let kk = L::select(inside_o, strength.mul(k.m.mul(inv_r)), zero);
-        let ob = L::bits(inside_o);
-        act |= ob;
-        let stronger = strength.gt(st.lim_k[s]);
-        st.lim_k[s] = L::select(stronger, strength, st.lim_k[s]);
-        st.lim_g[s] = L::select(stronger, gv, st.lim_g[s]);
-        match RULE {
-            AXIAL => {
-                let a = &mut st.ax[s];
-                let wa = kk.mul(l[0]);
-                let w1 = kk.mul(l[1]);
-                let w2 = kk.mul(l[2]);
-                a[0] = a[0].max_keep(wa);
-                a[1] = a[1].max_keep(w1);
-                a[2] = a[2].min_keep(w1);
-                a[3] = a[3].max_keep(w2);
-                a[4] = a[4].min_keep(w2);
-            }
-            EXTREMAL => {
-                for (j, c) in [x, y, z].into_iter().enumerate() {
-                    let w = kk.mul(c);
-                    st.bmax[j] = st.bmax[j].max_keep(w);
-                    st.bmin[j] = st.bmin[j].min_keep(w);
+    unroll!(NS, |s| {
+        if L::bits(cand[s]) != 0 {
+            let k = &kc[s];
+            let l = &loc[s];
+            let (so, si, ramp) = e.ramp(k, l, front[s], bound[s], saved[s]);
+            let inside_o = if E::EXACT {
+                cand[s]
+            } else {
+                L::and(cand[s], so.lt(one))
+            };
+            let inside_i = si.le(one);
+            let strength = L::select(inside_o, L::select(inside_i, one, ramp), zero);
+            let kk = L::select(inside_o, strength.mul(k.m.mul(inv_r)), zero);
+            let ob = L::bits(inside_o);
+            act |= ob;
+            let stronger = strength.gt(st.lim_k[s]);
+            st.lim_k[s] = L::select(stronger, strength, st.lim_k[s]);
+            st.lim_g[s] = L::select(stronger, gv, st.lim_g[s]);
+            match RULE {
+                AXIAL => {
+                    let a = &mut st.ax[s];
+                    let wa = kk.mul(l[0]);
+                    let w1 = kk.mul(l[1]);
+                    let w2 = kk.mul(l[2]);
+                    a[0] = a[0].max_keep(wa);
+                    a[1] = a[1].max_keep(w1);
+                    a[2] = a[2].min_keep(w1);
+                    a[3] = a[3].max_keep(w2);
+                    a[4] = a[4].min_keep(w2);
+                }
+                EXTREMAL => {
+                    for (j, c) in [x, y, z].into_iter().enumerate() {
+                        let w = kk.mul(c);
+                        st.bmax[j] = st.bmax[j].max_keep(w);
+                        st.bmin[j] = st.bmin[j].min_keep(w);
+                    }
+                }
+                _ => {
+                    // kk is 0 for lanes outside; x, y, z are finite.
+                    for (j, c) in [x, y, z].into_iter().enumerate() {
+                        st.sum[j] = kk.mul_add(c, st.sum[j]);
+                    }
+                    st.nonzero += L::bits(kk.gt(zero)).count_ones() as u64;
                 }
             }
-            _ => {
-                // kk is 0 for lanes outside; x, y, z are finite.
-                for (j, c) in [x, y, z].into_iter().enumerate() {
-                    st.sum[j] = kk.mul_add(c, st.sum[j]);
-                }
-                st.nonzero += L::bits(kk.gt(zero)).count_ones() as u64;
-            }
         }
-    }
+    });
     st.active += act.count_ones() as u64;
 }
 

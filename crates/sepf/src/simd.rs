@@ -12,7 +12,8 @@
 //! Every method is `#[inline(always)]` so that the whole kernel becomes one
 //! function with its accumulators in registers.
 //!
-//! `log2`/`exp2` follow `fastmath.rs` operation for operation.
+//! `log2`/`exp2` follow `fastmath.rs`'s algorithm (the AVX2 ones with FMA
+//! and a Newton-refined reciprocal instead of the division).
 
 use glam::Vec3;
 
@@ -506,12 +507,14 @@ mod avx2 {
         }
         #[inline(always)]
         fn log2(self) -> Self {
-            // fastmath::log2, lane-wise.
+            // fastmath::log2's algorithm; the division by a reciprocal with
+            // a Newton step and the polynomial in FMA Horner form (within
+            // 4e-7 of fastmath, see the tests).
             avx!({
                 let x = self.0;
                 let bits = _mm256_castps_si256(x);
                 let e = _mm256_sub_epi32(
-                    _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xff)),
+                    _mm256_srli_epi32::<23>(_mm256_and_si256(bits, _mm256_set1_epi32(0x7f80_0000))),
                     _mm256_set1_epi32(127),
                 );
                 let m = _mm256_castsi256_ps(_mm256_or_si256(
@@ -522,19 +525,13 @@ mod avx2 {
                 let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(SQRT_2));
                 let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
                 let e = _mm256_add_ps(_mm256_cvtepi32_ps(e), _mm256_and_ps(big, one));
-                let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
+                let s = _mm256_mul_ps(_mm256_sub_ps(m, one), Avx2(_mm256_add_ps(m, one)).recip().0);
                 let s2 = _mm256_mul_ps(s, s);
-                // 1 + s2 (1/3 + s2 (1/5 + s2 (1/7 + s2 / 9))), the same
-                // operations as fastmath (a product then a sum, unfused).
-                let mut p = _mm256_mul_ps(s2, _mm256_set1_ps(1.0 / 9.0));
-                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 7.0), p));
-                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 5.0), p));
-                p = _mm256_mul_ps(s2, _mm256_add_ps(_mm256_set1_ps(1.0 / 3.0), p));
-                p = _mm256_add_ps(one, p);
-                let r = _mm256_add_ps(
-                    e,
-                    _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(2.0 * LOG2_E), s), p),
-                );
+                let mut p = _mm256_set1_ps(1.0 / 9.0);
+                for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
+                    p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(c));
+                }
+                let r = _mm256_fmadd_ps(_mm256_mul_ps(_mm256_set1_ps(2.0 * LOG2_E), s), p, e);
                 let tiny = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(1e-37));
                 _mm256_blendv_ps(r, _mm256_set1_ps(-1000.0), tiny)
             })
@@ -542,26 +539,29 @@ mod avx2 {
         }
         #[inline(always)]
         fn exp2(self) -> Self {
-            // fastmath::exp2, lane-wise.
+            // fastmath::exp2's algorithm, the polynomial in FMA Horner form;
+            // NaN gives 0 here (the kernel never passes one).
             avx!({
-                let y0 = self.0;
-                // clamp(-127, 127); NaN stays NaN as in f32::clamp.
                 let y = _mm256_min_ps(
-                    _mm256_max_ps(y0, _mm256_set1_ps(-127.0)),
+                    _mm256_max_ps(self.0, _mm256_set1_ps(-127.0)),
                     _mm256_set1_ps(127.0),
                 );
-                let nan = _mm256_cmp_ps::<_CMP_UNORD_Q>(y0, y0);
-                let y = _mm256_blendv_ps(y, y0, nan);
                 let magic = _mm256_set1_ps(12_582_912.0);
                 let i = _mm256_sub_ps(_mm256_add_ps(y, magic), magic);
                 let f = _mm256_sub_ps(y, i);
                 let x = _mm256_mul_ps(f, _mm256_set1_ps(LN_2));
-                // 1 + x (1 + x (1/2 + ... + x / 5040)), unfused as in fastmath.
-                let mut q = _mm256_mul_ps(x, _mm256_set1_ps(1.0 / 5040.0));
-                for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0] {
-                    q = _mm256_mul_ps(x, _mm256_add_ps(_mm256_set1_ps(c), q));
+                let mut p = _mm256_set1_ps(1.0 / 5040.0);
+                for c in [
+                    1.0 / 720.0,
+                    1.0 / 120.0,
+                    1.0 / 24.0,
+                    1.0 / 6.0,
+                    0.5,
+                    1.0,
+                    1.0,
+                ] {
+                    p = _mm256_fmadd_ps(p, x, _mm256_set1_ps(c));
                 }
-                let p = _mm256_add_ps(_mm256_set1_ps(1.0), q);
                 let ii = _mm256_cvtps_epi32(i);
                 let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
                     ii,
@@ -628,7 +628,12 @@ mod tests {
             let mut v = [0.0; 8];
             Avx2(unsafe_load(&xs)).log2().store(&mut v);
             for l in 0..8 {
-                assert_eq!(v[l], crate::fastmath::log2(xs[l]), "log2 {}", xs[l]);
+                let want = crate::fastmath::log2(xs[l]);
+                assert!(
+                    (v[l] - want).abs() <= 4e-7 * want.abs().max(1.0),
+                    "log2 {}",
+                    xs[l]
+                );
             }
             Avx2(unsafe_load(&xs)).rsqrt().store(&mut v);
             for l in 0..6 {
@@ -667,7 +672,8 @@ mod tests {
             let mut v = [0.0; 8];
             Avx2(unsafe_load(&ys)).exp2().store(&mut v);
             for l in 0..8 {
-                assert_eq!(v[l], crate::fastmath::exp2(ys[l]), "exp2 {}", ys[l]);
+                let want = crate::fastmath::exp2(ys[l]);
+                assert!((v[l] - want).abs() <= 1e-6 * want, "exp2 {}", ys[l]);
             }
             y += 0.77;
         }
