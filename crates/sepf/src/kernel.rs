@@ -745,6 +745,28 @@ unsafe fn run_avx2<E: Exponent, const NS: usize, const RULE: u8>(
     run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
 }
 
+/// The same `__m256` kernel where AVX-512VL is present too: the encoding
+/// then has 32 vector registers (and mask registers for the selects), which
+/// keeps the accumulators out of memory.
+///
+/// # Safety
+/// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+unsafe fn run_avx512vl<E: Exponent, const NS: usize, const RULE: u8>(
+    e: E,
+    sepfs: &[SepfK; NS],
+    points: &[Vec3],
+    base: usize,
+) -> Accum {
+    run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx512vl() -> bool {
+    std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl")
+}
+
 #[cfg(target_arch = "x86_64")]
 fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
     e: E,
@@ -753,6 +775,10 @@ fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
     base: usize,
 ) -> Accum {
     assert!(has_avx2_fma());
+    if has_avx512vl() {
+        // SAFETY: AVX2 and FMA are present (asserted), AVX-512F/VL detected.
+        return unsafe { run_avx512vl::<E, NS, RULE>(e, sepfs, points, base) };
+    }
     // SAFETY: AVX2 and FMA are present (asserted; callers check first, so
     // the assertion is a cached flag load that never fails).
     unsafe { run_avx2::<E, NS, RULE>(e, sepfs, points, base) }
