@@ -34,6 +34,17 @@ pub enum NodeContextError {
     TerminationRequested,
 }
 
+/// iceoryx2 logs a warning at every start when no config file exists (the
+/// defaults are what sepf wants) and prints its own diagnostics on stderr:
+/// only errors by default; `IOX2_LOG_LEVEL=warn` (or `info`, `debug`) shows
+/// more. Done once per process, before the first iceoryx2 call.
+fn quiet_iceoryx2_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error)
+    });
+}
+
 /// One process's iceoryx2 node under the stack's domain.
 ///
 /// Every port made from it lives in the domain's iceoryx2 prefix
@@ -76,6 +87,7 @@ impl NodeContext {
         }
         let node_name = NodeName::new(process_id).map_err(|_| invalid_id())?;
 
+        quiet_iceoryx2_logs();
         let mut config = Config::global_config().clone();
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|_| NodeContextError::InvalidDomain {

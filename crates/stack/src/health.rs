@@ -6,7 +6,14 @@ use crate::supervisor::{Beat, HealthSource, WaitOutcome};
 use iceoryx2::node::NodeWaitFailure;
 use sepf_msgs::{Heartbeat, HeartbeatState};
 use sepf_node::{NodeContext, NodeContextError, PortError, Subscriber};
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::rc::Rc;
 use std::time::Duration;
+
+/// The newest heartbeat of every process incarnation, keyed by
+/// `(process id, pid)`: its loss counters survive the process.
+pub type BeatLog = Rc<RefCell<BTreeMap<(String, u32), Heartbeat>>>;
 
 /// Why the supervisor's health port could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -24,6 +31,7 @@ pub struct IpcHealth {
     /// Extra work done after each wait (e.g. the `sepf up` monitor draining
     /// its own subscribers); it runs on the supervisor's thread.
     on_tick: Option<Box<dyn FnMut(&NodeContext)>>,
+    log: BeatLog,
 }
 
 impl IpcHealth {
@@ -35,12 +43,18 @@ impl IpcHealth {
             ctx,
             beats,
             on_tick: None,
+            log: BeatLog::default(),
         })
     }
 
     /// The node, to create more ports on the supervisor's thread.
     pub fn context(&self) -> &NodeContext {
         &self.ctx
+    }
+
+    /// The newest heartbeat of every process incarnation seen so far.
+    pub fn beat_log(&self) -> BeatLog {
+        Rc::clone(&self.log)
     }
 
     /// Runs `f` after every wait.
@@ -65,6 +79,7 @@ impl HealthSource for IpcHealth {
         let _ = self.beats.for_each(|r| {
             let hb = r.msg;
             if let Some(id) = hb.process_id_str() {
+                self.log.borrow_mut().insert((id.to_string(), hb.pid), hb);
                 out.push(Beat {
                     process_id: id.to_string(),
                     pid: hb.pid,

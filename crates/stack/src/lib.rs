@@ -6,8 +6,8 @@ pub mod config;
 pub mod health;
 pub mod supervisor;
 
-pub use health::{HealthError, IpcHealth};
 pub use config::{load_stack, parse_stack, ProcessSpec, Restart, RestartPolicy, Stack, StackError};
+pub use health::{BeatLog, HealthError, IpcHealth};
 pub use supervisor::{
     run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, WaitOutcome,
 };

@@ -303,8 +303,7 @@ pub fn run<H: HealthSource>(
     let started = Instant::now();
     let mut procs = Vec::new();
     for (index, spec) in stack.processes.iter().enumerate() {
-        let (program, lead_args) = match resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs)
-        {
+        let (program, lead_args) = match resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs) {
             Ok(p) => (p, Vec::new()),
             Err(searched) => opts
                 .bin_fallback

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 mod eval;
 mod plot;
 mod scenario_cmd;
+mod services;
 mod up;
 
 #[derive(Parser)]

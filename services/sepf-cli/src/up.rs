@@ -1,19 +1,700 @@
-//! `sepf up` and `sepf validate` (being written).
+//! `sepf up` and `sepf validate`: run a stack under the supervisor, with a
+//! live one-line status and a summary; check a stack file.
+//!
+//! The supervisor (crates/stack) does the process work. This module adds the
+//! monitor: the `sepf up` process subscribes to `vehicle/state` and
+//! `filter/reference` in the stack's domain, so the status line, the
+//! trajectory CSV and the summary come from the same shared memory the
+//! services use, not from guesses.
 
+use hdrhistogram::Histogram;
+use sepf_msgs::{ReferenceStatus, VehicleState, VelocityReference, NO_SEQ};
+use sepf_node::{NodeContext, Subscriber};
+use sepf_stack::supervisor::{Event, Options, Report};
+use sepf_stack::{BeatLog, IpcHealth, Stack};
+use serde_json::{json, Map, Value};
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::rc::Rc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The demo stack, embedded so `sepf up` needs no file.
+pub const DEMO_STACK: &str = include_str!("../../../deploy/stacks/demo.toml");
+/// How the embedded demo is named in messages.
+pub const DEMO_NAME: &str = "<embedded demo: deploy/stacks/demo.toml>";
 
 #[derive(Debug, clap::Args)]
-pub struct UpArgs {}
-
-#[derive(Debug, clap::Args)]
-pub struct ValidateArgs {}
-
-pub fn up(_a: UpArgs) -> ExitCode {
-    eprintln!("sepf up: not available in this build yet");
-    ExitCode::from(1)
+pub struct UpArgs {
+    /// The stack file (default: the embedded demo stack).
+    pub stack: Option<PathBuf>,
+    /// Stop cleanly after this many seconds.
+    #[arg(long, value_name = "SECS")]
+    pub duration: Option<f64>,
+    /// Write DIR/summary.json and DIR/trajectory.csv (and the services'
+    /// stats files under DIR/stats/).
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+    /// Run under this iceoryx2 domain instead of the file's (tests use a
+    /// fresh one each).
+    #[arg(long)]
+    pub domain: Option<String>,
+    /// Where to look for the service binaries first (default: next to `sepf`).
+    #[arg(long = "bin-dir", value_name = "DIR")]
+    pub bin_dirs: Vec<PathBuf>,
+    /// No live status line.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
-pub fn validate(_a: ValidateArgs) -> ExitCode {
-    eprintln!("sepf validate: not available in this build yet");
-    ExitCode::from(1)
+#[derive(Debug, clap::Args)]
+pub struct ValidateArgs {
+    /// The stack file to check.
+    pub stack: PathBuf,
+    /// Also look for the binaries here.
+    #[arg(long = "bin-dir", value_name = "DIR")]
+    pub bin_dirs: Vec<PathBuf>,
+}
+
+/// Loads the stack named on the command line, or the embedded demo.
+pub fn load(path: Option<&Path>) -> Result<Stack, sepf_stack::StackError> {
+    match path {
+        Some(p) => sepf_stack::load_stack(p),
+        None => {
+            let cwd = std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."));
+            sepf_stack::parse_stack(DEMO_STACK, DEMO_NAME, &cwd)
+        }
+    }
+}
+
+fn default_bin_dirs(extra: &[PathBuf]) -> Vec<PathBuf> {
+    let mut dirs = extra.to_vec();
+    dirs.extend(Options::default().bin_dirs);
+    dirs
+}
+
+/// `sepf validate STACK`: exit 0 and the start order, or 2 and the error.
+pub fn validate(args: ValidateArgs) -> ExitCode {
+    let stack = match load(Some(&args.stack)) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("sepf validate: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let dirs = default_bin_dirs(&args.bin_dirs);
+    let mut ok = true;
+    for (i, p) in stack.processes.iter().enumerate() {
+        if let Err(searched) = sepf_stack::supervisor::resolve_bin(&p.bin, &stack.base_dir, &dirs) {
+            if crate::services::fallback(&p.bin).is_none() {
+                eprintln!(
+                    "sepf validate: warning: {}: process {} (`{}`): bin `{}` not found ({searched})",
+                    stack.file, i, p.id, p.bin
+                );
+                ok = false;
+            }
+        }
+    }
+    let order: Vec<&str> = stack.processes.iter().map(|p| p.id.as_str()).collect();
+    println!(
+        "{}: stack `{}`, domain `{}`, {} processes, start order: {}{}",
+        stack.file,
+        stack.name,
+        stack.domain,
+        stack.processes.len(),
+        order.join(" → "),
+        if ok { "" } else { " (some binaries not found)" }
+    );
+    ExitCode::SUCCESS
+}
+
+/// One row of the trajectory CSV.
+#[derive(Debug, Clone, Copy)]
+struct TrajRow {
+    t_s: f64,
+    state: VehicleState,
+    v_ref: [f32; 3],
+    status: u32,
+}
+
+/// What the monitor saw, fed from the supervisor's thread after each wait.
+struct Monitor {
+    states: Subscriber<VehicleState>,
+    refs: Subscriber<VelocityReference>,
+    t0_ns: u64,
+    last_row_ns: u64,
+    rows: Vec<TrajRow>,
+    min_clearance: f32,
+    collisions: u32,
+    in_collision: bool,
+    last_state: Option<VehicleState>,
+    last_ref: Option<VelocityReference>,
+    statuses: BTreeMap<&'static str, u64>,
+    /// Cloud taken → reference received here, µs.
+    e2e_us: Histogram<u64>,
+    last_print: Instant,
+    restarts: u32,
+    tty: bool,
+    quiet: bool,
+    log: Arc<Mutex<StatusAwareLog>>,
+}
+
+impl Monitor {
+    fn poll(&mut self) {
+        let now_ns = sepf_msgs::monotonic_ns();
+        let _ = self.states.for_each(|r| {
+            let s = r.msg;
+            if s.clearance_m.is_finite() {
+                self.min_clearance = self.min_clearance.min(s.clearance_m);
+                let hit = s.clearance_m <= 0.0;
+                if hit && !self.in_collision {
+                    self.collisions += 1;
+                }
+                self.in_collision = hit;
+            }
+            // The trajectory at 20 Hz of state time.
+            if s.stamp_taken_ns >= self.last_row_ns + 50_000_000 || self.rows.is_empty() {
+                self.last_row_ns = s.stamp_taken_ns;
+                let (v_ref, status) = self
+                    .last_ref
+                    .map(|r| (r.v_ref, r.status))
+                    .unwrap_or(([0.0; 3], ReferenceStatus::NoCloud as u32));
+                self.rows.push(TrajRow {
+                    t_s: s.stamp_taken_ns.saturating_sub(self.t0_ns) as f64 * 1e-9,
+                    state: s,
+                    v_ref,
+                    status,
+                });
+            }
+            self.last_state = Some(s);
+        });
+        let _ = self.refs.for_each(|r| {
+            let m = r.msg;
+            if m.cloud_seq != NO_SEQ && r.received_ns >= m.cloud_stamp_taken_ns {
+                let _ = self
+                    .e2e_us
+                    .record(((r.received_ns - m.cloud_stamp_taken_ns) / 1000).max(1));
+            }
+            let name = m.status().map(|s| s.as_str()).unwrap_or("unknown");
+            *self.statuses.entry(name).or_default() += 1;
+            self.last_ref = Some(m);
+        });
+        if !self.quiet && self.last_print.elapsed() >= Duration::from_millis(500) {
+            self.last_print = Instant::now();
+            let line = self.status_line(now_ns);
+            let mut log = self.log.lock().unwrap_or_else(|e| e.into_inner());
+            log.status(&line, self.tty);
+        }
+    }
+
+    fn status_line(&self, now_ns: u64) -> String {
+        let t = now_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
+        let mut s = format!("sepf up {t:6.1} s");
+        if let Some(st) = self.last_state {
+            let v = glam::Vec3::from(st.velocity_body);
+            s += &format!(
+                " | pos ({:6.2}, {:6.2}, {:5.2}) | speed {:4.2} m/s | clearance {:5.2} m (min {:5.2})",
+                st.position[0],
+                st.position[1],
+                st.position[2],
+                v.length(),
+                st.clearance_m,
+                self.min_clearance
+            );
+        } else {
+            s += " | waiting for vehicle/state";
+        }
+        if let Some(r) = self.last_ref {
+            let status = r.status().map(|s| s.as_str()).unwrap_or("?");
+            s += &format!(
+                " | ref {status} v_ref ({:5.2}, {:5.2}, {:5.2})",
+                r.v_ref[0], r.v_ref[1], r.v_ref[2]
+            );
+        }
+        if !self.e2e_us.is_empty() {
+            s += &format!(" | e2e p50 {} µs", self.e2e_us.value_at_quantile(0.5));
+        }
+        s += &format!(
+            " | collisions {} | restarts {}",
+            self.collisions, self.restarts
+        );
+        s
+    }
+}
+
+/// The supervisor's log sink: forwards children's lines and keeps the live
+/// status line (on a terminal) below them.
+struct StatusAwareLog {
+    out: std::io::Stderr,
+    status_shown: bool,
+}
+
+impl StatusAwareLog {
+    fn status(&mut self, line: &str, tty: bool) {
+        if tty {
+            let _ = write!(self.out, "\r\x1b[K{line}");
+            self.status_shown = true;
+        } else {
+            let _ = writeln!(self.out, "{line}");
+        }
+        let _ = self.out.flush();
+    }
+    fn clear(&mut self) {
+        if self.status_shown {
+            let _ = write!(self.out, "\r\x1b[K");
+            self.status_shown = false;
+        }
+    }
+}
+
+impl Write for StatusAwareLog {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.clear();
+        self.out.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+/// Forwards `Write` to the shared status-aware log (the supervisor wants a
+/// `dyn Write + Send`).
+struct SharedLog(Arc<Mutex<StatusAwareLog>>);
+impl Write for SharedLog {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).flush()
+    }
+}
+
+fn percentiles(h: &Histogram<u64>) -> Value {
+    if h.is_empty() {
+        return json!({"p50": null, "p90": null, "p99": null, "p999": null, "max": null, "count": 0});
+    }
+    json!({
+        "p50": h.value_at_quantile(0.5),
+        "p90": h.value_at_quantile(0.9),
+        "p99": h.value_at_quantile(0.99),
+        "p999": h.value_at_quantile(0.999),
+        "max": h.max(),
+        "count": h.len(),
+    })
+}
+
+/// Reads every `*.json` the services wrote into the stats directory.
+fn read_stats(dir: &Path) -> Vec<Value> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut out: Vec<(PathBuf, Value)> = entries
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+        .filter_map(|e| {
+            let text = std::fs::read_to_string(e.path()).ok()?;
+            Some((e.path(), serde_json::from_str(&text).ok()?))
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out.into_iter().map(|(_, v)| v).collect()
+}
+
+/// The summary of a run (ARCHITECTURE.md's `summary.json`, plus details).
+fn summary(
+    stack: &Stack,
+    report: &Report,
+    mon: &Monitor,
+    stats: &[Value],
+    beats: &BeatLog,
+) -> Value {
+    // Loss per topic: the newest heartbeat of every process incarnation
+    // carries its subscribers' loss counters (a killed process's last beat
+    // still counts); stats files add what happened after the last beat.
+    let mut lost: BTreeMap<String, u64> = BTreeMap::new();
+    for t in sepf_msgs::TOPICS.iter() {
+        lost.insert(t.service.to_string(), 0);
+    }
+    let mut from_stats: BTreeMap<(String, u64), BTreeMap<String, u64>> = BTreeMap::new();
+    for s in stats {
+        let id = s["id"].as_str().unwrap_or("").to_string();
+        let pid = s["pid"].as_u64().unwrap_or(0);
+        if let Some(m) = s["lost"].as_object() {
+            let entry = from_stats.entry((id, pid)).or_default();
+            for (k, v) in m {
+                entry.insert(k.clone(), v.as_u64().unwrap_or(0));
+            }
+        }
+    }
+    for ((id, pid), hb) in beats.borrow().iter() {
+        let exact = from_stats.get(&(id.clone(), *pid as u64));
+        for t in sepf_msgs::TOPICS.iter() {
+            let n = exact
+                .and_then(|m| m.get(t.service).copied())
+                .unwrap_or(hb.lost[t.id.index()]);
+            *lost.entry(t.service.to_string()).or_default() += n;
+        }
+    }
+    // End-to-end latency as the dynamics measured it (cloud taken →
+    // reference received by dynamics); the monitor's own view otherwise.
+    let dyn_e2e = stats
+        .iter()
+        .filter(|s| s.get("end_to_end_us").is_some())
+        .max_by_key(|s| s["end_to_end_us"]["count"].as_u64().unwrap_or(0))
+        .map(|s| s["end_to_end_us"].clone());
+    let monitor_e2e = percentiles(&mon.e2e_us);
+    let e2e = dyn_e2e.clone().unwrap_or_else(|| monitor_e2e.clone());
+    let mut min_clearance = mon.min_clearance;
+    let mut collisions = mon.collisions as u64;
+    for s in stats {
+        if let Some(c) = s["min_clearance_m"].as_f64() {
+            min_clearance = min_clearance.min(c as f32);
+        }
+        if let Some(c) = s["collisions"].as_u64() {
+            collisions = collisions.max(c);
+        }
+    }
+    let restarts: Map<String, Value> = report
+        .restarts
+        .iter()
+        .map(|(k, v)| (k.clone(), json!(v)))
+        .collect();
+    let restart_to_ready: Map<String, Value> = report
+        .restart_to_ready
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                json!(v.iter().map(|d| d.as_secs_f64()).collect::<Vec<_>>()),
+            )
+        })
+        .collect();
+    json!({
+        "stack": stack.name,
+        "domain": stack.domain,
+        "duration_s": report.elapsed.as_secs_f64(),
+        "stop_reason": report.reason.to_string(),
+        "clean": report.reason.is_clean(),
+        "collisions": collisions,
+        "min_clearance_m": if min_clearance.is_finite() { json!(min_clearance) } else { Value::Null },
+        "final_position": mon.last_state.map(|s| json!(s.position)),
+        "restarts": restarts,
+        "restart_to_ready_s": restart_to_ready,
+        "killed_at_stop": report.killed_at_stop,
+        "lost": lost,
+        "latency_us": {
+            "end_to_end": {"p50": e2e["p50"], "p99": e2e["p99"], "max": e2e["max"]},
+            "end_to_end_detail": e2e,
+            "source": if dyn_e2e.is_some() { "dynamics" } else { "monitor" },
+            "monitor": monitor_e2e,
+        },
+        "references": mon.statuses,
+        "states_seen": mon.rows.len(),
+    })
+}
+
+fn write_trajectory(path: &Path, rows: &[TrajRow]) -> std::io::Result<()> {
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        out,
+        "t_s,x,y,z,vx_body,vy_body,vz_body,yaw_rad,clearance_m,vref_x,vref_y,vref_z,status"
+    )?;
+    for r in rows {
+        let s = &r.state;
+        let q = glam::Quat::from_array(s.orientation);
+        let (yaw, _, _) = q.to_euler(glam::EulerRot::ZYX);
+        let status = ReferenceStatus::try_from(r.status)
+            .map(|s| s.as_str())
+            .unwrap_or("unknown");
+        writeln!(
+            out,
+            "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{}",
+            r.t_s,
+            s.position[0],
+            s.position[1],
+            s.position[2],
+            s.velocity_body[0],
+            s.velocity_body[1],
+            s.velocity_body[2],
+            yaw,
+            s.clearance_m,
+            r.v_ref[0],
+            r.v_ref[1],
+            r.v_ref[2],
+            status
+        )?;
+    }
+    out.flush()
+}
+
+fn print_summary(v: &Value) {
+    let f = |x: &Value| {
+        x.as_f64()
+            .map(|x| format!("{x:.3}"))
+            .unwrap_or_else(|| "-".into())
+    };
+    let us = |x: &Value| {
+        x.as_u64()
+            .map(|x| format!("{x} µs"))
+            .unwrap_or_else(|| "-".into())
+    };
+    println!(
+        "sepf up: stack `{}` (domain `{}`) ran {:.1} s: {}",
+        v["stack"].as_str().unwrap_or(""),
+        v["domain"].as_str().unwrap_or(""),
+        v["duration_s"].as_f64().unwrap_or(0.0),
+        v["stop_reason"].as_str().unwrap_or("")
+    );
+    println!(
+        "  collisions: {}   min clearance: {} m",
+        v["collisions"],
+        f(&v["min_clearance_m"])
+    );
+    let e = &v["latency_us"]["end_to_end"];
+    println!(
+        "  latency end to end (cloud taken → reference at {}): p50 {}  p99 {}  max {}",
+        v["latency_us"]["source"].as_str().unwrap_or(""),
+        us(&e["p50"]),
+        us(&e["p99"]),
+        us(&e["max"])
+    );
+    let join = |m: &Value| {
+        m.as_object()
+            .map(|m| {
+                m.iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default()
+    };
+    println!("  lost: {}", join(&v["lost"]));
+    println!("  restarts: {}", join(&v["restarts"]));
+    println!("  references: {}", join(&v["references"]));
+}
+
+fn describe_event(e: &Event) -> Option<String> {
+    Some(match e {
+        Event::Spawned { id, pid } => format!("started {id} (pid {pid})"),
+        Event::Ready { id, after } => format!("{id} ready after {:.2} s", after.as_secs_f64()),
+        Event::Exited {
+            id,
+            status,
+            failure,
+        } => {
+            format!(
+                "{id} exited: {status}{}",
+                if *failure { " (failure)" } else { "" }
+            )
+        }
+        Event::Hung { id, silent_for } => format!(
+            "{id} missed its heartbeat for {:.2} s: killed",
+            silent_for.as_secs_f64()
+        ),
+        Event::StartTimeout { id } => format!("{id} did not become ready in time: killed"),
+        Event::Restarting { id, attempt, delay } => format!(
+            "restarting {id} in {:.2} s (restart {attempt})",
+            delay.as_secs_f64()
+        ),
+        Event::GaveUp { id, critical } => format!(
+            "{id} gave up{}",
+            if *critical {
+                " (critical: stopping the stack)"
+            } else {
+                ""
+            }
+        ),
+        Event::Stopping { reason } => format!("stopping: {reason}"),
+        Event::Stopped { id, killed } => format!(
+            "{id} stopped{}",
+            if *killed {
+                " (SIGKILL after the grace time)"
+            } else {
+                ""
+            }
+        ),
+    })
+}
+
+/// `sepf up [STACK]`.
+pub fn up(args: UpArgs) -> ExitCode {
+    let mut stack = match load(args.stack.as_deref()) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("sepf up: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(d) = &args.domain {
+        if let Err(e) = sepf_msgs::validate_domain(d) {
+            eprintln!("sepf up: error: --domain: {e}");
+            return ExitCode::from(2);
+        }
+        stack.domain = d.clone();
+    }
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            eprintln!("sepf up: error: --duration: must be a positive number of seconds");
+            return ExitCode::from(2);
+        }
+    }
+    let stats_dir = match &args.report {
+        Some(dir) => dir.join("stats"),
+        None => std::env::temp_dir().join(format!("sepf-up-{}", std::process::id())),
+    };
+    if let Err(e) = std::fs::create_dir_all(&stats_dir) {
+        eprintln!("sepf up: error: cannot create {}: {e}", stats_dir.display());
+        return ExitCode::from(2);
+    }
+    let mut health = match IpcHealth::new(&stack.domain, "supervisor") {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("sepf up: error: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let (states, refs) = match (
+        health.context().subscriber::<VehicleState>(),
+        health.context().subscriber::<VelocityReference>(),
+    ) {
+        (Ok(s), Ok(r)) => (s, r),
+        (Err(e), _) | (_, Err(e)) => {
+            eprintln!("sepf up: error: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let log = Arc::new(Mutex::new(StatusAwareLog {
+        out: std::io::stderr(),
+        status_shown: false,
+    }));
+    let monitor = Rc::new(RefCell::new(Monitor {
+        states,
+        refs,
+        t0_ns: sepf_msgs::monotonic_ns(),
+        last_row_ns: 0,
+        rows: Vec::new(),
+        min_clearance: f32::INFINITY,
+        collisions: 0,
+        in_collision: false,
+        last_state: None,
+        last_ref: None,
+        statuses: BTreeMap::new(),
+        e2e_us: Histogram::new_with_bounds(1, 60_000_000, 3).expect("histogram bounds"),
+        last_print: Instant::now(),
+        restarts: 0,
+        tty: std::io::stderr().is_terminal(),
+        quiet: args.quiet,
+        log: Arc::clone(&log),
+    }));
+    {
+        let m = Rc::clone(&monitor);
+        health.set_on_tick(move |_ctx: &NodeContext| m.borrow_mut().poll());
+    }
+    let beats = health.beat_log();
+    let mut opts = Options {
+        bin_dirs: default_bin_dirs(&args.bin_dirs),
+        duration: args.duration.map(Duration::from_secs_f64),
+        log: Arc::new(Mutex::new(SharedLog(Arc::clone(&log)))),
+        bin_fallback: Some(Arc::new(crate::services::fallback)),
+        ..Options::default()
+    };
+    opts.env
+        .insert("SEPF_STATS_DIR".into(), stats_dir.display().to_string());
+
+    {
+        let mut l = log.lock().unwrap_or_else(|e| e.into_inner());
+        let _ = writeln!(
+            l,
+            "sepf up: stack `{}` from {}, domain `{}`, {} processes{}",
+            stack.name,
+            stack.file,
+            stack.domain,
+            stack.processes.len(),
+            args.duration
+                .map(|d| format!(", for {d} s"))
+                .unwrap_or_else(|| ", until Ctrl-C".into())
+        );
+    }
+    let log_events = Arc::clone(&log);
+    let mon_events = Rc::clone(&monitor);
+    let result = sepf_stack::run(&stack, &mut health, &opts, move |e| {
+        if let Event::Restarting { .. } = e {
+            mon_events.borrow_mut().restarts += 1;
+        }
+        if let Some(text) = describe_event(e) {
+            let mut l = log_events.lock().unwrap_or_else(|e| e.into_inner());
+            let _ = writeln!(l, "sepf up: {text}");
+        }
+    });
+    log.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    let report = match result {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("sepf up: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    // Last samples published before the stop.
+    monitor.borrow_mut().poll();
+    let stats = read_stats(&stats_dir);
+    let summary_json = summary(&stack, &report, &monitor.borrow(), &stats, &beats);
+    let rows = std::mem::take(&mut monitor.borrow_mut().rows);
+    // Everything of the domain goes: our own ports and node first (the
+    // monitor's subscribers live in the closure held by `health` and in
+    // `monitor`), then any file a killed process left behind.
+    drop(health);
+    drop(monitor);
+    drop(beats);
+    // iceoryx2 keeps one small per-domain counter file by design; anything
+    // else left here was a killed process's.
+    let leftovers = sepf_node::domain_leftovers(&stack.domain)
+        .map(|v| {
+            v.iter()
+                .filter(|p| !sepf_node::is_global_mgmt_segment(p))
+                .count()
+        })
+        .unwrap_or(0);
+    let _ = sepf_node::remove_domain_leftovers(&stack.domain);
+    if leftovers > 0 {
+        eprintln!(
+            "sepf up: removed {leftovers} leftover iceoryx2 file(s) of domain `{}`",
+            stack.domain
+        );
+    }
+    print_summary(&summary_json);
+    if let Some(dir) = &args.report {
+        let write = || -> std::io::Result<()> {
+            std::fs::create_dir_all(dir)?;
+            std::fs::write(
+                dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary_json).expect("json") + "\n",
+            )?;
+            write_trajectory(&dir.join("trajectory.csv"), &rows)
+        };
+        match write() {
+            Ok(()) => eprintln!(
+                "sepf up: wrote {} and {}",
+                dir.join("summary.json").display(),
+                dir.join("trajectory.csv").display()
+            ),
+            Err(e) => {
+                eprintln!(
+                    "sepf up: error: cannot write the report to {}: {e}",
+                    dir.display()
+                );
+                return ExitCode::from(1);
+            }
+        }
+    } else {
+        let _ = std::fs::remove_dir_all(&stats_dir);
+    }
+    if report.reason.is_clean() {
+        ExitCode::SUCCESS
+    } else {
+        eprintln!("sepf up: the stack stopped because {}", report.reason);
+        ExitCode::from(1)
+    }
 }
