@@ -60,7 +60,11 @@ impl SuperEllipsoid {
     /// local coordinates are `(x, y, z)`:
     /// `R(u) = (|x/a|^n + |y/b|^n + |z/c|^n)^(-1/n)`. Written to be read.
     pub fn radius(&self, n: f32, local_unit: Vec3) -> f32 {
-        let a = if local_unit.x >= 0.0 { self.a_front } else { self.a_back };
+        let a = if local_unit.x >= 0.0 {
+            self.a_front
+        } else {
+            self.a_back
+        };
         let s = (local_unit.x / a).abs().powf(n)
             + (local_unit.y / self.b).abs().powf(n)
             + (local_unit.z / self.c).abs().powf(n);

@@ -55,7 +55,11 @@ impl std::str::FromStr for Aggregate {
         Aggregate::ALL
             .into_iter()
             .find(|a| a.name() == s)
-            .ok_or_else(|| format!("unknown aggregate rule `{s}` (expected one of: axial, extremal, sum, mean)"))
+            .ok_or_else(|| {
+                format!(
+                    "unknown aggregate rule `{s}` (expected one of: axial, extremal, sum, mean)"
+                )
+            })
     }
 }
 
@@ -201,11 +205,7 @@ impl Params {
             return err("c_i", "must be < c_o", c_i);
         }
         if self.r_u + self.d_s + self.margin >= self.r_s {
-            return err(
-                "r_s",
-                "must be > r_u + d_s + margin",
-                self.r_s,
-            );
+            return err("r_s", "must be > r_u + d_s + margin", self.r_s);
         }
         if self.b_o < 2.0 * self.r_u {
             return err("b_o", "must be >= 2 r_u", self.b_o);
@@ -250,22 +250,62 @@ mod tests {
         let d = Params::default();
         let cases: Vec<(Params, &str, &str)> = vec![
             (Params { r_u: f32::NAN, ..d }, "r_u", "must be finite"),
-            (Params { t_delay: f32::INFINITY, ..d }, "t_delay", "must be finite"),
-            (Params { b_i: Some(f32::NAN), ..d }, "b_i", "must be finite"),
+            (
+                Params {
+                    t_delay: f32::INFINITY,
+                    ..d
+                },
+                "t_delay",
+                "must be finite",
+            ),
+            (
+                Params {
+                    b_i: Some(f32::NAN),
+                    ..d
+                },
+                "b_i",
+                "must be finite",
+            ),
             (Params { n: 1.9, ..d }, "n", "must be >= 2"),
             (Params { r_u: 0.0, ..d }, "r_u", "must be > 0"),
             (Params { a_max: 0.0, ..d }, "a_max", "must be > 0"),
             (Params { a_max: -1.0, ..d }, "a_max", "must be > 0"),
-            (Params { b_i: Some(5.0), ..d }, "b_i", "must be < b_o"),
-            (Params { c_i: Some(6.0), ..d }, "c_i", "must be < c_o"),
-            (Params { r_s: 1.25, ..d }, "r_s", "must be > r_u + d_s + margin"),
             (
-                Params { b_o: 0.9, b_i: Some(0.5), ..d },
+                Params {
+                    b_i: Some(5.0),
+                    ..d
+                },
+                "b_i",
+                "must be < b_o",
+            ),
+            (
+                Params {
+                    c_i: Some(6.0),
+                    ..d
+                },
+                "c_i",
+                "must be < c_o",
+            ),
+            (
+                Params { r_s: 1.25, ..d },
+                "r_s",
+                "must be > r_u + d_s + margin",
+            ),
+            (
+                Params {
+                    b_o: 0.9,
+                    b_i: Some(0.5),
+                    ..d
+                },
                 "b_o",
                 "must be >= 2 r_u",
             ),
             (
-                Params { c_o: 0.9, c_i: Some(0.5), ..d },
+                Params {
+                    c_o: 0.9,
+                    c_i: Some(0.5),
+                    ..d
+                },
                 "c_o",
                 "must be >= 2 r_u",
             ),
@@ -286,7 +326,13 @@ mod tests {
     fn boundary_values_are_accepted() {
         let d = Params::default();
         Params { n: 2.0, ..d }.validate().unwrap();
-        Params { b_o: 1.0, b_i: Some(0.9), ..d }.validate().unwrap();
+        Params {
+            b_o: 1.0,
+            b_i: Some(0.9),
+            ..d
+        }
+        .validate()
+        .unwrap();
         Params { r_s: 1.2501, ..d }.validate().unwrap();
     }
 
@@ -296,13 +342,18 @@ mod tests {
         assert_eq!(p.n, 3.3);
         assert_eq!(p.aggregate, Aggregate::Extremal);
         assert_eq!(p.r_s, 10.0);
-        let e = toml::from_str::<Params>("nn = 3.3").unwrap_err().to_string();
+        let e = toml::from_str::<Params>("nn = 3.3")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("nn"), "{e}");
     }
 
     #[test]
     fn braking_distance_adds_latency() {
-        let p = Params { t_delay: 0.1, ..Params::default() };
+        let p = Params {
+            t_delay: 0.1,
+            ..Params::default()
+        };
         assert!((p.braking_distance(2.0) - (2.0 + 0.2)).abs() < 1e-6);
     }
 }

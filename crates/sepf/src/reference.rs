@@ -166,7 +166,12 @@ fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3)]) -> Vec3 
     };
     let per_sepf = sepfs.iter().enumerate().map(|(s, sepf)| {
         let f = sepf.frame;
-        let mine = || vectors.iter().filter(move |(i, _)| *i == s).map(|(_, w)| *w);
+        let mine = || {
+            vectors
+                .iter()
+                .filter(move |(i, _)| *i == s)
+                .map(|(_, w)| *w)
+        };
         let along = mine().map(|w| w.dot(f.d)).fold(0.0f32, f32::max);
         let lateral = extremal(mine().map(|w| Vec3::new(0.0, w.dot(f.e1), w.dot(f.e2))));
         let v_sepf = along * f.d + lateral.y * f.e1 + lateral.z * f.e2;

@@ -353,9 +353,11 @@ impl Filter {
             EvalPath::Reference => reference::step(&setup, points),
             EvalPath::Scalar => setup.finish(points, &kernel::scalar(&setup, points), path),
             EvalPath::Batched => setup.finish(points, &kernel::batched(&setup, points), path),
-            EvalPath::Parallel | EvalPath::Auto => {
-                setup.finish(points, &kernel::parallel(&setup, points), EvalPath::Parallel)
-            }
+            EvalPath::Parallel | EvalPath::Auto => setup.finish(
+                points,
+                &kernel::parallel(&setup, points),
+                EvalPath::Parallel,
+            ),
         }
     }
 }

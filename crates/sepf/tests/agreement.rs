@@ -46,7 +46,14 @@ fn rule() -> impl Strategy<Value = Aggregate> {
 }
 
 fn exponent() -> impl Strategy<Value = f32> {
-    prop_oneof![Just(2.0f32), Just(3.3), Just(4.0), Just(7.5), Just(6.0), Just(8.0)]
+    prop_oneof![
+        Just(2.0f32),
+        Just(3.3),
+        Just(4.0),
+        Just(7.5),
+        Just(6.0),
+        Just(8.0)
+    ]
 }
 
 /// The scale an error is relative to: the largest SEPF magnitude (every
@@ -70,15 +77,34 @@ fn assert_agree(reference: &StepOutput, other: &StepOutput, v: Vec3, rule: Aggre
         reference.v_ca
     );
     let dr = (reference.v_ref - other.v_ref).abs().max_element();
-    assert!(dr <= tol, "{:?} v_ref {:?} vs {:?}", other.diagnostics.path, other.v_ref, reference.v_ref);
+    assert!(
+        dr <= tol,
+        "{:?} v_ref {:?} vs {:?}",
+        other.diagnostics.path,
+        other.v_ref,
+        reference.v_ref
+    );
     let (a, b) = (&reference.diagnostics, &other.diagnostics);
     assert_eq!(
-        (a.points_used, a.skipped_nonfinite, a.skipped_origin, a.skipped_far),
-        (b.points_used, b.skipped_nonfinite, b.skipped_origin, b.skipped_far)
+        (
+            a.points_used,
+            a.skipped_nonfinite,
+            a.skipped_origin,
+            a.skipped_far
+        ),
+        (
+            b.points_used,
+            b.skipped_nonfinite,
+            b.skipped_origin,
+            b.skipped_far
+        )
     );
     // Points within rounding of an outer surface may count on one path only.
     assert!(a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 100);
-    assert_eq!((a.clamped, a.command_active, a.motion_active), (b.clamped, b.command_active, b.motion_active));
+    assert_eq!(
+        (a.clamped, a.command_active, a.motion_active),
+        (b.clamped, b.command_active, b.motion_active)
+    );
     match (a.nearest, b.nearest) {
         (Some(x), Some(y)) => assert!((x.distance - y.distance).abs() <= 1e-5 * x.distance),
         (x, y) => assert_eq!(x.is_none(), y.is_none()),
@@ -145,13 +171,22 @@ fn parallel_merge_agrees_on_large_clouds() {
             if i % 997 == 0 {
                 Vec3::new(f32::NAN, 1.0, 1.0)
             } else {
-                Vec3::new(next() * 24.0 - 12.0, next() * 24.0 - 12.0, next() * 12.0 - 6.0)
+                Vec3::new(
+                    next() * 24.0 - 12.0,
+                    next() * 24.0 - 12.0,
+                    next() * 12.0 - 6.0,
+                )
             }
         })
         .collect();
     for rule in Aggregate::ALL {
         for n in [4.0, 3.3] {
-            let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
+            let f = Filter::new(Params {
+                n,
+                aggregate: rule,
+                ..Params::default()
+            })
+            .unwrap();
             let v = Vec3::new(1.2, 0.4, -0.1);
             let v_in = Vec3::new(1.5, -0.5, 0.2);
             let reference = f.step_with(EvalPath::Reference, &points, v, v_in);

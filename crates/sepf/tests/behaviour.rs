@@ -36,17 +36,30 @@ fn close(a: Vec3, b: Vec3, tol: f32) -> bool {
 #[test]
 fn symmetric_wall_ahead_cancels_laterally_exactly() {
     let pts = wall_ahead(2.5, 25);
-    for rule in [Aggregate::Axial, Aggregate::Extremal, Aggregate::Sum, Aggregate::Mean] {
+    for rule in [
+        Aggregate::Axial,
+        Aggregate::Extremal,
+        Aggregate::Sum,
+        Aggregate::Mean,
+    ] {
         let f = filter(rule);
         for path in PATHS {
-            let out = f.step_with(path, &pts, Vec3::new(1.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0));
+            let out = f.step_with(
+                path,
+                &pts,
+                Vec3::new(1.0, 0.0, 0.0),
+                Vec3::new(2.0, 0.0, 0.0),
+            );
             assert!(out.v_ca.x > 0.0, "{rule} {path:?}: brakes {:?}", out.v_ca);
             if matches!(rule, Aggregate::Axial | Aggregate::Extremal) {
                 assert_eq!(out.v_ca.y, 0.0, "{rule} {path:?}");
                 assert_eq!(out.v_ca.z, 0.0, "{rule} {path:?}");
             } else {
                 // Sums cancel up to rounding of the additions.
-                assert!(out.v_ca.y.abs() < 1e-4 && out.v_ca.z.abs() < 1e-4, "{rule} {path:?}");
+                assert!(
+                    out.v_ca.y.abs() < 1e-4 && out.v_ca.z.abs() < 1e-4,
+                    "{rule} {path:?}"
+                );
             }
         }
     }
@@ -91,7 +104,12 @@ fn literal_extremal_rule_lets_a_wall_behind_push_forward() {
     // into a push forward (v_ca.x < 0 means v_ref.x > v_in.x).
     let pts = wall_ahead(-3.0, 20);
     let f = filter(Aggregate::Extremal);
-    let out = f.step_with(EvalPath::Reference, &pts, Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0));
+    let out = f.step_with(
+        EvalPath::Reference,
+        &pts,
+        Vec3::ZERO,
+        Vec3::new(1.0, 0.0, 0.0),
+    );
     assert!(out.v_ca.x < 0.0, "{:?}", out.v_ca);
     assert!(out.v_ref.x > 1.0);
 }
@@ -104,11 +122,18 @@ fn linear_ramp_between_inner_and_outer_surfaces() {
     let v_in = Vec3::new(1.0, 0.0, 0.0);
     for path in PATHS {
         let half = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], Vec3::ZERO, v_in);
-        assert!(close(half.v_ca, Vec3::new(0.5, 0.0, 0.0), 1e-5), "{path:?} {:?}", half.v_ca);
+        assert!(
+            close(half.v_ca, Vec3::new(0.5, 0.0, 0.0), 1e-5),
+            "{path:?} {:?}",
+            half.v_ca
+        );
         assert!(close(half.v_ref, Vec3::new(0.5, 0.0, 0.0), 1e-5));
         assert!((half.diagnostics.limiting_strength - 0.5).abs() < 1e-5);
         let inside = f.step_with(path, &[Vec3::new(0.9, 0.0, 0.0)], Vec3::ZERO, v_in);
-        assert!(close(inside.v_ca, v_in, 1e-6), "{path:?} full strength inside the inner SEPF");
+        assert!(
+            close(inside.v_ca, v_in, 1e-6),
+            "{path:?} full strength inside the inner SEPF"
+        );
         assert!(close(inside.v_ref, Vec3::ZERO, 1e-6));
         let outside = f.step_with(path, &[Vec3::new(10.01, 0.0, 0.0)], Vec3::ZERO, v_in);
         assert_eq!(outside.v_ca, Vec3::ZERO, "{path:?}");
@@ -124,7 +149,11 @@ fn braking_distance_grows_the_inner_surface() {
     let v = Vec3::new(2.0, 0.0, 0.0);
     for path in PATHS {
         let out = f.step_with(path, &[Vec3::new(2.9, 0.0, 0.0)], v, v);
-        assert!(close(out.v_ref, Vec3::ZERO, 1e-5), "{path:?} {:?}", out.v_ref);
+        assert!(
+            close(out.v_ref, Vec3::ZERO, 1e-5),
+            "{path:?} {:?}",
+            out.v_ref
+        );
         assert!((out.diagnostics.d_min - 2.0).abs() < 1e-6);
     }
 }
@@ -136,7 +165,10 @@ fn motion_sepf_shrinks_to_the_width_when_the_pilot_lets_go() {
     let v = Vec3::new(1.0, 0.0, 0.0);
     for path in PATHS {
         let near = f.step_with(path, &[Vec3::new(4.0, 0.0, 0.0)], v, Vec3::ZERO);
-        assert!(near.v_ca.x > 0.0 && near.v_ref.x < 0.0, "{path:?}: decelerates");
+        assert!(
+            near.v_ca.x > 0.0 && near.v_ref.x < 0.0,
+            "{path:?}: decelerates"
+        );
         assert!(near.diagnostics.motion_active && !near.diagnostics.command_active);
         let far = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], v, Vec3::ZERO);
         assert_eq!(far.v_ca, Vec3::ZERO, "{path:?}: beyond b_o");
@@ -156,9 +188,22 @@ fn oblique_wall_pushes_away_from_the_wall_and_keeps_the_tangential_part() {
         .collect();
     let f = filter(Aggregate::Axial);
     for path in PATHS {
-        let out = f.step_with(path, &pts, Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, -0.5, 0.0));
-        assert!(out.v_ref.y > -0.5, "{path:?}: the push towards the wall is reduced {:?}", out.v_ref);
-        assert!(out.v_ref.x > 0.5, "{path:?}: keeps going along the wall {:?}", out.v_ref);
+        let out = f.step_with(
+            path,
+            &pts,
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(1.0, -0.5, 0.0),
+        );
+        assert!(
+            out.v_ref.y > -0.5,
+            "{path:?}: the push towards the wall is reduced {:?}",
+            out.v_ref
+        );
+        assert!(
+            out.v_ref.x > 0.5,
+            "{path:?}: keeps going along the wall {:?}",
+            out.v_ref
+        );
     }
 }
 
@@ -206,7 +251,12 @@ fn bad_points_are_skipped_counted_and_harmless() {
             let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::X);
             let d = out.diagnostics;
             assert_eq!(
-                (d.skipped_nonfinite, d.skipped_origin, d.skipped_far, d.points_used),
+                (
+                    d.skipped_nonfinite,
+                    d.skipped_origin,
+                    d.skipped_far,
+                    d.points_used
+                ),
                 (3, 2, 2, 1),
                 "{rule} {path:?}"
             );
@@ -236,18 +286,34 @@ fn non_finite_velocity_or_command_brakes() {
 #[test]
 fn mean_and_sum_rules() {
     // Two points on the axis: strengths 0.5 and 1 (inside the inner SEPF).
-    let pts = [Vec3::new(5.5, 0.0, 0.0), Vec3::new(0.8, 0.0, 0.0), Vec3::new(20.0, 0.0, 0.0)];
+    let pts = [
+        Vec3::new(5.5, 0.0, 0.0),
+        Vec3::new(0.8, 0.0, 0.0),
+        Vec3::new(20.0, 0.0, 0.0),
+    ];
     for path in PATHS {
         let sum = filter(Aggregate::Sum).step_with(path, &pts, Vec3::ZERO, Vec3::X);
-        assert!(close(sum.v_ca, Vec3::new(1.5, 0.0, 0.0), 1e-5), "{path:?} {:?}", sum.v_ca);
+        assert!(
+            close(sum.v_ca, Vec3::new(1.5, 0.0, 0.0), 1e-5),
+            "{path:?} {:?}",
+            sum.v_ca
+        );
         let mean = filter(Aggregate::Mean).step_with(path, &pts, Vec3::ZERO, Vec3::X);
-        assert!(close(mean.v_ca, Vec3::new(0.75, 0.0, 0.0), 1e-5), "{path:?} {:?}", mean.v_ca);
+        assert!(
+            close(mean.v_ca, Vec3::new(0.75, 0.0, 0.0), 1e-5),
+            "{path:?} {:?}",
+            mean.v_ca
+        );
     }
 }
 
 #[test]
 fn nearest_point_and_limiting_direction_are_reported() {
-    let pts = [Vec3::new(3.0, 4.0, 0.0), Vec3::new(0.0, -2.0, 0.0), Vec3::new(1.5, 0.0, 0.0)];
+    let pts = [
+        Vec3::new(3.0, 4.0, 0.0),
+        Vec3::new(0.0, -2.0, 0.0),
+        Vec3::new(1.5, 0.0, 0.0),
+    ];
     let f = filter(Aggregate::Axial);
     for path in PATHS {
         let d = f.step_with(path, &pts, Vec3::ZERO, Vec3::X).diagnostics;
@@ -255,7 +321,10 @@ fn nearest_point_and_limiting_direction_are_reported() {
         assert_eq!(n.index, 2, "{path:?}");
         assert!((n.distance - 1.5).abs() < 1e-6 && (n.clearance - 1.0).abs() < 1e-6);
         // The point straight ahead is the strongest (1.5 m on a 1..10 m ramp).
-        assert!(close(d.limiting_direction.unwrap(), Vec3::X, 1e-6), "{path:?}");
+        assert!(
+            close(d.limiting_direction.unwrap(), Vec3::X, 1e-6),
+            "{path:?}"
+        );
         assert_eq!(d.limiting_sepf, Some(sepf::SepfKind::Command));
     }
 }
@@ -266,11 +335,17 @@ fn frames_are_right_handed_and_match_body_axes_along_x() {
     assert_eq!((f.d, f.e1, f.e2), (Vec3::X, Vec3::Y, Vec3::Z));
     let up = Frame::from_axis(Vec3::Z);
     assert!(close(up.e2, Vec3::X, 1e-6) && close(up.e1, -Vec3::Y, 1e-6));
-    for d in [Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.1, -5.0), Vec3::new(0.0, 1e-8, -1.0)] {
+    for d in [
+        Vec3::new(1.0, 2.0, 3.0),
+        Vec3::new(-1.0, 0.1, -5.0),
+        Vec3::new(0.0, 1e-8, -1.0),
+    ] {
         let d = d.normalize();
         let f = Frame::from_axis(d);
         assert!((f.e1.length() - 1.0).abs() < 1e-6 && (f.e2.length() - 1.0).abs() < 1e-6);
-        assert!(f.d.dot(f.e1).abs() < 1e-6 && f.d.dot(f.e2).abs() < 1e-6 && f.e1.dot(f.e2).abs() < 1e-6);
+        assert!(
+            f.d.dot(f.e1).abs() < 1e-6 && f.d.dot(f.e2).abs() < 1e-6 && f.e1.dot(f.e2).abs() < 1e-6
+        );
         assert!(close(f.d.cross(f.e1), f.e2, 1e-5), "right-handed");
         let v = Vec3::new(0.3, -0.7, 1.1);
         assert!(close(f.to_body(f.to_local(v)), v, 1e-5));
@@ -279,14 +354,24 @@ fn frames_are_right_handed_and_match_body_axes_along_x() {
 
 #[test]
 fn super_ellipsoid_radius_along_axes_and_as_a_sphere() {
-    let se = SuperEllipsoid { a_front: 10.0, a_back: 5.0, b: 4.0, c: 3.0 };
+    let se = SuperEllipsoid {
+        a_front: 10.0,
+        a_back: 5.0,
+        b: 4.0,
+        c: 3.0,
+    };
     for n in [2.0, 3.3, 4.0, 7.5] {
         assert!((se.radius(n, Vec3::X) - 10.0).abs() < 1e-5);
         assert!((se.radius(n, -Vec3::X) - 5.0).abs() < 1e-5);
         assert!((se.radius(n, Vec3::Y) - 4.0).abs() < 1e-5);
         assert!((se.radius(n, -Vec3::Z) - 3.0).abs() < 1e-5);
     }
-    let sphere = SuperEllipsoid { a_front: 2.0, a_back: 2.0, b: 2.0, c: 2.0 };
+    let sphere = SuperEllipsoid {
+        a_front: 2.0,
+        a_back: 2.0,
+        b: 2.0,
+        c: 2.0,
+    };
     let u = Vec3::new(1.0, -2.0, 0.5).normalize();
     assert!((sphere.radius(2.0, u) - 2.0).abs() < 1e-5);
     // Flatter tips (larger n) reach farther along a diagonal.
