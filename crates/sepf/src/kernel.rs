@@ -5,12 +5,17 @@
 //!   "outside the outer surface" is `S_o >= 1`, "inside the inner one" is
 //!   `S_i <= 1` (no root needed), and the linear ramp
 //!   `(R_o - r) / (R_o - R_i) = rho_i (1 - rho_o) / (rho_i - rho_o)`.
-//! * `n = 4` and other even integers: powers by multiplication, roots by
-//!   square roots where `n` is a power of two (`fastmath` otherwise).
-//! * Points in lane groups (structure of arrays); a whole group is skipped
-//!   when no point of it lies inside the bounding box of any outer SEPF — a
-//!   test of three products per SEPF, no square root, which the exact
-//!   super-ellipsoid is always inside of for `n >= 2`.
+//! * `n = 4` and other even integers: `|l|^n` by multiplications (on the
+//!   local coordinates `l`, times `(1/len)^n`), so `S_o` itself is the
+//!   cheap group test; `n = 4` takes its roots by reciprocal square roots
+//!   and the ramp in a form without cancellation (see [`Four`]). Real `n`:
+//!   vectorised `exp2(n log2 |t|)`, the group test `sum (t^2)^k` with
+//!   `2k >= n`, which is a lower bound of `S_o` wherever it matters.
+//! * Points in lane groups (structure of arrays, [`Lanes`]): AVX2 + FMA
+//!   `__m256` chosen at run time (with the AVX-512VL encoding where present:
+//!   32 registers), portable `[f32; 8]` elsewhere, `f32` for the scalar
+//!   path. A group is skipped when no lane passes the test of any SEPF
+//!   (no root, no log), and an SEPF's phase 2 when no lane passes its test.
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
 
