@@ -140,3 +140,20 @@ fn a_killed_process_is_cleaned_up_when_the_next_node_starts() {
     }
     domain.assert_clean_then_sweep();
 }
+
+/// The iceoryx2 config shipped in deploy/ is one iceoryx2 accepts, and it
+/// keeps the dead-node cleanup sepf relies on.
+#[test]
+fn shipped_iceoryx2_config_is_valid() {
+    use iceoryx2::prelude::SemanticString;
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/iceoryx2/iceoryx2.toml"
+    );
+    let file = iceoryx2::prelude::FilePath::new(path.as_bytes()).unwrap();
+    let config =
+        iceoryx2::config::Config::from_file(&file).expect("deploy/iceoryx2/iceoryx2.toml parses");
+    assert!(config.global.node.cleanup_dead_nodes_on_creation);
+    assert!(config.global.service.cleanup_dead_nodes_on_open);
+    assert_eq!(config.defaults.publish_subscribe.max_subscribers, 8);
+}

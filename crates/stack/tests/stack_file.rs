@@ -115,3 +115,20 @@ fn load_stack_names_a_missing_file() {
     assert_eq!(e.file, "/nonexistent/stack.toml");
     assert!(e.rule.contains("cannot be read"), "{e}");
 }
+
+#[test]
+fn every_stack_shipped_in_deploy_is_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/stacks");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            sepf_stack::load_stack(&path).unwrap_or_else(|e| panic!("{e}"));
+            n += 1;
+        }
+    }
+    assert!(
+        n >= 2,
+        "deploy/stacks has the demo and the external-sensor stack"
+    );
+}
