@@ -1,1 +1,35 @@
-//! sepf-filter service library (being written).
+//! The `sepf-filter` service: the SEPF filter between the sensor, the
+//! operator and the vehicle.
+//!
+//! Inputs `sensor/points` (latest wins), `operator/command`, `vehicle/state`;
+//! output `filter/reference`. The math is `sepf::Filter`; this crate adds
+//! the fail-safe rules of ARCHITECTURE.md ([`core`]), the parameter sources
+//! ([`params`]), the command line ([`config`]), the iceoryx2 loop
+//! ([`service`]) and the stats file ([`stats`]).
+//!
+//! Decisions documented here (the contract leaves them to the filter):
+//! - Freshness is by stamp: an input is fresh while
+//!   `now - min(stamp_taken_ns, received_ns) <= timeout`. A sample already
+//!   older than its timeout on arrival counts in `stale_stamps` and is stale
+//!   at once; one stamped more than 50 ms ahead of its arrival counts in
+//!   `future_stamps`, is used, and ages from its arrival.
+//! - `--scenario` and `--params` combine: defaults < scenario `[filter]` <
+//!   `--params` file (per parameter) < `--aggregate`.
+//! - A braking reference (every status but `Ok` and `NoCommand`) has
+//!   `v_ref = 0` and `yaw_rate = 0`; its diagnostics and `v_in` still show
+//!   what the step saw and what the pilot asked for.
+//! - `cloud_seq`, `command_seq`, `state_seq` name the newest sample of each
+//!   input the filter has (fresh or not; the status says which is stale).
+//! - An empty cloud is valid ("nothing in range", counted in
+//!   `empty_clouds`); a cloud in an unknown `frame` is refused
+//!   (`InvalidInput`, counted in `unknown_frame`).
+//! - The process id defaults to `filter`.
+
+pub mod config;
+pub mod core;
+pub mod params;
+pub mod service;
+pub mod stats;
+
+pub use config::{Args, ConfigError, FilterConfig};
+pub use service::{run, RunSummary, ServiceError};

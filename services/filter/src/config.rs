@@ -1,0 +1,221 @@
+//! Command line and resolved configuration of `sepf-filter`.
+
+use core::time::Duration;
+use std::path::PathBuf;
+
+use clap::Parser;
+use sepf::{Aggregate, Params};
+use serde_json::{json, Value};
+
+use crate::core::Timeouts;
+use crate::params::{resolve_params, ParamsError};
+
+/// The default process id when neither `--id` nor `SEPF_PROCESS_ID` is set.
+pub const DEFAULT_ID: &str = "filter";
+
+/// Default cap on the points one step looks at.
+pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
+
+/// `sepf-filter`: the SEPF collision-avoidance filter as a service.
+///
+/// Subscribes `sensor/points`, `operator/command`, `vehicle/state`;
+/// publishes `filter/reference` on every new cloud, on every change of the
+/// command in use, and while braking at least every refresh period
+/// (min timeout / 2). Parameters: defaults, then the scenario's `[filter]`,
+/// then `--params` (per parameter), then `--aggregate`.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "sepf-filter", version, about, long_about = None)]
+pub struct Args {
+    /// iceoryx2 domain (prefix) of the stack.
+    #[arg(long, env = "SEPF_DOMAIN")]
+    pub domain: String,
+    /// This process's id in the stack (heartbeats, logs, stats file).
+    #[arg(long, env = "SEPF_PROCESS_ID", default_value = DEFAULT_ID)]
+    pub id: String,
+    /// Heartbeat period on `stack/health`, ms.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub heartbeat_ms: u64,
+    /// TOML file of filter parameters (names as in SEPF.md); overrides the
+    /// scenario's `[filter]` parameter by parameter.
+    #[arg(long, value_name = "FILE")]
+    pub params: Option<PathBuf>,
+    /// Scenario (`builtin:NAME` or a path) whose `[filter]` table gives the
+    /// base parameters.
+    #[arg(long, value_name = "S")]
+    pub scenario: Option<String>,
+    /// Aggregation rule override: axial, extremal, sum, mean.
+    #[arg(long, value_name = "RULE", value_parser = parse_aggregate)]
+    pub aggregate: Option<Aggregate>,
+    /// Newest cloud older than this → brake (StaleCloud), ms.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    pub cloud_timeout_ms: u64,
+    /// No command within this → v_in = 0 (NoCommand), ms.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    pub command_timeout_ms: u64,
+    /// Newest vehicle state older than this → brake (StaleState), ms.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    pub state_timeout_ms: u64,
+    /// Points per step at most; the rest of a longer cloud is ignored and
+    /// counted (`points_truncated`).
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_POINTS, value_parser = parse_max_points)]
+    pub max_points: usize,
+}
+
+fn parse_max_points(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn parse_aggregate(s: &str) -> Result<Aggregate, String> {
+    s.parse()
+}
+
+/// Everything `run` needs, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterConfig {
+    /// iceoryx2 domain.
+    pub domain: String,
+    /// Process id.
+    pub id: String,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// The filter parameters.
+    pub params: Params,
+    /// Input timeouts.
+    pub timeouts: Timeouts,
+    /// Points per step at most.
+    pub max_points: usize,
+    /// Where the parameters came from, for the startup line.
+    pub params_source: String,
+}
+
+/// The configuration is unusable (exit status 2).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// The scenario cannot be loaded (names file and field).
+    #[error("--scenario {0}")]
+    Scenario(String),
+    /// A parameter source is wrong (names file and parameter).
+    #[error("{0}")]
+    Params(#[from] ParamsError),
+}
+
+impl Args {
+    /// Loads the scenario and parameter files and checks everything.
+    pub fn resolve(&self) -> Result<FilterConfig, ConfigError> {
+        let scenario = match &self.scenario {
+            Some(s) => Some(
+                sepf_sim::resolve::load_scenario_arg(s)
+                    .map_err(|e| ConfigError::Scenario(e.to_string()))?,
+            ),
+            None => None,
+        };
+        let params = resolve_params(
+            scenario.as_ref().map(|s| &s.filter),
+            self.params.as_deref(),
+            self.aggregate,
+        )?;
+        let mut sources = vec!["defaults".to_string()];
+        if let Some(s) = &self.scenario {
+            sources.push(format!("scenario {s}"));
+        }
+        if let Some(p) = &self.params {
+            sources.push(format!("params {}", p.display()));
+        }
+        if let Some(a) = self.aggregate {
+            sources.push(format!("--aggregate {a}"));
+        }
+        Ok(FilterConfig {
+            domain: self.domain.clone(),
+            id: self.id.clone(),
+            heartbeat: Duration::from_millis(self.heartbeat_ms),
+            params,
+            timeouts: Timeouts {
+                cloud: Duration::from_millis(self.cloud_timeout_ms),
+                command: Duration::from_millis(self.command_timeout_ms),
+                state: Duration::from_millis(self.state_timeout_ms),
+            },
+            max_points: self.max_points,
+            params_source: sources.join(" < "),
+        })
+    }
+}
+
+impl FilterConfig {
+    /// How often a braking reference is repeated while nothing else
+    /// triggers one: half the shortest timeout (at least 5 ms), so the
+    /// dynamics, which brakes on its own when references stop, keeps seeing
+    /// the filter's brake.
+    pub fn refresh_period(&self) -> Duration {
+        let t = &self.timeouts;
+        (t.cloud.min(t.command).min(t.state) / 2).max(Duration::from_millis(5))
+    }
+
+    /// The configuration as JSON (startup line, stats file).
+    pub fn to_json(&self) -> Value {
+        let ms = |d: Duration| d.as_secs_f64() * 1000.0;
+        json!({
+            "domain": self.domain,
+            "params": self.params,
+            "params_source": self.params_source,
+            "cloud_timeout_ms": ms(self.timeouts.cloud),
+            "command_timeout_ms": ms(self.timeouts.command),
+            "state_timeout_ms": ms(self.timeouts.state),
+            "refresh_ms": ms(self.refresh_period()),
+            "heartbeat_ms": ms(self.heartbeat),
+            "max_points": self.max_points,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Args, clap::Error> {
+        Args::try_parse_from(std::iter::once("sepf-filter").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn defaults_and_overrides() {
+        let a = parse(&["--domain", "d1", "--id", "f"]).unwrap();
+        let c = a.resolve().unwrap();
+        assert_eq!((c.domain.as_str(), c.id.as_str()), ("d1", "f"));
+        assert_eq!(c.timeouts, Timeouts::default());
+        assert_eq!(c.max_points, DEFAULT_MAX_POINTS);
+        assert_eq!(c.refresh_period(), Duration::from_millis(250));
+        assert_eq!(c.params, Params::default());
+        let a = parse(&[
+            "--domain",
+            "d1",
+            "--scenario",
+            "builtin:head_on",
+            "--aggregate",
+            "extremal",
+            "--cloud-timeout-ms",
+            "100",
+        ])
+        .unwrap();
+        let c = a.resolve().unwrap();
+        assert_eq!(c.params.aggregate, Aggregate::Extremal);
+        assert_eq!(c.refresh_period(), Duration::from_millis(50));
+    }
+
+    #[test]
+    fn bad_values_are_usage_errors() {
+        for args in [
+            &["--domain", "d", "--aggregate", "median"][..],
+            &["--domain", "d", "--max-points", "0"][..],
+            &["--domain", "d", "--cloud-timeout-ms", "0"][..],
+        ] {
+            let e = parse(args).unwrap_err();
+            assert_eq!(e.exit_code(), 2, "{args:?}: {e}");
+        }
+        let a = parse(&["--domain", "d", "--scenario", "builtin:nope"]).unwrap();
+        let e = a.resolve().unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+    }
+}

@@ -1,0 +1,485 @@
+//! The filter's main loop over iceoryx2: receive, apply the rules of
+//! [`crate::core`], publish. Everything waits in the node crate's
+//! `EventLoop`, so SIGINT/SIGTERM end it cleanly.
+//!
+//! When a reference is published:
+//! - on every new cloud (the newest of those queued: latest wins);
+//! - whenever the status or the command in use changes (a new command with
+//!   another `v_in`/yaw rate/deadman, a command or state timing out, ...),
+//!   re-running the step on the newest cloud still held;
+//! - while braking, at least every refresh period (half the shortest
+//!   timeout), so a stale input yields a steady brake even when nothing
+//!   arrives. Deadlines on the three inputs wake the loop the moment one
+//!   goes quiet; the refresh interval catches inputs that age by stamp.
+//! - once at start (NoCloud, a brake), so a dynamics that is already up
+//!   holds still.
+
+use core::time::Duration;
+
+use sepf_msgs::{
+    monotonic_ns, OperatorCommand, ReferenceStatus, VehicleState, VelocityReference, FRAME_BODY_FLU,
+};
+use sepf_node::{
+    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit,
+    NodeContext, NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+};
+use serde_json::{json, Value};
+
+use crate::config::FilterConfig;
+use crate::core::{
+    check_stamp, points_as_vec3, Assessment, CloudInfo, EffectiveCommand, FilterCore, StampCheck,
+    Timed,
+};
+use crate::stats::{self, FilterStats, CLOUD, COMMAND, INPUT_TOPICS, STATE};
+
+/// The service could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The parameters were refused by the filter (cannot happen after
+    /// [`crate::config::Args::resolve`]).
+    #[error("filter parameters: {0}")]
+    Params(#[from] sepf::ParamError),
+    /// iceoryx2 node creation failed.
+    #[error("node setup: {0}")]
+    Node(NodeContextError),
+    /// A port could not be opened (e.g. a peer with another contract).
+    #[error("port setup: {0}")]
+    Port(#[from] PortError),
+    /// The main loop failed.
+    #[error("main loop: {0}")]
+    Loop(#[from] LoopError),
+    /// Receiving failed in the loop.
+    #[error("receive: {0}")]
+    Receive(#[from] TakeError),
+}
+
+impl ServiceError {
+    /// The process exit status for this error: setup failures are
+    /// [`exit_code::SETUP`], failures while running [`exit_code::FAILURE`].
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            ServiceError::Params(_) => exit_code::USAGE,
+            ServiceError::Node(_) | ServiceError::Port(_) => exit_code::SETUP,
+            ServiceError::Loop(_) | ServiceError::Receive(_) => exit_code::FAILURE,
+        }
+    }
+}
+
+/// How a run ended, with its stats document.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// Why the loop ended (`None`: a signal arrived during setup).
+    pub exit: Option<LoopExit>,
+    /// The stats document (also written to `$SEPF_STATS_DIR`).
+    pub stats: Value,
+}
+
+/// What the last published reference was about.
+#[derive(Debug, Clone, Copy)]
+struct LastPublished {
+    status: ReferenceStatus,
+    command: EffectiveCommand,
+    at_ns: u64,
+}
+
+/// First-occurrence log switches (one line per kind of event, then counts).
+#[derive(Debug, Default)]
+struct Logged {
+    first: [bool; 3],
+    stale: [bool; 3],
+    future: [bool; 3],
+    truncated: bool,
+    nonfinite: bool,
+    mismatch: bool,
+    frame: bool,
+    publish_error: bool,
+}
+
+struct Service {
+    core: FilterCore,
+    stats: FilterStats,
+    /// The newest cloud, still in shared memory, while it is fresh.
+    held: Option<CloudSample>,
+    last: Option<LastPublished>,
+    refresh_ns: u64,
+    logged: Logged,
+}
+
+fn ms(ns: u64) -> f64 {
+    ns as f64 / 1e6
+}
+
+impl Service {
+    fn note_stamp(&mut self, input: usize, taken_ns: u64, received_ns: u64, timeout: Duration) {
+        let topic = INPUT_TOPICS[input];
+        match check_stamp(taken_ns, received_ns, timeout) {
+            StampCheck::Ok => {}
+            StampCheck::Stale => {
+                self.stats.stale_stamps[input] += 1;
+                if !std::mem::replace(&mut self.logged.stale[input], true) {
+                    eprintln!(
+                        "{topic}: sample already {:.1} ms old on arrival (timeout {} ms): stale \
+                         (further ones counted in stale_stamps)",
+                        ms(age_ns(received_ns, taken_ns)),
+                        timeout.as_millis()
+                    );
+                }
+            }
+            StampCheck::Future => {
+                self.stats.future_stamps[input] += 1;
+                if !std::mem::replace(&mut self.logged.future[input], true) {
+                    eprintln!(
+                        "{topic}: stamp {:.1} ms ahead of arrival: used, aged from its arrival \
+                         (further ones counted in future_stamps)",
+                        ms(taken_ns - received_ns)
+                    );
+                }
+            }
+        }
+    }
+
+    fn note_seq(&mut self, input: usize, seq: u64, event: SeqEvent) {
+        let topic = INPUT_TOPICS[input];
+        match event {
+            SeqEvent::First if !std::mem::replace(&mut self.logged.first[input], true) => {
+                eprintln!("{topic}: first sample, seq {seq}");
+            }
+            SeqEvent::First => {}
+            SeqEvent::Restart => eprintln!("{topic}: publisher restarted or replaced (seq {seq})"),
+            SeqEvent::InOrder | SeqEvent::Gap { .. } | SeqEvent::OutOfOrder => {}
+        }
+    }
+
+    /// Takes every queued cloud, keeping the newest; whether one came.
+    fn receive_clouds(&mut self, clouds: &CloudSubscriber) -> Result<bool, TakeError> {
+        let mut got = false;
+        // One at a time, so at most two samples are held (the previous
+        // newest and the one being received: the contract's max borrowed).
+        while let Some(sample) = clouds.receive()? {
+            let header = *sample.header();
+            let received_ns = sample.received_ns();
+            let len = sample.points().len();
+            self.note_seq(CLOUD, header.seq, sample.seq_event());
+            self.note_stamp(
+                CLOUD,
+                header.stamp_taken_ns,
+                received_ns,
+                self.core.timeouts().cloud,
+            );
+            if header.num_points as usize != len {
+                self.stats.header_mismatch += 1;
+                if !std::mem::replace(&mut self.logged.mismatch, true) {
+                    eprintln!(
+                        "sensor/points seq {}: header num_points {} but {len} points: using the \
+                         slice (further ones counted in header_mismatch)",
+                        header.seq, header.num_points
+                    );
+                }
+            }
+            if header.frame != FRAME_BODY_FLU {
+                self.stats.unknown_frame += 1;
+                if !std::mem::replace(&mut self.logged.frame, true) {
+                    eprintln!(
+                        "sensor/points seq {}: unknown frame {}: refused, braking \
+                         (further ones counted in unknown_frame)",
+                        header.seq, header.frame
+                    );
+                }
+            }
+            if len == 0 {
+                self.stats.empty_clouds += 1;
+            }
+            if len > self.core.max_points() {
+                self.stats.clouds_truncated += 1;
+            }
+            self.core.inputs.cloud = Some(CloudInfo {
+                seq: header.seq,
+                stamp_taken_ns: header.stamp_taken_ns,
+                stamp_published_ns: header.stamp_published_ns,
+                received_ns,
+                len,
+                frame: header.frame,
+            });
+            self.held = Some(sample);
+            got = true;
+        }
+        Ok(got)
+    }
+
+    fn receive_commands(
+        &mut self,
+        commands: &Subscriber<OperatorCommand>,
+    ) -> Result<(), TakeError> {
+        let timeout = self.core.timeouts().command;
+        let mut newest: Option<Received<OperatorCommand>> = None;
+        commands.for_each(|r| {
+            self.note_seq(COMMAND, r.msg.seq, r.seq_event);
+            self.note_stamp(COMMAND, r.msg.stamp_taken_ns, r.received_ns, timeout);
+            newest = Some(r);
+        })?;
+        if let Some(r) = newest {
+            self.core.inputs.command = Some(Timed {
+                msg: r.msg,
+                received_ns: r.received_ns,
+            });
+        }
+        Ok(())
+    }
+
+    fn receive_states(&mut self, states: &Subscriber<VehicleState>) -> Result<(), TakeError> {
+        let timeout = self.core.timeouts().state;
+        let mut newest: Option<Received<VehicleState>> = None;
+        states.for_each(|r| {
+            self.note_seq(STATE, r.msg.seq, r.seq_event);
+            self.note_stamp(STATE, r.msg.stamp_taken_ns, r.received_ns, timeout);
+            newest = Some(r);
+        })?;
+        if let Some(r) = newest {
+            self.core.inputs.state = Some(Timed {
+                msg: r.msg,
+                received_ns: r.received_ns,
+            });
+        }
+        Ok(())
+    }
+
+    /// Whether a reference is due at `now_ns` (see the module docs).
+    fn due(&self, a: &Assessment, now_ns: u64, new_cloud: bool) -> bool {
+        let Some(last) = self.last else {
+            return true;
+        };
+        new_cloud
+            || a.status != last.status
+            || a.command != last.command
+            || (a.status.is_braking() && now_ns.saturating_sub(last.at_ns) >= self.refresh_ns)
+    }
+
+    fn describe(&self, now_ns: u64) -> String {
+        let i = &self.core.inputs;
+        let age = |stamp: u64, received: u64| {
+            format!(
+                "{:.0} ms",
+                ms(age_ns(
+                    now_ns,
+                    crate::core::effective_stamp(stamp, received)
+                ))
+            )
+        };
+        let cloud = i.cloud.map_or("none".into(), |c| {
+            format!("seq {} age {}", c.seq, age(c.stamp_taken_ns, c.received_ns))
+        });
+        let state = i.state.map_or("none".into(), |s| {
+            format!(
+                "seq {} age {}",
+                s.msg.seq,
+                age(s.msg.stamp_taken_ns, s.received_ns)
+            )
+        });
+        let command = i.command.map_or("none".into(), |c| {
+            format!(
+                "seq {} age {}{}",
+                c.msg.seq,
+                age(c.msg.stamp_taken_ns, c.received_ns),
+                if c.msg.is_valid() {
+                    ""
+                } else {
+                    " deadman released"
+                }
+            )
+        });
+        format!("cloud {cloud}; state {state}; command {command}")
+    }
+
+    /// Publishes a reference when one is due; returns the status in force.
+    fn update(
+        &mut self,
+        references: &Publisher<VelocityReference>,
+        new_cloud: bool,
+    ) -> ReferenceStatus {
+        let now_ns = monotonic_ns();
+        let a = self.core.assess(now_ns);
+        if a.cloud_expired {
+            // Release the shared-memory sample: an expired cloud is never
+            // used again (its header facts stay for the references).
+            self.held = None;
+        }
+        if !self.due(&a, now_ns, new_cloud) {
+            return a.status;
+        }
+        let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
+        let computed = self.core.compute(now_ns, points);
+        let status = computed.assessment.status;
+        let r = computed.reference;
+        self.stats.record_compute(computed.compute_ns);
+        if new_cloud && computed.assessment.cloud_usable {
+            self.note_cloud_step(&r);
+        }
+        let previous = self.last.map(|l| l.status);
+        if previous != Some(status) {
+            eprintln!(
+                "status {} -> {} ({})",
+                previous.map_or("start", ReferenceStatus::as_str),
+                status.as_str(),
+                self.describe(now_ns)
+            );
+        }
+        match references.publish(r) {
+            Ok(_) => {
+                self.stats.references_published += 1;
+                self.stats.count_status(status);
+            }
+            Err(e) => {
+                self.stats.publish_errors += 1;
+                if !std::mem::replace(&mut self.logged.publish_error, true) {
+                    eprintln!(
+                        "filter/reference: publish failed: {e} (further ones counted in \
+                         publish_errors)"
+                    );
+                }
+            }
+        }
+        self.last = Some(LastPublished {
+            status,
+            command: computed.assessment.command,
+            at_ns: now_ns,
+        });
+        status
+    }
+
+    fn note_cloud_step(&mut self, r: &VelocityReference) {
+        self.stats.points_truncated += u64::from(r.points_truncated);
+        self.stats.points_nonfinite += u64::from(r.skipped_nonfinite);
+        if r.points_truncated > 0 && !std::mem::replace(&mut self.logged.truncated, true) {
+            eprintln!(
+                "sensor/points seq {}: {} points beyond --max-points {} ignored (further ones \
+                 counted in points_truncated)",
+                r.cloud_seq,
+                r.points_truncated,
+                self.core.max_points()
+            );
+        }
+        if r.skipped_nonfinite > 0 && !std::mem::replace(&mut self.logged.nonfinite, true) {
+            eprintln!(
+                "sensor/points seq {}: {} non-finite points skipped (further ones counted in \
+                 points_nonfinite)",
+                r.cloud_seq, r.skipped_nonfinite
+            );
+        }
+    }
+}
+
+/// Runs the filter service until SIGINT/SIGTERM (or a failure), then writes
+/// the stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
+pub fn run(config: &FilterConfig) -> Result<RunSummary, ServiceError> {
+    let filter = sepf::Filter::new(config.params)?;
+    eprintln!(
+        "sepf-filter {}: config {}",
+        env!("CARGO_PKG_VERSION"),
+        config.to_json()
+    );
+    let ctx = match NodeContext::new(&config.domain, &config.id) {
+        Ok(ctx) => ctx,
+        Err(NodeContextError::TerminationRequested) => {
+            eprintln!("termination requested during setup");
+            return Ok(RunSummary {
+                exit: None,
+                stats: Value::Null,
+            });
+        }
+        Err(e) => return Err(ServiceError::Node(e)),
+    };
+    let clouds = ctx.cloud_subscriber()?;
+    let commands = ctx.subscriber::<OperatorCommand>()?;
+    let states = ctx.subscriber::<VehicleState>()?;
+    let references = ctx.publisher::<VelocityReference>()?;
+
+    let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)?;
+    event_loop.track_cloud(&clouds);
+    event_loop.track(&commands);
+    event_loop.track(&states);
+    let t = config.timeouts;
+    let cloud_wake = event_loop.attach_deadline(&clouds, t.cloud)?;
+    let command_wake = event_loop.attach_deadline(&commands, t.command)?;
+    let state_wake = event_loop.attach_deadline(&states, t.state)?;
+    let refresh = config.refresh_period();
+    let _refresh_tick = event_loop.attach_interval(refresh)?;
+
+    let mut svc = Service {
+        core: FilterCore::new(filter, t, config.max_points),
+        stats: FilterStats::new(),
+        held: None,
+        last: None,
+        refresh_ns: u64::try_from(refresh.as_nanos()).unwrap_or(u64::MAX),
+        logged: Logged::default(),
+    };
+    event_loop.set_ready();
+    eprintln!("ready");
+    let status = svc.update(&references, false);
+    event_loop.set_degraded(status != ReferenceStatus::Ok);
+
+    let mut failure: Option<ServiceError> = None;
+    let exit = event_loop.run(|wake| {
+        let mut new_cloud = false;
+        let received = (|| -> Result<(), TakeError> {
+            if wake.fired(&cloud_wake) {
+                new_cloud = svc.receive_clouds(&clouds)?;
+            }
+            if wake.fired(&command_wake) {
+                svc.receive_commands(&commands)?;
+            }
+            if wake.fired(&state_wake) {
+                svc.receive_states(&states)?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = received {
+            failure = Some(e.into());
+            return Flow::Stop;
+        }
+        // Missed deadlines and the refresh tick need no handling of their
+        // own: every wake-up re-applies the rules at the current time.
+        let status = svc.update(&references, new_cloud);
+        event_loop.set_degraded(status != ReferenceStatus::Ok);
+        Flow::Continue
+    });
+    svc.held = None;
+
+    let seq = [clouds.stats(), commands.stats(), states.stats()];
+    let doc = stats::stats_json(
+        &config.id,
+        seq,
+        &svc.stats,
+        json!({
+            "loop_count": event_loop.loop_count(),
+            "config": config.to_json(),
+        }),
+    );
+    eprintln!(
+        "stopping: {} references ({}), received {}",
+        svc.stats.references_published,
+        compact_statuses(&svc.stats),
+        doc["received"]
+    );
+    match stats::write_stats_file(&config.id, &doc) {
+        Ok(Some(path)) => eprintln!("stats written to {}", path.display()),
+        Ok(None) => {}
+        Err(e) => eprintln!("cannot write the stats file: {e}"),
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let exit = exit?;
+    Ok(RunSummary {
+        exit: Some(exit),
+        stats: doc,
+    })
+}
+
+fn compact_statuses(stats: &FilterStats) -> String {
+    stats::STATUSES
+        .iter()
+        .filter(|s| stats.statuses[**s as usize] > 0)
+        .map(|s| format!("{} {}", s.as_str(), stats.statuses[*s as usize]))
+        .collect::<Vec<_>>()
+        .join(", ")
+}

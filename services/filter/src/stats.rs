@@ -1,0 +1,226 @@
+//! What the filter counts while it runs, and the stats file written at exit
+//! (`$SEPF_STATS_DIR/<id>.<pid>.json`, merged by the supervisor's report).
+
+use std::path::{Path, PathBuf};
+
+use hdrhistogram::Histogram;
+use sepf_msgs::{ReferenceStatus, OPERATOR_COMMAND, SENSOR_POINTS, VEHICLE_STATE};
+use sepf_node::SeqStats;
+use serde_json::{json, Map, Value};
+
+/// Every status, in the contract's numeric order (index = raw value).
+pub const STATUSES: [ReferenceStatus; 7] = [
+    ReferenceStatus::Ok,
+    ReferenceStatus::NoCloud,
+    ReferenceStatus::StaleCloud,
+    ReferenceStatus::NoCommand,
+    ReferenceStatus::InvalidInput,
+    ReferenceStatus::NoState,
+    ReferenceStatus::StaleState,
+];
+
+/// The three inputs, index order of the per-input counters below.
+pub const INPUT_TOPICS: [&str; 3] = [
+    SENSOR_POINTS.service,
+    OPERATOR_COMMAND.service,
+    VEHICLE_STATE.service,
+];
+
+/// Index of `sensor/points` in [`INPUT_TOPICS`].
+pub const CLOUD: usize = 0;
+/// Index of `operator/command` in [`INPUT_TOPICS`].
+pub const COMMAND: usize = 1;
+/// Index of `vehicle/state` in [`INPUT_TOPICS`].
+pub const STATE: usize = 2;
+
+/// Counters of one run.
+#[derive(Debug, Clone)]
+pub struct FilterStats {
+    /// References sent.
+    pub references_published: u64,
+    /// References that failed to publish (loan/send/notify).
+    pub publish_errors: u64,
+    /// References sent per status (index = raw status).
+    pub statuses: [u64; 7],
+    /// Samples already older than their timeout on arrival, per input.
+    pub stale_stamps: [u64; 3],
+    /// Samples stamped more than 50 ms ahead of their arrival, per input.
+    pub future_stamps: [u64; 3],
+    /// Clouds with no points (valid: nothing in range).
+    pub empty_clouds: u64,
+    /// Clouds longer than `--max-points`.
+    pub clouds_truncated: u64,
+    /// Points beyond `--max-points`, summed over the stepped clouds.
+    pub points_truncated: u64,
+    /// Non-finite points skipped, summed over the stepped clouds.
+    pub points_nonfinite: u64,
+    /// Clouds whose header `num_points` differs from the slice length.
+    pub header_mismatch: u64,
+    /// Clouds in a frame other than body FLU (refused: `InvalidInput`).
+    pub unknown_frame: u64,
+    /// Step durations, ns.
+    pub compute_ns: Histogram<u64>,
+}
+
+impl Default for FilterStats {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl FilterStats {
+    /// All zero.
+    pub fn new() -> Self {
+        Self {
+            references_published: 0,
+            publish_errors: 0,
+            statuses: [0; 7],
+            stale_stamps: [0; 3],
+            future_stamps: [0; 3],
+            empty_clouds: 0,
+            clouds_truncated: 0,
+            points_truncated: 0,
+            points_nonfinite: 0,
+            header_mismatch: 0,
+            unknown_frame: 0,
+            // 1 ns .. 60 s at 3 significant digits; values above saturate.
+            compute_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3)
+                .expect("static histogram bounds are valid"),
+        }
+    }
+
+    /// Records one step's duration (no allocation: the histogram is sized
+    /// up front and saturates).
+    pub fn record_compute(&mut self, ns: u64) {
+        self.compute_ns.saturating_record(ns.max(1));
+    }
+
+    /// Counts one published reference of `status`.
+    pub fn count_status(&mut self, status: ReferenceStatus) {
+        self.statuses[status as usize] += 1;
+    }
+
+    /// Step-duration percentiles in µs: count, p50, p90, p99, p999, max, mean.
+    pub fn compute_us_json(&self) -> Value {
+        let h = &self.compute_ns;
+        let us = |ns: u64| ns as f64 / 1000.0;
+        if h.is_empty() {
+            return json!({"count": 0});
+        }
+        json!({
+            "count": h.len(),
+            "p50": us(h.value_at_quantile(0.50)),
+            "p90": us(h.value_at_quantile(0.90)),
+            "p99": us(h.value_at_quantile(0.99)),
+            "p999": us(h.value_at_quantile(0.999)),
+            "max": us(h.max()),
+            "mean": h.mean() / 1000.0,
+        })
+    }
+
+    /// The statuses as `{"ok": n, "no-cloud": n, ...}` (all present).
+    pub fn statuses_json(&self) -> Value {
+        let map: Map<String, Value> = STATUSES
+            .iter()
+            .map(|s| (s.as_str().to_string(), json!(self.statuses[*s as usize])))
+            .collect();
+        Value::Object(map)
+    }
+}
+
+fn per_topic(values: [u64; 3]) -> Value {
+    Value::Object(
+        INPUT_TOPICS
+            .iter()
+            .zip(values)
+            .map(|(t, n)| (t.to_string(), json!(n)))
+            .collect(),
+    )
+}
+
+/// The stats document: `{"id", "pid", "received", "lost", ...}` with the
+/// per-topic maps keyed by service name. `seq` holds the subscribers'
+/// counters in [`INPUT_TOPICS`] order; `extra` is merged in last (config).
+pub fn stats_json(id: &str, seq: [SeqStats; 3], stats: &FilterStats, extra: Value) -> Value {
+    let mut doc = json!({
+        "id": id,
+        "pid": std::process::id(),
+        "received": per_topic(seq.map(|s| s.received)),
+        "lost": per_topic(seq.map(|s| s.lost)),
+        "restarts": per_topic(seq.map(|s| s.restarts)),
+        "out_of_order": per_topic(seq.map(|s| s.out_of_order)),
+        "references_published": stats.references_published,
+        "publish_errors": stats.publish_errors,
+        "statuses": stats.statuses_json(),
+        "stale_stamps": per_topic(stats.stale_stamps),
+        "future_stamps": per_topic(stats.future_stamps),
+        "empty_clouds": stats.empty_clouds,
+        "clouds_truncated": stats.clouds_truncated,
+        "points_truncated": stats.points_truncated,
+        "points_nonfinite": stats.points_nonfinite,
+        "header_mismatch": stats.header_mismatch,
+        "unknown_frame": stats.unknown_frame,
+        "compute_us": stats.compute_us_json(),
+    });
+    if let (Value::Object(doc), Value::Object(extra)) = (&mut doc, extra) {
+        doc.extend(extra);
+    }
+    doc
+}
+
+/// Where the stats file of process `id` goes in `dir`: `<id>.<pid>.json`
+/// (the pid keeps a restarted process from overwriting its predecessor's).
+pub fn stats_path(dir: &Path, id: &str) -> PathBuf {
+    dir.join(format!("{id}.{}.json", std::process::id()))
+}
+
+/// Writes `doc` to `$SEPF_STATS_DIR/<id>.<pid>.json` when the variable is
+/// set (creating the directory); returns the path written.
+pub fn write_stats_file(id: &str, doc: &Value) -> std::io::Result<Option<PathBuf>> {
+    let Some(dir) = std::env::var_os("SEPF_STATS_DIR") else {
+        return Ok(None);
+    };
+    let dir = PathBuf::from(dir);
+    std::fs::create_dir_all(&dir)?;
+    let path = stats_path(&dir, id);
+    // Write then rename, so a reader never sees half a file.
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_vec_pretty(doc)?)?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(Some(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn document_has_the_agreed_fields() {
+        let mut s = FilterStats::new();
+        s.count_status(ReferenceStatus::StaleCloud);
+        s.record_compute(12_345);
+        s.record_compute(0);
+        s.stale_stamps[CLOUD] = 2;
+        let seq = [
+            SeqStats {
+                received: 10,
+                lost: 1,
+                ..Default::default()
+            },
+            SeqStats::default(),
+            SeqStats::default(),
+        ];
+        let doc = stats_json("filter", seq, &s, json!({"max_points": 5}));
+        assert_eq!(doc["id"], "filter");
+        assert_eq!(doc["received"]["sensor/points"], 10);
+        assert_eq!(doc["lost"]["sensor/points"], 1);
+        assert_eq!(doc["lost"]["vehicle/state"], 0);
+        assert_eq!(doc["statuses"]["stale-cloud"], 1);
+        assert_eq!(doc["statuses"]["ok"], 0);
+        assert_eq!(doc["stale_stamps"]["sensor/points"], 2);
+        assert_eq!(doc["compute_us"]["count"], 2);
+        let max = doc["compute_us"]["max"].as_f64().unwrap();
+        assert!((12.3..12.4).contains(&max), "{max}");
+        assert_eq!(doc["max_points"], 5);
+    }
+}
