@@ -137,7 +137,7 @@ proptest! {
             (-10.0f32..10.0, -10.0f32..10.0, -3.0f32..3.0).prop_map(|(x, y, z)| Vec3::new(x, y, z)), 1..200),
         v in velocity(),
         v_in in velocity(),
-        yaw in -3.14f32..3.14,
+        yaw in -std::f32::consts::PI..std::f32::consts::PI,
     ) {
         // SEPF.md takes the lateral frame of a vertical axis from body x, which
         // does not turn with the problem: with n != 2 the lateral section is a
