@@ -46,7 +46,7 @@ use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
 use crate::core::{Dynamics, InputState, ReferenceOutcome, TickEvents};
-use crate::stats::{latency_histogram, record_ns, summary, write_stats};
+use crate::stats::{latency_histogram, record_ns, summary, write_stats, RateMeter};
 use crate::trajectory::TrajectoryWriter;
 
 /// The service's name: the default process id and the stats file's
@@ -260,6 +260,7 @@ struct Measures {
     end_to_end: Histogram<u64>,
     filter_to_dynamics: Histogram<u64>,
     tick_interval: Histogram<u64>,
+    tick_rate: RateMeter,
     states_published: u64,
     trajectory_rows: u64,
 }
@@ -313,6 +314,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         end_to_end: latency_histogram(),
         filter_to_dynamics: latency_histogram(),
         tick_interval: latency_histogram(),
+        tick_rate: RateMeter::default(),
         states_published: 0,
         trajectory_rows: 0,
     };
@@ -380,6 +382,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         }
         if wake.fired(&tick) {
             let now = monotonic_ns();
+            m.tick_rate.record(now);
             if let Some(last) = last_tick_ns.replace(now) {
                 record_ns(&mut m.tick_interval, now.saturating_sub(last));
             }
@@ -422,7 +425,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
          min clearance {:.3} m, collisions {}, references {} (lost {}), stale transitions {}, \
          end-to-end p50/p99/max {}/{}/{} us",
         metrics.ticks,
-        metrics.ticks as f64 / duration_s.max(1e-9),
+        m.tick_rate.rate_hz(),
         dynamics.state().position.to_array(),
         metrics.min_clearance_m,
         metrics.collisions,
@@ -515,7 +518,8 @@ fn stats_json(
         "restarts": { topic: refs.restarts },
         "ticks": metrics.ticks,
         "states_published": m.states_published,
-        "rate_hz_measured": metrics.ticks as f64 / duration_s.max(1e-9),
+        // Ticks per second from the first tick to the last (not the setup).
+        "rate_hz_measured": m.tick_rate.rate_hz(),
         "tick_interval_us": summary(&m.tick_interval),
         "clamped_ticks": metrics.clamped_ticks,
         "model_steps": metrics.model_steps,

@@ -200,7 +200,10 @@ fn follows_forward_references_brakes_when_they_stop_and_exits_cleanly() {
         "{hop} {e2e}"
     );
     let rate = stats["rate_hz_measured"].as_f64().unwrap();
-    assert!(rate > 180.0, "real-time rate {rate} Hz");
+    assert!(
+        rate > 195.0,
+        "real-time rate {rate} Hz (at least 200 nominal)"
+    );
 
     // Trajectory: header, ~20 rows per second, the same final position.
     let text = std::fs::read_to_string(&traj).unwrap();

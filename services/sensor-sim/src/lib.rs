@@ -37,7 +37,7 @@ use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
 use crate::core::{PoseSource, SensorSim};
-use crate::stats::{latency_histogram, record_ns, summary, write_stats};
+use crate::stats::{latency_histogram, record_ns, summary, write_stats, RateMeter};
 
 /// The service's name: the default process id and the stats file's
 /// `service`.
@@ -275,6 +275,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     let mut scan_us = latency_histogram();
     let mut publish_us = latency_histogram();
     let mut c = Counters::default();
+    let mut cloud_rate = RateMeter::default();
     let mut fatal: Option<RunError> = None;
     let mut state_silent = false;
     let mut slow_scan_logged = false;
@@ -397,6 +398,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
                 return Flow::Stop;
             }
             record_ns(&mut publish_us, monotonic_ns() - t1);
+            cloud_rate.record(t1);
             c.clouds += 1;
             c.points_sum += n as u64;
             c.points_max = c.points_max.max(n);
@@ -425,7 +427,8 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         "lost": { topic: st.lost },
         "restarts": { topic: st.restarts },
         "clouds_published": c.clouds,
-        "rate_hz_measured": c.clouds as f64 / duration_s.max(1e-9),
+        // Clouds per second from the first to the last (not the setup).
+        "rate_hz_measured": cloud_rate.rate_hz(),
         "points_per_cloud": {
             "mean": if c.clouds > 0 { c.points_sum as f64 / c.clouds as f64 } else { 0.0 },
             "min": c.points_min.unwrap_or(0),

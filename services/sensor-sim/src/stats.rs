@@ -44,6 +44,35 @@ pub fn summary(histogram: &Histogram<u64>) -> Value {
     })
 }
 
+/// The achieved rate of a periodic event, from the first to the last
+/// occurrence (so the setup time before the loop does not count).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RateMeter {
+    first_ns: Option<u64>,
+    last_ns: u64,
+    count: u64,
+}
+
+impl RateMeter {
+    /// Counts one occurrence at `now_ns` (monotonic).
+    pub fn record(&mut self, now_ns: u64) {
+        self.first_ns.get_or_insert(now_ns);
+        self.last_ns = now_ns;
+        self.count += 1;
+    }
+
+    /// Occurrences per second between the first and the last, Hz; 0 with
+    /// fewer than two.
+    pub fn rate_hz(&self) -> f64 {
+        match self.first_ns {
+            Some(first) if self.count > 1 && self.last_ns > first => {
+                (self.count - 1) as f64 / ((self.last_ns - first) as f64 * 1e-9)
+            }
+            _ => 0.0,
+        }
+    }
+}
+
 /// The stats file's path for process `id` with OS pid `pid`.
 pub fn stats_path(dir: &Path, id: &str, pid: u32) -> PathBuf {
     dir.join(format!("{id}.{pid}.json"))
@@ -83,6 +112,18 @@ mod tests {
         assert!(s["max"].as_u64().unwrap() >= 1000);
         record_ns(&mut h, u64::MAX);
         assert!(summary(&h)["max"].as_u64().unwrap() >= HISTOGRAM_MAX_US);
+    }
+
+    #[test]
+    fn rate_from_first_to_last() {
+        let mut r = RateMeter::default();
+        assert_eq!(r.rate_hz(), 0.0);
+        r.record(1_000_000_000);
+        assert_eq!(r.rate_hz(), 0.0);
+        for i in 1..=200u64 {
+            r.record(1_000_000_000 + i * 5_000_000);
+        }
+        assert!((r.rate_hz() - 200.0).abs() < 1e-9, "{}", r.rate_hz());
     }
 
     #[test]

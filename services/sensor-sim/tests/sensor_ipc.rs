@@ -201,6 +201,8 @@ fn clouds_match_a_direct_scan_of_the_start_pose_then_of_the_published_state() {
     assert!(stats["scans_from_start_pose"].as_u64().unwrap() >= 1);
     assert!(stats["points_per_cloud"]["max"].as_u64().unwrap() >= expect.len() as u64);
     assert_eq!(stats["points_truncated"], 0);
+    let rate = stats["rate_hz_measured"].as_f64().unwrap();
+    assert!((35.0..=42.0).contains(&rate), "measured {rate} Hz at 40 Hz");
 
     drop((clouds, states, ctx));
     domain.assert_clean_then_sweep();
