@@ -1,26 +1,9 @@
-//! `sepf-filter`: arguments and setup; the work is in the library's `run`.
+//! `sepf-filter`: arguments in, exit status out; the work is in the
+//! library's [`sepf_filter_service::run`].
 
 use clap::Parser;
-use sepf_filter_service::{run, Args};
-use sepf_node::exit_code;
 
 fn main() {
-    let args = Args::parse();
-    let config = match args.resolve() {
-        Ok(config) => config,
-        Err(e) => {
-            eprintln!("sepf-filter: {e}");
-            std::process::exit(exit_code::USAGE);
-        }
-    };
-    match run(&config) {
-        Ok(summary) => {
-            let code = summary.exit.map_or(exit_code::OK, |exit| exit.exit_code());
-            std::process::exit(code);
-        }
-        Err(e) => {
-            eprintln!("sepf-filter: {e}");
-            std::process::exit(e.exit_code());
-        }
-    }
+    let args = sepf_filter_service::Args::parse();
+    std::process::exit(sepf_filter_service::main_with(args));
 }

@@ -1,0 +1,445 @@
+//! The real `sepf-filter` binary under a fresh iceoryx2 domain, fed by the
+//! test (sensor, operator and dynamics in one peer). Timeouts are checked
+//! functionally, with generous margins; nothing here measures performance.
+
+mod common;
+
+use std::collections::HashSet;
+use std::time::Duration;
+
+use common::{wall, FilterProcess, Got, Peer, TestDomain};
+use glam::Vec3;
+use sepf::{Filter, Params};
+use sepf_msgs::{monotonic_ns, Point, ReferenceStatus, NO_SEQ, REFERENCE_FLAG_COMMAND_CLAMPED};
+
+const READY: Duration = Duration::from_secs(10);
+const MS: u64 = 1_000_000;
+
+fn status(g: &Got) -> ReferenceStatus {
+    g.r.status().expect("known status")
+}
+
+/// Stops the filter with SIGTERM, asserts exit 0, returns its stats.
+fn stop(filter: &mut FilterProcess) -> serde_json::Value {
+    let exit = filter.terminate();
+    assert_eq!(exit.code(), Some(0), "{}", filter.stderr());
+    filter.stats()
+}
+
+#[test]
+fn brakes_before_a_wall_and_carries_the_cloud_then_exits_0_on_sigterm() {
+    let domain = TestDomain::new("wall");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_a", &[]);
+    peer.wait_ready(&mut filter, READY);
+    let points = wall(1.5);
+    let mut sent: HashSet<u64> = HashSet::new();
+    peer.pump(Duration::from_millis(1500), |p, k| {
+        p.state([1.0, 0.0, 0.0]);
+        if k % 2 == 0 {
+            p.command([2.0, 0.0, 0.0], 0.0, true);
+        }
+        if k % 5 == 4 {
+            sent.insert(p.cloud(&points));
+        }
+    });
+    let ok: Vec<&Got> = peer
+        .got
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::Ok)
+        .collect();
+    assert!(ok.len() >= 10, "references: {:?}", peer.got.len());
+    let vs: Vec<Vec3> = points.iter().map(|p| p.to_vec3()).collect();
+    let expected =
+        Filter::new(Params::default())
+            .unwrap()
+            .step(&vs, Vec3::X, Vec3::new(2.0, 0.0, 0.0));
+    for g in &ok {
+        let r = &g.r;
+        assert!(r.v_ref[0] <= 0.05, "brakes: {:?}", r.v_ref);
+        for i in 0..3 {
+            assert!((r.v_ref[i] - expected.v_ref[i]).abs() < 1e-4, "{r:?}");
+        }
+        assert!(sent.contains(&r.cloud_seq), "cloud seq {}", r.cloud_seq);
+        assert!(r.cloud_stamp_taken_ns > 0);
+        assert!(r.cloud_stamp_published_ns >= r.cloud_stamp_taken_ns);
+        assert!(r.cloud_received_ns >= r.cloud_stamp_published_ns);
+        assert!(r.stamp_taken_ns >= r.cloud_received_ns);
+        assert!(r.stamp_published_ns >= r.stamp_taken_ns);
+        assert!(g.at_ns >= r.stamp_published_ns);
+        assert_ne!(r.command_seq, NO_SEQ);
+        assert_ne!(r.state_seq, NO_SEQ);
+        assert_eq!(r.points_used as usize, points.len());
+        assert!((r.nearest_distance_m - 1.5).abs() < 1e-4);
+        assert_eq!(r.v_in, [2.0, 0.0, 0.0]);
+    }
+    // Every cloud got its own reference (the peer sends at 20 Hz; the filter
+    // is far faster, so latest-wins drops none here).
+    let cloud_seqs: HashSet<u64> = ok.iter().map(|g| g.r.cloud_seq).collect();
+    assert!(
+        cloud_seqs.len() + 2 >= sent.len(),
+        "{} of {}",
+        cloud_seqs.len(),
+        sent.len()
+    );
+    // Reference seqs are consecutive from 0: nothing lost on the way.
+    for (i, g) in peer.got.iter().enumerate() {
+        assert_eq!(g.r.seq, i as u64);
+    }
+
+    let stats = stop(&mut filter);
+    assert_eq!(stats["id"], "filter_a");
+    assert_eq!(stats["received"]["sensor/points"], sent.len() as u64);
+    assert_eq!(stats["lost"]["sensor/points"], 0);
+    assert!(stats["received"]["vehicle/state"].as_u64().unwrap() > 100);
+    assert_eq!(
+        stats["references_published"].as_u64().unwrap(),
+        peer.got.len() as u64
+    );
+    assert_eq!(stats["statuses"]["ok"].as_u64().unwrap(), ok.len() as u64);
+    assert!(stats["compute_us"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(
+        stats["compute_us"]["max"].as_f64().unwrap()
+            >= stats["compute_us"]["p99"].as_f64().unwrap()
+    );
+    let log = filter.stderr();
+    assert!(log.contains("config"), "{log}");
+    assert!(log.contains("status start -> no-cloud"), "{log}");
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
+    let domain = TestDomain::new("stale");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_b", &["--cloud-timeout-ms", "300"]);
+    peer.wait_ready(&mut filter, READY);
+    let feed = |p: &Peer, k: u64| {
+        p.state([0.0; 3]);
+        if k % 2 == 0 {
+            p.command([1.0, 0.0, 0.0], 0.0, true);
+        }
+    };
+    // No cloud yet: brake, NoCloud, and repeated while nothing changes.
+    peer.pump(Duration::from_millis(700), feed);
+    assert!(peer.got.len() >= 3, "start + refreshes: {}", peer.got.len());
+    for g in &peer.got {
+        assert_eq!(status(g), ReferenceStatus::NoCloud, "{:?}", g.r);
+        assert_eq!(g.r.v_ref, [0.0; 3]);
+        assert_eq!(g.r.cloud_seq, NO_SEQ);
+        assert!(g.r.nearest_distance_m.is_nan());
+    }
+    // Clouds: fresh references.
+    let far = wall(9.0);
+    let mark = peer.got.len();
+    let mut last_cloud = (0, 0);
+    peer.pump(Duration::from_millis(600), |p, k| {
+        feed(p, k);
+        if k % 3 == 0 {
+            last_cloud = (p.cloud(&far), monotonic_ns());
+        }
+    });
+    assert!(peer
+        .since(mark)
+        .iter()
+        .any(|g| status(g) == ReferenceStatus::Ok && g.r.v_ref[0] > 0.5));
+    // Clouds stop: a StaleCloud brake arrives on its own, then repeats.
+    let mark = peer.got.len();
+    peer.pump(Duration::from_millis(1500), feed);
+    let stale: Vec<&Got> = peer
+        .since(mark)
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::StaleCloud)
+        .collect();
+    assert!(stale.len() >= 3, "brake + refreshes: {}", stale.len());
+    let first = stale[0];
+    assert!(
+        first.r.stamp_taken_ns - first.r.cloud_stamp_taken_ns > 300 * MS,
+        "not before the timeout"
+    );
+    assert!(
+        first.at_ns - last_cloud.1 < 1000 * MS,
+        "within timeout + margin: {} ms",
+        (first.at_ns - last_cloud.1) / MS
+    );
+    for g in &stale {
+        assert_eq!(g.r.v_ref, [0.0; 3]);
+        assert_eq!(g.r.cloud_seq, last_cloud.0, "names the stale cloud");
+    }
+    // Nothing but StaleCloud after the first one.
+    let after: Vec<_> = peer
+        .since(mark)
+        .iter()
+        .skip_while(|g| status(g) != ReferenceStatus::StaleCloud)
+        .map(status)
+        .collect();
+    assert!(
+        after.iter().all(|s| *s == ReferenceStatus::StaleCloud),
+        "{after:?}"
+    );
+    let stats = stop(&mut filter);
+    assert!(stats["statuses"]["stale-cloud"].as_u64().unwrap() >= 3);
+    assert!(stats["statuses"]["no-cloud"].as_u64().unwrap() >= 3);
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn a_stopped_or_released_command_is_treated_as_zero() {
+    let domain = TestDomain::new("cmd");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_c", &["--command-timeout-ms", "300"]);
+    peer.wait_ready(&mut filter, READY);
+    let far = wall(9.0);
+    let sensor = |p: &Peer, k: u64| {
+        p.state([0.0; 3]);
+        if k % 3 == 0 {
+            p.cloud(&far);
+        }
+    };
+    let mut last_command_ns = 0;
+    peer.pump(Duration::from_millis(800), |p, k| {
+        sensor(p, k);
+        if k % 2 == 0 {
+            p.command([1.0, 0.0, 0.0], 0.5, true);
+            last_command_ns = monotonic_ns();
+        }
+    });
+    let ok: Vec<&Got> = peer
+        .got
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::Ok)
+        .collect();
+    assert!(ok.len() >= 5);
+    assert!(ok
+        .iter()
+        .all(|g| g.r.v_in == [1.0, 0.0, 0.0] && g.r.yaw_rate == 0.5));
+    // Commands stop.
+    let mark = peer.got.len();
+    peer.pump(Duration::from_millis(1000), sensor);
+    let timed_out: Vec<&Got> = peer
+        .since(mark)
+        .iter()
+        .skip_while(|g| status(g) == ReferenceStatus::Ok)
+        .collect();
+    assert!(timed_out.len() >= 5, "references on every cloud");
+    let first = timed_out[0];
+    assert!(first.r.stamp_taken_ns - last_command_ns > 300 * MS - 20 * MS);
+    assert!(first.at_ns - last_command_ns < 1000 * MS);
+    for g in &timed_out {
+        assert_eq!(status(g), ReferenceStatus::NoCommand, "{:?}", g.r);
+        assert_eq!(g.r.v_in, [0.0; 3]);
+        assert_eq!(g.r.yaw_rate, 0.0);
+        assert!(
+            Vec3::from_array(g.r.v_ref).length() < 1e-3,
+            "hover: {:?}",
+            g.r.v_ref
+        );
+    }
+    // Commands come back with the deadman released: still v_in = 0.
+    let mark = peer.got.len();
+    let mut released_seq = 0;
+    peer.pump(Duration::from_millis(400), |p, k| {
+        sensor(p, k);
+        if k % 2 == 0 {
+            released_seq = p.command([1.0, 0.0, 0.0], 0.5, false);
+        }
+    });
+    let later = peer.since(mark);
+    assert!(!later.is_empty());
+    for g in later {
+        assert_eq!(status(g), ReferenceStatus::NoCommand);
+        assert_eq!(g.r.v_in, [0.0; 3]);
+    }
+    assert_eq!(later.last().unwrap().r.command_seq, released_seq);
+    let stats = stop(&mut filter);
+    assert!(stats["statuses"]["no-command"].as_u64().unwrap() >= 5);
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn nonfinite_points_are_counted_and_long_clouds_truncated() {
+    let domain = TestDomain::new("pts");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_d", &["--max-points", "500"]);
+    peer.wait_ready(&mut filter, READY);
+    let mut dirty: Vec<Point> = wall(3.0).into_iter().take(300).collect();
+    dirty.extend([Point::new(f32::NAN, 0.0, 0.0); 7]);
+    dirty.extend([Point::new(1.0, f32::INFINITY, 0.0); 3]);
+    let long: Vec<Point> = wall(3.0).into_iter().take(800).collect();
+    let mut dirty_seqs = Vec::new();
+    let mut long_seqs = Vec::new();
+    peer.pump(Duration::from_millis(800), |p, k| {
+        p.state([0.0; 3]);
+        if k % 2 == 0 {
+            p.command([0.5, 0.0, 0.0], 0.0, true);
+        }
+        if k % 5 == 2 {
+            if k < 40 {
+                dirty_seqs.push(p.cloud(&dirty));
+            } else {
+                long_seqs.push(p.cloud(&long));
+            }
+        }
+    });
+    let of = |seqs: &[u64]| -> Vec<VelocityRef> {
+        peer.got
+            .iter()
+            .filter(|g| seqs.contains(&g.r.cloud_seq) && status(g) == ReferenceStatus::Ok)
+            .map(|g| g.r)
+            .collect()
+    };
+    type VelocityRef = sepf_msgs::VelocityReference;
+    let d = of(&dirty_seqs);
+    assert!(d.len() >= 3, "{d:?}");
+    for r in &d {
+        assert_eq!(r.skipped_nonfinite, 10, "{r:?}");
+        assert_eq!(r.points_skipped, 10);
+        assert_eq!(r.points_used, 300);
+        assert_eq!(r.points_truncated, 0);
+    }
+    let l = of(&long_seqs);
+    assert!(l.len() >= 3, "{l:?}");
+    for r in &l {
+        assert_eq!(r.points_truncated, 300, "{r:?}");
+        assert_eq!(r.points_used + r.points_skipped, 500);
+    }
+    let stats = stop(&mut filter);
+    let clouds_stepped_dirty = dirty_seqs.len() as u64;
+    assert!(stats["points_nonfinite"].as_u64().unwrap() >= 10 * (clouds_stepped_dirty - 1));
+    assert_eq!(stats["clouds_truncated"], long_seqs.len() as u64);
+    assert!(stats["points_truncated"].as_u64().unwrap() >= 300 * l.len() as u64);
+    let log = filter.stderr();
+    assert!(log.contains("non-finite points skipped"), "{log}");
+    assert!(log.contains("beyond --max-points 500"), "{log}");
+    assert_eq!(
+        log.matches("non-finite points skipped").count(),
+        1,
+        "logged once"
+    );
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn a_fast_command_is_clamped_to_v_max_and_empty_clouds_are_valid() {
+    let domain = TestDomain::new("clamp");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_e", &[]);
+    peer.wait_ready(&mut filter, READY);
+    let mut clouds = 0;
+    peer.pump(Duration::from_millis(500), |p, k| {
+        p.state([0.0; 3]);
+        if k % 2 == 0 {
+            p.command([50.0, 0.0, 0.0], 0.0, true);
+        }
+        if k % 5 == 0 {
+            p.cloud(&[]);
+            clouds += 1;
+        }
+    });
+    let v_max = Params::default().v_max;
+    let ok: Vec<&Got> = peer
+        .got
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::Ok)
+        .collect();
+    assert!(ok.len() >= 5);
+    for g in &ok {
+        let r = &g.r;
+        assert!(
+            (Vec3::from_array(r.v_in).length() - v_max).abs() < 1e-5,
+            "{r:?}"
+        );
+        assert!((r.v_ref[0] - v_max).abs() < 1e-5, "nothing in range: {r:?}");
+        assert!(r.flags & REFERENCE_FLAG_COMMAND_CLAMPED != 0);
+        assert_eq!(r.points_used, 0);
+        assert!(r.nearest_distance_m.is_nan());
+    }
+    let stats = stop(&mut filter);
+    assert_eq!(stats["empty_clouds"], clouds);
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn old_and_future_stamps_are_counted() {
+    let domain = TestDomain::new("stamps");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_g", &[]);
+    peer.wait_ready(&mut filter, READY);
+    let points = wall(5.0);
+    let mut old_seq = 0;
+    let mut future_seq = 0;
+    peer.pump(Duration::from_millis(400), |p, k| {
+        p.state([0.0; 3]);
+        p.command([0.5, 0.0, 0.0], 0.0, true);
+        if k == 10 {
+            old_seq = p.cloud_at(&points, monotonic_ns() - 2_000 * MS);
+        }
+        if k == 25 {
+            future_seq = p.cloud_at(&points, monotonic_ns() + 5_000 * MS);
+        }
+    });
+    let by_seq = |seq: u64| {
+        peer.got
+            .iter()
+            .find(|g| g.r.cloud_seq == seq)
+            .map(status)
+            .expect("a reference for the cloud")
+    };
+    assert_eq!(by_seq(old_seq), ReferenceStatus::StaleCloud);
+    assert_eq!(by_seq(future_seq), ReferenceStatus::Ok);
+    let stats = stop(&mut filter);
+    assert_eq!(stats["stale_stamps"]["sensor/points"], 1);
+    assert_eq!(stats["future_stamps"]["sensor/points"], 1);
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+fn run_bad(args: &[&str]) -> (Option<i32>, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sepf-filter"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn bad_params_file_exits_2_naming_file_and_parameter() {
+    let domain = TestDomain::new("bad");
+    let dir = tempfile::tempdir().unwrap();
+    for (text, param) in [
+        ("n = 1.5\n", "`n`"),
+        ("r_s = 10.0\nnn = 3.0\n", "nn"),
+        ("r_u = \"big\"\n", "`r_u`"),
+    ] {
+        let file = dir.path().join("bad_params.toml");
+        std::fs::write(&file, text).unwrap();
+        let file = file.to_str().unwrap();
+        let (code, err) = run_bad(&["--domain", &domain.name, "--params", file]);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(err.contains(file), "{err}");
+        assert!(err.contains(param), "{err}");
+    }
+    let (code, err) = run_bad(&["--domain", &domain.name, "--scenario", "builtin:nope"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("nope"), "{err}");
+    let (code, err) = run_bad(&["--domain", &domain.name, "--aggregate", "median"]);
+    assert_eq!(code, Some(2), "{err}");
+    let (code, err) = run_bad(&["--domain", "bad.domain"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("bad.domain"), "{err}");
+    // Without --domain and SEPF_DOMAIN: a usage error.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sepf-filter"))
+        .env_remove("SEPF_DOMAIN")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    domain.assert_clean_then_sweep();
+}
