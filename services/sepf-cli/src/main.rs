@@ -53,6 +53,18 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // The multi-call entry: `sepf __service sepf-filter ARGS...` runs a
+    // service (see services.rs); checked before clap so the service's own
+    // parser sees its arguments untouched.
+    let mut argv = std::env::args_os();
+    if argv.nth(1).is_some_and(|a| a == services::SERVICE_ARG) {
+        let Some(bin) = argv.next().and_then(|b| b.into_string().ok()) else {
+            eprintln!("sepf {}: which service?", services::SERVICE_ARG);
+            return ExitCode::from(2);
+        };
+        let code = services::run_service(&bin, argv.collect());
+        return ExitCode::from(code.clamp(0, 255) as u8);
+    }
     match Cli::parse().command {
         Command::Eval {
             params,

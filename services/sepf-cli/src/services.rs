@@ -1,11 +1,53 @@
-//! Finding the service binaries. The supervisor looks next to `sepf` and on
-//! `PATH` first; this fallback is consulted when a `sepf-*` service is found
-//! nowhere (e.g. `cargo run --bin sepf` built only this binary).
+//! The service binaries behind one executable. The supervisor looks for a
+//! `bin` next to `sepf` and on `PATH` first; when a `sepf-*` service is found
+//! nowhere (e.g. `cargo run --bin sepf` built only this binary), it runs
+//! `sepf __service <bin> ARGS...`, which calls the very same library entry
+//! the service's own `main` calls. Each is still its own process.
 
+use std::ffi::OsString;
 use std::path::PathBuf;
+
+/// The hidden first argument of the multi-call entry.
+pub const SERVICE_ARG: &str = "__service";
+
+/// The services this binary carries.
+pub const SERVICES: [&str; 4] = [
+    "sepf-dynamics",
+    "sepf-sensor-sim",
+    "sepf-filter",
+    "sepf-operator",
+];
 
 /// The program (and leading arguments) that provides `bin`, if any.
 pub fn fallback(bin: &str) -> Option<(PathBuf, Vec<String>)> {
-    let _ = bin;
-    None
+    if !SERVICES.contains(&bin) {
+        return None;
+    }
+    let exe = std::env::current_exe().ok()?;
+    Some((exe, vec![SERVICE_ARG.to_string(), bin.to_string()]))
+}
+
+/// Runs service `bin` with `args` (without the program name); returns its
+/// exit status.
+pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
+    use clap::Parser;
+    let argv = std::iter::once(OsString::from(bin)).chain(args);
+    match bin {
+        "sepf-dynamics" => {
+            sepf_dynamics_service::main_with(sepf_dynamics_service::Args::parse_from(argv))
+        }
+        "sepf-sensor-sim" => {
+            sepf_sensor_sim_service::main_with(sepf_sensor_sim_service::Args::parse_from(argv))
+        }
+        "sepf-filter" => {
+            sepf_filter_service::main_with(sepf_filter_service::Args::parse_from(argv))
+        }
+        other => {
+            eprintln!(
+                "sepf: `{other}` is not a service of this binary (have: {})",
+                SERVICES.join(", ")
+            );
+            2
+        }
+    }
 }
