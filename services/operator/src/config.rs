@@ -1,0 +1,169 @@
+//! Command line and resolved configuration of `sepf-operator`.
+
+use core::time::Duration;
+
+use clap::Parser;
+use serde_json::{json, Value};
+
+use crate::source::{CommandSource, SourceError, SourceKind, SourceOptions};
+
+/// The default process id when neither `--id` nor `SEPF_PROCESS_ID` is set.
+pub const DEFAULT_ID: &str = "operator";
+
+/// `sepf-operator`: the pilot's input on `operator/command`.
+///
+/// Polls the selected source at `--rate-hz` from a WaitSet interval and
+/// publishes every sample (seq, stamps, deadman flag). The script clock
+/// starts when the operator is ready.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "sepf-operator", version, about, long_about = None)]
+pub struct Args {
+    /// iceoryx2 domain (prefix) of the stack.
+    #[arg(long, env = "SEPF_DOMAIN")]
+    pub domain: String,
+    /// This process's id in the stack (heartbeats, logs, stats file).
+    #[arg(long, env = "SEPF_PROCESS_ID", default_value = DEFAULT_ID)]
+    pub id: String,
+    /// Heartbeat period on `stack/health`, ms.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub heartbeat_ms: u64,
+    /// Where the pilot's input comes from.
+    #[arg(long, value_enum, default_value_t = SourceKind::Script)]
+    pub source: SourceKind,
+    /// Scenario (`builtin:NAME` or a path) whose `[[command]]` script the
+    /// `script` source plays.
+    #[arg(long, value_name = "S")]
+    pub scenario: Option<String>,
+    /// Publishing rate, Hz (0 < rate <= 1000).
+    #[arg(long, default_value_t = 50.0, value_parser = parse_rate)]
+    pub rate_hz: f64,
+    /// Repeat the script (long demos) instead of handing off at its end.
+    #[arg(long = "loop")]
+    pub looping: bool,
+}
+
+fn parse_rate(s: &str) -> Result<f64, String> {
+    let rate: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if rate.is_finite() && rate > 0.0 && rate <= 1000.0 {
+        Ok(rate)
+    } else {
+        Err("must be > 0 and <= 1000".into())
+    }
+}
+
+/// The configuration is unusable (exit status 2).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// `--domain` breaks the domain rule.
+    #[error("--domain {domain:?}: {rule}")]
+    Domain {
+        /// The refused domain.
+        domain: String,
+        /// The rule broken.
+        rule: String,
+    },
+    /// `--id` is empty, longer than 32 bytes or contains a NUL.
+    #[error("--id {0:?}: must be 1..=32 bytes without NUL")]
+    Id(String),
+    /// The source cannot be built (names the file and field).
+    #[error(transparent)]
+    Source(#[from] SourceError),
+}
+
+/// Everything `run` needs, validated; the source already built.
+pub struct OperatorConfig {
+    /// iceoryx2 domain.
+    pub domain: String,
+    /// Process id.
+    pub id: String,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// Which source.
+    pub source_kind: SourceKind,
+    /// The source.
+    pub source: Box<dyn CommandSource>,
+    /// Publishing period (1 / rate).
+    pub period: Duration,
+}
+
+impl core::fmt::Debug for OperatorConfig {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("OperatorConfig")
+            .field("domain", &self.domain)
+            .field("id", &self.id)
+            .field("source", &self.source.describe())
+            .field("period", &self.period)
+            .finish()
+    }
+}
+
+impl Args {
+    /// Checks the arguments and builds the source.
+    pub fn resolve(&self) -> Result<OperatorConfig, ConfigError> {
+        sepf_msgs::validate_domain(&self.domain).map_err(|e| ConfigError::Domain {
+            domain: self.domain.clone(),
+            rule: e.to_string(),
+        })?;
+        if self.id.is_empty() || sepf_msgs::encode_process_id(&self.id).is_none() {
+            return Err(ConfigError::Id(self.id.clone()));
+        }
+        let source = self.source.build(&SourceOptions {
+            scenario: self.scenario.clone(),
+            looping: self.looping,
+        })?;
+        Ok(OperatorConfig {
+            domain: self.domain.clone(),
+            id: self.id.clone(),
+            heartbeat: Duration::from_millis(self.heartbeat_ms),
+            source_kind: self.source,
+            source,
+            period: Duration::from_secs_f64(1.0 / self.rate_hz),
+        })
+    }
+}
+
+impl OperatorConfig {
+    /// The configuration as JSON (startup line, stats file).
+    pub fn to_json(&self) -> Value {
+        json!({
+            "domain": self.domain,
+            "source": self.source_kind.name(),
+            "source_config": self.source.describe(),
+            "rate_hz": 1.0 / self.period.as_secs_f64(),
+            "heartbeat_ms": self.heartbeat.as_secs_f64() * 1000.0,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Args, clap::Error> {
+        Args::try_parse_from(std::iter::once("sepf-operator").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn defaults_and_errors() {
+        let a = parse(&["--domain", "d", "--scenario", "builtin:head_on"]).unwrap();
+        assert_eq!(a.rate_hz, 50.0);
+        assert_eq!(a.source, SourceKind::Script);
+        let c = a.resolve().unwrap();
+        assert_eq!(c.period, Duration::from_millis(20));
+        assert_eq!(c.source.name(), "script");
+        for bad in [
+            &["--domain", "d", "--rate-hz", "0"][..],
+            &["--domain", "d", "--rate-hz", "nan"][..],
+            &["--domain", "d", "--source", "telepathy"][..],
+        ] {
+            assert_eq!(parse(bad).unwrap_err().exit_code(), 2, "{bad:?}");
+        }
+        let e = parse(&["--domain", "d"]).unwrap().resolve().unwrap_err();
+        assert!(e.to_string().contains("--scenario"), "{e}");
+        let e = parse(&["--domain", "a.b", "--scenario", "builtin:head_on"])
+            .unwrap()
+            .resolve()
+            .unwrap_err();
+        assert!(e.to_string().contains("a.b"), "{e}");
+    }
+}

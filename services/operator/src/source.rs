@@ -1,0 +1,406 @@
+//! Where the pilot's input comes from: the [`CommandSource`] trait and its
+//! implementations. Only the scripted source exists now; a keyboard or
+//! gamepad source is one more implementation, one more [`SourceKind`]
+//! variant and one more arm in [`SourceKind::build`].
+
+use core::time::Duration;
+
+use glam::Vec3;
+use sepf_sim::scenario::{CommandSegment, Scenario};
+
+/// What the pilot asks for at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PilotCommand {
+    /// Commanded velocity, body FLU (x forward, y left, z up), m/s.
+    pub v_in: Vec3,
+    /// Commanded yaw rate about body z, rad/s, counter-clockwise positive.
+    pub yaw_rate: f32,
+    /// The deadman is held: the command is valid. Released, the filter
+    /// treats the command as `v_in = 0` whatever it says.
+    pub deadman: bool,
+}
+
+impl PilotCommand {
+    /// Hands off: zero velocity and yaw rate, deadman released.
+    pub const RELEASED: PilotCommand = PilotCommand {
+        v_in: Vec3::ZERO,
+        yaw_rate: 0.0,
+        deadman: false,
+    };
+}
+
+/// A source of pilot input, polled by the operator's loop at its fixed
+/// rate. Implementations must not block (the loop must stay in its
+/// `WaitSet` so SIGINT/SIGTERM end the process cleanly): read what the
+/// device has and return.
+pub trait CommandSource {
+    /// Short name for logs and stats, e.g. `script`.
+    fn name(&self) -> &'static str;
+
+    /// One line describing the source's configuration (startup log).
+    fn describe(&self) -> String;
+
+    /// The pilot's input `t` after the operator became ready. `None`: no
+    /// input at this instant (e.g. a device not yet connected); nothing is
+    /// published and the filter's command timeout takes over.
+    fn command(&mut self, t: Duration) -> Option<PilotCommand>;
+}
+
+/// The sources `--source` can select.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SourceKind {
+    /// Play a scenario's `[[command]]` script ([`ScriptSource`]).
+    Script,
+}
+
+/// What the sources may need from the command line.
+#[derive(Debug, Clone, Default)]
+pub struct SourceOptions {
+    /// `--scenario`: `builtin:NAME` or a path.
+    pub scenario: Option<String>,
+    /// `--loop`: repeat the script.
+    pub looping: bool,
+}
+
+/// A source cannot be built from the options (exit status 2).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SourceError {
+    /// A required option is missing.
+    #[error("--source {name}: {what} is required")]
+    Missing {
+        /// The source's name.
+        name: &'static str,
+        /// The option.
+        what: &'static str,
+    },
+    /// The scenario cannot be loaded (names the file and field).
+    #[error("--scenario {0}")]
+    Scenario(String),
+    /// The script is unusable (names the field).
+    #[error("{0}")]
+    Script(#[from] ScriptError),
+}
+
+impl SourceKind {
+    /// The name `--source` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            SourceKind::Script => "script",
+        }
+    }
+
+    /// Builds the source.
+    pub fn build(self, options: &SourceOptions) -> Result<Box<dyn CommandSource>, SourceError> {
+        match self {
+            SourceKind::Script => {
+                let arg = options.scenario.as_deref().ok_or(SourceError::Missing {
+                    name: "script",
+                    what: "--scenario",
+                })?;
+                let scenario = sepf_sim::resolve::load_scenario_arg(arg)
+                    .map_err(|e| SourceError::Scenario(e.to_string()))?;
+                Ok(Box::new(ScriptSource::from_scenario(
+                    &scenario,
+                    options.looping,
+                )?))
+            }
+        }
+    }
+}
+
+/// A script that cannot be played.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {rule}")]
+pub struct ScriptError {
+    /// The field, e.g. `command[1].from_s`, `duration_s`.
+    pub field: String,
+    /// The rule broken.
+    pub rule: String,
+}
+
+/// Plays a scenario's `[[command]]` script: piecewise constant, each
+/// segment from its `from_s` until the next one starts; after `duration_s`
+/// hands off ([`PilotCommand::RELEASED`]), or starts over with `--loop`.
+///
+/// The file gives yaw rates in deg/s; the wire carries rad/s. The script's
+/// velocities are in the heading frame (FLU); the operator publishes them as
+/// body FLU, which is the same frame for a level vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScriptSource {
+    segments: Vec<CommandSegment>,
+    duration: Duration,
+    looping: bool,
+    label: String,
+}
+
+impl ScriptSource {
+    /// A script of `segments` (first at 0 s, strictly increasing `from_s`,
+    /// finite values) lasting `duration_s` (> 0) seconds.
+    pub fn new(
+        segments: Vec<CommandSegment>,
+        duration_s: f64,
+        looping: bool,
+    ) -> Result<Self, ScriptError> {
+        let bad = |field: String, rule: &str| {
+            Err(ScriptError {
+                field,
+                rule: rule.to_string(),
+            })
+        };
+        if !(duration_s.is_finite() && duration_s > 0.0) {
+            return bad("duration_s".into(), "must be finite and > 0");
+        }
+        if segments.is_empty() {
+            return bad("command".into(), "at least one [[command]] is required");
+        }
+        for (i, s) in segments.iter().enumerate() {
+            let field = |name: &str| format!("command[{i}].{name}");
+            if !s.from_s.is_finite() || s.from_s < 0.0 {
+                return bad(field("from_s"), "must be finite and >= 0");
+            }
+            if i == 0 && s.from_s != 0.0 {
+                return bad(field("from_s"), "the first command must start at 0");
+            }
+            if i > 0 && s.from_s <= segments[i - 1].from_s {
+                return bad(field("from_s"), "must be greater than the previous from_s");
+            }
+            if !s.v.iter().all(|v| v.is_finite()) {
+                return bad(field("v"), "must be finite");
+            }
+            if !s.yaw_rate_dps.is_finite() {
+                return bad(field("yaw_rate_dps"), "must be finite");
+            }
+        }
+        Ok(Self {
+            label: format!("{} segments", segments.len()),
+            segments,
+            duration: Duration::from_secs_f64(duration_s),
+            looping,
+        })
+    }
+
+    /// The script of `scenario` (already validated by its loader).
+    pub fn from_scenario(scenario: &Scenario, looping: bool) -> Result<Self, ScriptError> {
+        let mut s = Self::new(scenario.commands.clone(), scenario.duration_s, looping)?;
+        s.label = format!(
+            "scenario {:?} ({}), {} segments",
+            scenario.name,
+            scenario.file,
+            s.segments.len()
+        );
+        Ok(s)
+    }
+
+    /// The script's length.
+    pub fn duration(&self) -> Duration {
+        self.duration
+    }
+
+    /// Whether it repeats.
+    pub fn looping(&self) -> bool {
+        self.looping
+    }
+
+    /// Completed plays of the script at `t`.
+    pub fn loops_completed(&self, t: Duration) -> u64 {
+        let n = (t.as_secs_f64() / self.duration.as_secs_f64()).floor() as u64;
+        if self.looping {
+            n
+        } else {
+            n.min(1)
+        }
+    }
+
+    /// The command at `t` after the start (pure: the same `t` always gives
+    /// the same command).
+    pub fn at(&self, t: Duration) -> PilotCommand {
+        let total = self.duration.as_secs_f64();
+        let mut ts = t.as_secs_f64();
+        if ts >= total {
+            if !self.looping {
+                return PilotCommand::RELEASED;
+            }
+            ts %= total;
+        }
+        let seg = self
+            .segments
+            .iter()
+            .rev()
+            .find(|s| s.from_s <= ts)
+            .unwrap_or(&self.segments[0]);
+        PilotCommand {
+            v_in: Vec3::from_array(seg.v),
+            yaw_rate: seg.yaw_rate_dps.to_radians(),
+            deadman: true,
+        }
+    }
+}
+
+impl CommandSource for ScriptSource {
+    fn name(&self) -> &'static str {
+        "script"
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "{}, {:.3} s{}",
+            self.label,
+            self.duration.as_secs_f64(),
+            if self.looping { ", looping" } else { "" }
+        )
+    }
+
+    fn command(&mut self, t: Duration) -> Option<PilotCommand> {
+        Some(self.at(t))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A scenario with a three-segment script and yaw rates.
+    pub(crate) const SCRIPTED: &str = r#"
+name = "scripted"
+duration_s = 4.0
+[vehicle]
+start = [0.0, 0.0, 1.5]
+[sensor]
+kind = "lidar"
+h_rays = 8
+v_rays = 2
+v_fov_deg = [-10.0, 10.0]
+range_m = 10.0
+rate_hz = 10.0
+[[command]]
+from_s = 0.0
+v = [1.0, 0.0, 0.0]
+[[command]]
+from_s = 1.25
+v = [0.0, 0.5, 0.0]
+yaw_rate_dps = 30.0
+[[command]]
+from_s = 3.0
+v = [-0.5, 0.0, 0.25]
+yaw_rate_dps = -90.0
+"#;
+
+    fn seg(from_s: f64, v: [f32; 3], yaw_rate_dps: f32) -> CommandSegment {
+        CommandSegment {
+            from_s,
+            v,
+            yaw_rate_dps,
+        }
+    }
+
+    fn script(looping: bool) -> ScriptSource {
+        ScriptSource::new(
+            vec![
+                seg(0.0, [1.0, 0.0, 0.0], 0.0),
+                seg(2.0, [0.0, 1.0, 0.0], 90.0),
+                seg(3.5, [0.0, 0.0, -0.5], -45.0),
+            ],
+            5.0,
+            looping,
+        )
+        .unwrap()
+    }
+
+    fn secs(s: f64) -> Duration {
+        Duration::from_secs_f64(s)
+    }
+
+    #[test]
+    fn piecewise_constant_from_each_from_s() {
+        let s = script(false);
+        let at = |t: f64| s.at(secs(t));
+        assert_eq!(at(0.0).v_in, Vec3::X);
+        assert_eq!(at(1.999).v_in, Vec3::X);
+        assert_eq!(at(2.0).v_in, Vec3::Y);
+        assert!((at(2.0).yaw_rate - core::f32::consts::FRAC_PI_2).abs() < 1e-6);
+        assert!((at(3.6).yaw_rate + core::f32::consts::FRAC_PI_4).abs() < 1e-6);
+        assert_eq!(at(4.999).v_in, Vec3::new(0.0, 0.0, -0.5));
+        assert!(at(4.999).deadman);
+    }
+
+    #[test]
+    fn after_the_duration_it_hands_off() {
+        let s = script(false);
+        for t in [5.0, 5.001, 100.0] {
+            assert_eq!(s.at(secs(t)), PilotCommand::RELEASED, "t = {t}");
+        }
+        assert_eq!(s.loops_completed(secs(100.0)), 1);
+    }
+
+    #[test]
+    fn looping_starts_over() {
+        let s = script(true);
+        assert_eq!(s.at(secs(5.0)).v_in, Vec3::X);
+        assert_eq!(s.at(secs(7.5)).v_in, Vec3::Y);
+        assert_eq!(s.at(secs(13.9)).v_in, Vec3::new(0.0, 0.0, -0.5));
+        assert!(s.at(secs(1000.1)).deadman);
+        assert_eq!(s.loops_completed(secs(12.0)), 2);
+    }
+
+    #[test]
+    fn agrees_with_the_scenario_within_its_duration() {
+        let scenario =
+            Scenario::from_toml_str(SCRIPTED, "scripted.toml", std::path::Path::new(".")).unwrap();
+        assert_eq!(scenario.commands.len(), 3);
+        let mut src = ScriptSource::from_scenario(&scenario, false).unwrap();
+        // Whole milliseconds, so `t` is exact in both f64 and Duration.
+        for ms in (0..4000).step_by(5) {
+            let (v, yaw) = scenario.command_at(ms as f64 / 1000.0);
+            let c = src.command(Duration::from_millis(ms)).unwrap();
+            assert_eq!(
+                (c.v_in, c.yaw_rate, c.deadman),
+                (v, yaw, true),
+                "t = {ms} ms"
+            );
+        }
+        assert_eq!(
+            src.command(secs(scenario.duration_s)),
+            Some(PilotCommand::RELEASED)
+        );
+    }
+
+    #[test]
+    fn bad_scripts_name_the_field() {
+        let cases = [
+            (vec![], 1.0, "command"),
+            (vec![seg(0.5, [0.0; 3], 0.0)], 1.0, "command[0].from_s"),
+            (
+                vec![seg(0.0, [0.0; 3], 0.0), seg(0.0, [0.0; 3], 0.0)],
+                1.0,
+                "command[1].from_s",
+            ),
+            (
+                vec![seg(0.0, [f32::NAN, 0.0, 0.0], 0.0)],
+                1.0,
+                "command[0].v",
+            ),
+            (vec![seg(0.0, [0.0; 3], 0.0)], 0.0, "duration_s"),
+        ];
+        for (segments, duration, field) in cases {
+            let e = ScriptSource::new(segments, duration, false).unwrap_err();
+            assert_eq!(e.field, field, "{e}");
+        }
+    }
+
+    #[test]
+    fn script_source_needs_a_scenario() {
+        let e = SourceKind::Script
+            .build(&SourceOptions::default())
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("--scenario"), "{e}");
+        let e = SourceKind::Script
+            .build(&SourceOptions {
+                scenario: Some("builtin:nope".into()),
+                looping: false,
+            })
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("nope"), "{e}");
+    }
+}
