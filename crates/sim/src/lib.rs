@@ -13,6 +13,7 @@
 pub mod dynamics;
 pub mod lockstep;
 pub mod metrics;
+pub mod montecarlo;
 pub mod obj;
 pub mod resolve;
 pub mod scenario;
