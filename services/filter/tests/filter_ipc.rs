@@ -36,7 +36,7 @@ fn brakes_before_a_wall_and_carries_the_cloud_then_exits_0_on_sigterm() {
     let mut sent: HashSet<u64> = HashSet::new();
     peer.pump(Duration::from_millis(1500), |p, k| {
         p.state([1.0, 0.0, 0.0]);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             p.command([2.0, 0.0, 0.0], 0.0, true);
         }
         if k % 5 == 4 {
@@ -117,7 +117,7 @@ fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
     peer.wait_ready(&mut filter, READY);
     let feed = |p: &Peer, k: u64| {
         p.state([0.0; 3]);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             p.command([1.0, 0.0, 0.0], 0.0, true);
         }
     };
@@ -136,7 +136,7 @@ fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
     let mut last_cloud = (0, 0);
     peer.pump(Duration::from_millis(600), |p, k| {
         feed(p, k);
-        if k % 3 == 0 {
+        if k.is_multiple_of(3) {
             last_cloud = (p.cloud(&far), monotonic_ns());
         }
     });
@@ -194,14 +194,14 @@ fn a_stopped_or_released_command_is_treated_as_zero() {
     let far = wall(9.0);
     let sensor = |p: &Peer, k: u64| {
         p.state([0.0; 3]);
-        if k % 3 == 0 {
+        if k.is_multiple_of(3) {
             p.cloud(&far);
         }
     };
     let mut last_command_ns = 0;
     peer.pump(Duration::from_millis(800), |p, k| {
         sensor(p, k);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             p.command([1.0, 0.0, 0.0], 0.5, true);
             last_command_ns = monotonic_ns();
         }
@@ -242,7 +242,7 @@ fn a_stopped_or_released_command_is_treated_as_zero() {
     let mut released_seq = 0;
     peer.pump(Duration::from_millis(400), |p, k| {
         sensor(p, k);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             released_seq = p.command([1.0, 0.0, 0.0], 0.5, false);
         }
     });
@@ -273,7 +273,7 @@ fn nonfinite_points_are_counted_and_long_clouds_truncated() {
     let mut long_seqs = Vec::new();
     peer.pump(Duration::from_millis(800), |p, k| {
         p.state([0.0; 3]);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             p.command([0.5, 0.0, 0.0], 0.0, true);
         }
         if k % 5 == 2 {
@@ -332,10 +332,10 @@ fn a_fast_command_is_clamped_to_v_max_and_empty_clouds_are_valid() {
     let mut clouds = 0;
     peer.pump(Duration::from_millis(500), |p, k| {
         p.state([0.0; 3]);
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             p.command([50.0, 0.0, 0.0], 0.0, true);
         }
-        if k % 5 == 0 {
+        if k.is_multiple_of(5) {
             p.cloud(&[]);
             clouds += 1;
         }

@@ -1,0 +1,190 @@
+//! The real `sepf-operator` binary under a fresh iceoryx2 domain: it
+//! publishes the script's commands in order, with consecutive seqs and
+//! monotonic stamps, hands off at the end, and exits 0 on SIGTERM.
+
+use std::io::BufRead;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use sepf_msgs::{Heartbeat, HeartbeatState, OperatorCommand};
+use sepf_node::{domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, NodeContext};
+
+const MS: u64 = 1_000_000;
+
+const SCRIPT: &str = r#"
+name = "operator-test"
+duration_s = 0.8
+[vehicle]
+start = [0.0, 0.0, 1.5]
+[sensor]
+kind = "lidar"
+h_rays = 8
+v_rays = 2
+v_fov_deg = [-10.0, 10.0]
+range_m = 10.0
+rate_hz = 10.0
+[[command]]
+from_s = 0.0
+v = [1.0, 0.0, 0.0]
+[[command]]
+from_s = 0.4
+v = [0.0, 0.5, 0.0]
+yaw_rate_dps = 45.0
+"#;
+
+struct Domain(String);
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        let _ = remove_domain_leftovers(&self.0);
+    }
+}
+
+#[test]
+fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
+    let domain = Domain(format!("sepft_op_{:010x}", rand::random::<u64>() >> 24));
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("script.toml");
+    std::fs::write(&scenario, SCRIPT).unwrap();
+    let stats_dir = dir.path().join("stats");
+
+    let ctx = NodeContext::new(&domain.0, "peer").unwrap();
+    let commands = ctx.subscriber::<OperatorCommand>().unwrap();
+    let beats = ctx.subscriber::<Heartbeat>().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sepf-operator"))
+        .args(["--domain", &domain.0, "--id", "op_t", "--rate-hz", "100"])
+        .arg("--scenario")
+        .arg(&scenario)
+        .env("SEPF_STATS_DIR", &stats_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = Arc::new(Mutex::new(String::new()));
+    let sink = Arc::clone(&log);
+    let pipe = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(pipe).lines().map_while(Result::ok) {
+            eprintln!("[op_t] {line}");
+            sink.lock().unwrap().push_str(&(line + "\n"));
+        }
+    });
+
+    // Collect until well after the script's end.
+    let mut got = Vec::new();
+    let mut ready = false;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(2500) {
+        beats
+            .for_each(|b| {
+                ready |= b.msg.process_id_str() == Some("op_t")
+                    && b.msg.state() == Ok(HeartbeatState::Ready);
+            })
+            .unwrap();
+        commands.for_each(|c| got.push(c.msg)).unwrap();
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("exited early with {status}: {}", log.lock().unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(ready, "a Ready heartbeat");
+    assert!(got.len() > 100, "about 100 Hz for ~2 s: {}", got.len());
+    for (i, c) in got.iter().enumerate() {
+        assert_eq!(c.seq, i as u64, "consecutive from 0: nothing lost");
+        assert!(c.stamp_published_ns >= c.stamp_taken_ns);
+        if i > 0 {
+            assert!(c.stamp_taken_ns > got[i - 1].stamp_taken_ns);
+        }
+    }
+    // The distinct commands, in order: segment 0, segment 1, hand-off.
+    let key = |c: &OperatorCommand| (c.v_in, c.yaw_rate, c.is_valid());
+    type Key = ([f32; 3], f32, bool);
+    let mut phases: Vec<(Key, u64)> = Vec::new();
+    for c in &got {
+        if phases.last().map(|p| p.0) != Some(key(c)) {
+            phases.push((key(c), c.stamp_taken_ns));
+        }
+    }
+    let yaw = 45.0f32.to_radians();
+    let expected = [
+        ([1.0, 0.0, 0.0], 0.0, true),
+        ([0.0, 0.5, 0.0], yaw, true),
+        ([0.0, 0.0, 0.0], 0.0, false),
+    ];
+    assert_eq!(
+        phases.iter().map(|p| p.0).collect::<Vec<_>>(),
+        expected.to_vec()
+    );
+    // Segment changes at 0.4 s and 0.8 s on the script clock (first sample
+    // at 0 s); functional timing with a wide margin.
+    let t0 = phases[0].1;
+    let at = |i: usize| (phases[i].1 - t0) as f64 / MS as f64;
+    assert!((390.0..600.0).contains(&at(1)), "segment 1 at {} ms", at(1));
+    assert!((790.0..1000.0).contains(&at(2)), "hand-off at {} ms", at(2));
+
+    // SAFETY: plain kill(2) of our own child's pid.
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "no exit after SIGTERM");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    reader.join().unwrap();
+    assert_eq!(status.code(), Some(0), "{}", log.lock().unwrap());
+    commands.for_each(|c| got.push(c.msg)).unwrap();
+
+    let stats_file = stats_dir.join(format!("op_t.{}.json", child.id()));
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats_file).unwrap()).unwrap();
+    assert_eq!(stats["id"], "op_t");
+    assert_eq!(
+        stats["published"]["operator/command"].as_u64().unwrap(),
+        got.len() as u64
+    );
+    assert_eq!(stats["changes"], 3);
+    let text = log.lock().unwrap().clone();
+    assert!(text.contains("config"), "{text}");
+    assert!(text.contains("deadman released"), "{text}");
+
+    drop((commands, beats, ctx));
+    let unexpected: Vec<_> = domain_leftovers(&domain.0)
+        .unwrap()
+        .into_iter()
+        .filter(|p| !is_global_mgmt_segment(p))
+        .collect();
+    assert_eq!(unexpected, Vec::<std::path::PathBuf>::new());
+    remove_domain_leftovers(&domain.0).unwrap();
+    assert!(domain_leftovers(&domain.0).unwrap().is_empty());
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_sepf-operator"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, err) = run(&["--domain", "sepft_op_bad"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--scenario"), "{err}");
+    let (code, err) = run(&[
+        "--domain",
+        "sepft_op_bad",
+        "--scenario",
+        "/nonexistent/s.toml",
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("/nonexistent/s.toml"), "{err}");
+    let (code, _) = run(&["--domain", "sepft_op_bad", "--rate-hz", "-1"]);
+    assert_eq!(code, Some(2));
+}
