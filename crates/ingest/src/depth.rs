@@ -70,14 +70,16 @@ impl Intrinsics {
     /// document; `file` names it in errors. JSON if it starts with `{`.
     pub fn parse_file(file: &str, text: &str) -> Result<Self, IngestError> {
         let k: Self = if text.trim_start().starts_with('{') {
-            serde_json::from_str(text).map_err(|e| {
-                IngestError::line(file, e.line(), format!("intrinsics JSON: {e}"))
-            })?
+            serde_json::from_str(text)
+                .map_err(|e| IngestError::line(file, e.line(), format!("intrinsics JSON: {e}")))?
         } else {
             toml::from_str(text).map_err(|e| {
-                let line = e
-                    .span()
-                    .map_or(1, |s| text[..s.start.min(text.len())].lines().count().max(1));
+                let line = e.span().map_or(1, |s| {
+                    1 + text.as_bytes()[..s.start.min(text.len())]
+                        .iter()
+                        .filter(|&&b| b == b'\n')
+                        .count()
+                });
                 IngestError::line(file, line, format!("intrinsics TOML: {}", e.message()))
             })?
         };
@@ -145,7 +147,10 @@ pub fn decode_depth_png(file: &str, bytes: &[u8]) -> Result<DepthImage, IngestEr
     for r in 0..height as usize {
         let line = &buf[r * row..r * row + width as usize * 2];
         // PNG stores 16-bit samples big endian.
-        data.extend(line.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])));
+        data.extend(
+            line.chunks_exact(2)
+                .map(|c| u16::from_be_bytes([c[0], c[1]])),
+        );
     }
     Ok(DepthImage {
         width,

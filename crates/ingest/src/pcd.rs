@@ -243,7 +243,11 @@ pub fn parse_pcd(file: &str, bytes: &[u8]) -> Result<PcdCloud, IngestError> {
                     ),
                 ));
             }
-            let scalar = if f.size == 8 { Scalar::F64 } else { Scalar::F32 };
+            let scalar = if f.size == 8 {
+                Scalar::F64
+            } else {
+                Scalar::F32
+            };
             xyz[axis] = Some((token, byte, scalar));
         }
         token += f.count;
@@ -311,11 +315,7 @@ pub fn parse_pcd(file: &str, bytes: &[u8]) -> Result<PcdCloud, IngestError> {
         }
         PcdData::Ascii => {
             let text = std::str::from_utf8(&bytes[pos..]).map_err(|e| {
-                IngestError::byte(
-                    file,
-                    pos + e.valid_up_to(),
-                    "ascii data is not valid UTF-8",
-                )
+                IngestError::byte(file, pos + e.valid_up_to(), "ascii data is not valid UTF-8")
             })?;
             // Capacity from the data, not the header: a lying POINTS must not
             // allocate (or abort) before the data proves it.
@@ -381,10 +381,12 @@ pub fn parse_pcd(file: &str, bytes: &[u8]) -> Result<PcdCloud, IngestError> {
 
 /// A float of an ascii file: decimal, exponent, or `nan`/`inf` in any case.
 pub(crate) fn parse_float_token(t: &str) -> Option<f32> {
-    t.parse::<f32>().ok().or_else(|| match t.to_ascii_lowercase().as_str() {
-        "nan" | "-nan" | "+nan" => Some(f32::NAN),
-        _ => None,
-    })
+    t.parse::<f32>()
+        .ok()
+        .or_else(|| match t.to_ascii_lowercase().as_str() {
+            "nan" | "-nan" | "+nan" => Some(f32::NAN),
+            _ => None,
+        })
 }
 
 /// Writes a PCD file (ascii or binary, fields `x y z` as F4) — for tests,

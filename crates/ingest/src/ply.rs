@@ -133,9 +133,9 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                 });
             }
             ["property", "list", count_ty, item_ty, _name] => {
-                let el = elements.last_mut().ok_or_else(|| {
-                    IngestError::line(file, line, "property before any element")
-                })?;
+                let el = elements
+                    .last_mut()
+                    .ok_or_else(|| IngestError::line(file, line, "property before any element"))?;
                 let count = scalar(count_ty).filter(|s| !s.is_float()).ok_or_else(|| {
                     IngestError::line(
                         file,
@@ -149,12 +149,11 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                 el.properties.push(Property::List { count, item });
             }
             ["property", ty, name] => {
-                let el = elements.last_mut().ok_or_else(|| {
-                    IngestError::line(file, line, "property before any element")
-                })?;
-                let ty = scalar(ty).ok_or_else(|| {
-                    IngestError::line(file, line, format!("unknown type {ty:?}"))
-                })?;
+                let el = elements
+                    .last_mut()
+                    .ok_or_else(|| IngestError::line(file, line, "property before any element"))?;
+                let ty = scalar(ty)
+                    .ok_or_else(|| IngestError::line(file, line, format!("unknown type {ty:?}")))?;
                 if el.name == "vertex" && matches!(*name, "x" | "y" | "z") && !ty.is_float() {
                     return Err(IngestError::line(
                         file,
@@ -195,10 +194,7 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
         return Err(IngestError::line(
             file,
             vertex.line,
-            format!(
-                "element vertex has no property {:?}",
-                ["x", "y", "z"][a]
-            ),
+            format!("element vertex has no property {:?}", ["x", "y", "z"][a]),
         ));
     }
 
@@ -211,7 +207,10 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                         return Err(IngestError::line(
                             file,
                             line_no,
-                            format!("file ends inside element {} (header says {})", el.name, el.count),
+                            format!(
+                                "file ends inside element {} (header says {})",
+                                el.name, el.count
+                            ),
                         ));
                     };
                     if el.name != "vertex" {
@@ -227,7 +226,10 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                                     IngestError::line(
                                         file,
                                         line,
-                                        format!("vertex has {} values, the properties need more", tokens.len()),
+                                        format!(
+                                            "vertex has {} values, the properties need more",
+                                            tokens.len()
+                                        ),
                                     )
                                 })?;
                                 if let Some(a) = axes.iter().position(|&i| i == pi) {
@@ -235,7 +237,10 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                                         IngestError::line(
                                             file,
                                             line,
-                                            format!("{}: {tok:?} is not a number", ["x", "y", "z"][a]),
+                                            format!(
+                                                "{}: {tok:?} is not a number",
+                                                ["x", "y", "z"][a]
+                                            ),
                                         )
                                     })?;
                                 }
@@ -246,7 +251,11 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                                     .get(t)
                                     .and_then(|s| s.parse().ok())
                                     .ok_or_else(|| {
-                                        IngestError::line(file, line, "list count is not a non-negative integer")
+                                        IngestError::line(
+                                            file,
+                                            line,
+                                            "list count is not a non-negative integer",
+                                        )
                                     })?;
                                 t += 1 + n;
                             }
@@ -256,7 +265,10 @@ pub fn parse_ply(file: &str, bytes: &[u8]) -> Result<(Vec<Vec3>, PlyFormat), Ing
                         return Err(IngestError::line(
                             file,
                             line,
-                            format!("vertex has {} values, the properties need {t}", tokens.len()),
+                            format!(
+                                "vertex has {} values, the properties need {t}",
+                                tokens.len()
+                            ),
                         ));
                     }
                     points.push(Vec3::from_array(values));
@@ -338,7 +350,9 @@ pub fn write_ply(points: &[Vec3], format: PlyFormat) -> Vec<u8> {
     .into_bytes();
     for p in points {
         match format {
-            PlyFormat::Ascii => out.extend_from_slice(format!("{} {} {}\n", p.x, p.y, p.z).as_bytes()),
+            PlyFormat::Ascii => {
+                out.extend_from_slice(format!("{} {} {}\n", p.x, p.y, p.z).as_bytes())
+            }
             PlyFormat::BinaryLittleEndian => {
                 for c in p.to_array() {
                     out.extend_from_slice(&c.to_le_bytes());

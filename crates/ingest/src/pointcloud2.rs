@@ -115,17 +115,25 @@ pub fn pointcloud2_to_points(
             .fields
             .iter()
             .find(|f| f.name == *name)
-            .ok_or_else(|| IngestError::file(label, format!("no field {name:?}; x, y, z are required")))?;
+            .ok_or_else(|| {
+                IngestError::file(label, format!("no field {name:?}; x, y, z are required"))
+            })?;
         let s = field_scalar(f.datatype)
             .filter(|s| s.is_float())
             .ok_or_else(|| {
                 IngestError::file(
                     label,
-                    format!("field {name:?} has datatype {}, must be FLOAT32 (7) or FLOAT64 (8)", f.datatype),
+                    format!(
+                        "field {name:?} has datatype {}, must be FLOAT32 (7) or FLOAT64 (8)",
+                        f.datatype
+                    ),
                 )
             })?;
         if f.count != 1 {
-            return Err(IngestError::file(label, format!("field {name:?} has count {}, must be 1", f.count)));
+            return Err(IngestError::file(
+                label,
+                format!("field {name:?} has count {}, must be 1", f.count),
+            ));
         }
         let end = f.offset as usize + s.size();
         if end > layout.point_step as usize {
@@ -202,7 +210,10 @@ pub fn points_to_pointcloud2(
         "{} points do not fill rows of {width}",
         points.len()
     );
-    assert!(offsets.iter().all(|&o| o + 4 <= point_step), "offsets beyond point_step");
+    assert!(
+        offsets.iter().all(|&o| o + 4 <= point_step),
+        "offsets beyond point_step"
+    );
     let height = (points.len() as u32).div_ceil(width);
     let row_step = width * point_step + row_padding;
     let mut data = vec![0xABu8; (height * row_step) as usize];

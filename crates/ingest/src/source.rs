@@ -61,7 +61,8 @@ pub fn load_frame(path: &Path, options: &LoadOptions) -> Result<Frame, IngestErr
     let format = Format::from_path(path).ok_or_else(|| {
         IngestError::file(&name, "unsupported extension: expected .pcd, .ply or .png")
     })?;
-    let bytes = std::fs::read(path).map_err(|e| IngestError::file(&name, format!("cannot read: {e}")))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| IngestError::file(&name, format!("cannot read: {e}")))?;
     let (points, timestamp_ns) = match format {
         Format::Pcd => {
             let c = parse_pcd(&name, &bytes)?;
@@ -87,7 +88,8 @@ pub fn load_frame(path: &Path, options: &LoadOptions) -> Result<Frame, IngestErr
 /// recursing), in natural file-name order. Errors if there are none.
 pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>, IngestError> {
     let name = dir.display().to_string();
-    let entries = std::fs::read_dir(dir).map_err(|e| IngestError::file(&name, format!("cannot list: {e}")))?;
+    let entries = std::fs::read_dir(dir)
+        .map_err(|e| IngestError::file(&name, format!("cannot list: {e}")))?;
     let mut files = Vec::new();
     for entry in entries {
         let entry = entry.map_err(|e| IngestError::file(&name, format!("cannot list: {e}")))?;
@@ -103,7 +105,10 @@ pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>, IngestError> {
         )
     });
     if files.is_empty() {
-        return Err(IngestError::file(name, "no .pcd, .ply or .png frames in this directory"));
+        return Err(IngestError::file(
+            name,
+            "no .pcd, .ply or .png frames in this directory",
+        ));
     }
     Ok(files)
 }
@@ -119,7 +124,13 @@ pub enum StampSource {
 
 /// Recorded times (ns) of `frames` (already loaded, in order).
 pub fn recorded_times(frames: &[Frame], source: &StampSource) -> Result<Vec<u64>, IngestError> {
-    let file_name = |f: &Frame| f.path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    let file_name = |f: &Frame| {
+        f.path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned()
+    };
     match source {
         StampSource::File(path) => {
             let label = path.display().to_string();

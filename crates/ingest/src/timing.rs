@@ -199,10 +199,7 @@ pub fn parse_timestamps(file: &str, text: &str) -> Result<Vec<StampLine>, Ingest
     }
     let named = out.iter().filter(|s| s.name.is_some()).count();
     if named != 0 && named != out.len() {
-        let bad = out
-            .iter()
-            .find(|s| s.name.is_none())
-            .map_or(1, |s| s.line);
+        let bad = out.iter().find(|s| s.name.is_none()).map_or(1, |s| s.line);
         return Err(IngestError::line(
             file,
             bad,

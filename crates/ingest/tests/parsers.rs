@@ -84,7 +84,11 @@ fn pcd_errors_name_file_line_and_rule() {
     let e = err("scan.pcd", compressed.as_bytes());
     assert_eq!(e.at, Location::Line(12));
     assert!(e.rule.contains("binary_compressed is not supported"), "{e}");
-    assert!(e.to_string().starts_with("scan.pcd:12: DATA binary_compressed"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with("scan.pcd:12: DATA binary_compressed"),
+        "{e}"
+    );
 
     let no_z = PCD_ASCII_SHUFFLED.replace("FIELDS intensity z", "FIELDS intensity w");
     let e = err("noz.pcd", no_z.as_bytes());
@@ -166,7 +170,10 @@ property double y\nproperty float z\nproperty ushort ring\nend_header\n"
 property list uchar float extra\nproperty float y\nproperty float x\nelement face 1\n\
 property list uchar int idx\nend_header\n3 1 2 5 6 2 1\n-1 0 0 -2 -3\n3 0 1 2\n";
     let (points, _) = parse_ply("a.ply", ascii.as_bytes()).unwrap();
-    assert_eq!(points, vec![Vec3::new(1.0, 2.0, 3.0), Vec3::new(-3.0, -2.0, -1.0)]);
+    assert_eq!(
+        points,
+        vec![Vec3::new(1.0, 2.0, 3.0), Vec3::new(-3.0, -2.0, -1.0)]
+    );
 }
 
 #[test]
