@@ -443,3 +443,52 @@ fn bad_params_file_exits_2_naming_file_and_parameter() {
     assert_eq!(out.status.code(), Some(2));
     domain.assert_clean_then_sweep();
 }
+
+#[test]
+fn large_clouds_at_a_high_rate_are_stepped_in_place() {
+    // 102 400 points (above the parallel crossover), one every 10 ms: the
+    // filter holds the newest cloud while receiving the next (two borrowed
+    // samples at most) and steps each one it gets.
+    let domain = TestDomain::new("big");
+    let mut peer = Peer::new(&domain);
+    let mut filter = FilterProcess::spawn(&domain, "filter_h", &[]);
+    peer.wait_ready(&mut filter, READY);
+    let points: Vec<Point> = (0..102_400)
+        .map(|i| {
+            Point::new(
+                4.0 + (i % 7) as f32 * 0.01,
+                (i % 320) as f32 * 0.01 - 1.6,
+                (i / 320) as f32 * 0.01 - 1.6,
+            )
+        })
+        .collect();
+    let mut sent = 0;
+    peer.pump(Duration::from_millis(1000), |p, k| {
+        p.state([0.5, 0.0, 0.0]);
+        if k.is_multiple_of(2) {
+            p.command([1.0, 0.0, 0.0], 0.0, true);
+        }
+        p.cloud(&points);
+        sent += 1;
+    });
+    let ok: Vec<&Got> = peer
+        .got
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::Ok)
+        .collect();
+    assert!(ok.len() >= 10, "{} of {sent} clouds", ok.len());
+    for g in &ok {
+        assert_eq!(g.r.points_used, 102_400);
+        assert_eq!(g.r.points_truncated, 0);
+    }
+    let stats = stop(&mut filter);
+    let received = stats["received"]["sensor/points"].as_u64().unwrap();
+    let lost = stats["lost"]["sensor/points"].as_u64().unwrap();
+    assert_eq!(
+        received + lost,
+        sent,
+        "every cloud received or counted as lost"
+    );
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
