@@ -49,7 +49,7 @@ pub trait CommandSource {
 /// The sources `--source` can select.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SourceKind {
-    /// Play a scenario's `[[command]]` script ([`ScriptSource`]).
+    /// Play a scenario's `[[command]]` script.
     Script,
 }
 
