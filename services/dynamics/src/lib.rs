@@ -353,6 +353,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     );
     eprintln!("no reference yet: holding at rest (v_ref = 0)");
 
+    let mut last_cloud_seq: Option<u64> = None;
     let exit = event_loop.run(|wake| {
         if wake.fired(&reference_wake) {
             let result = references.for_each(|r| {
@@ -368,7 +369,13 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
                     &mut m.filter_to_dynamics,
                     r.received_ns.saturating_sub(r.msg.stamp_published_ns),
                 );
-                if r.msg.cloud_seq != NO_SEQ && r.msg.cloud_stamp_taken_ns != 0 {
+                // End to end is per cloud: the filter also re-publishes on a
+                // command change or a brake refresh with the same (older)
+                // cloud's stamps, which would read as a long latency.
+                if r.msg.cloud_seq != NO_SEQ
+                    && r.msg.cloud_stamp_taken_ns != 0
+                    && last_cloud_seq.replace(r.msg.cloud_seq) != Some(r.msg.cloud_seq)
+                {
                     record_ns(
                         &mut m.end_to_end,
                         r.received_ns.saturating_sub(r.msg.cloud_stamp_taken_ns),

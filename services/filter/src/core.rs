@@ -187,6 +187,28 @@ fn fresh(stamp_taken_ns: u64, received_ns: u64, now_ns: u64, timeout: Duration) 
     )
 }
 
+/// Tilts below this (rad) are treated as level: no copy of the cloud.
+pub const LEVEL_TOLERANCE_RAD: f32 = 1e-4;
+
+/// The rotation that levels body vectors of a tilted vehicle (its roll and
+/// pitch taken out, its yaw kept), or `None` when the vehicle is level.
+///
+/// The filter works in this *heading frame* (FLU with z up, turned with the
+/// vehicle's yaw), as the lockstep runner does (`sepf_sim::lockstep::
+/// level_cloud`): the SEPFs' lateral frames are built from "up", and the
+/// dynamics applies `v_ref` as a heading-frame velocity. For a level vehicle
+/// (the point mass, a hovering multicopter) it is the body frame.
+pub fn tilt_of(state: &VehicleState) -> Option<glam::Quat> {
+    let q = state.orientation_quat();
+    if !q.is_finite() || q.length_squared() < 0.5 {
+        return None;
+    }
+    let q = q.normalize();
+    let yaw = sepf_sim::dynamics::yaw_of(q);
+    let tilt = (glam::Quat::from_rotation_z(yaw).inverse() * q).normalize();
+    (tilt.angle_between(glam::Quat::IDENTITY) > LEVEL_TOLERANCE_RAD).then_some(tilt)
+}
+
 /// Applies the fail-safe rules of ARCHITECTURE.md to the newest inputs at
 /// `now_ns` (monotonic ns).
 ///
@@ -220,7 +242,9 @@ pub fn assess(inputs: &Inputs, timeouts: &Timeouts, now_ns: u64) -> Assessment {
         _ => EffectiveCommand::default(),
     };
     let v = match inputs.state {
-        Some(s) if state_fresh => s.msg.velocity_body_vec3(),
+        Some(s) if state_fresh => tilt_of(&s.msg).map_or(s.msg.velocity_body_vec3(), |t| {
+            t * s.msg.velocity_body_vec3()
+        }),
         _ => Vec3::ZERO,
     };
     let invalid = !v.is_finite()
@@ -278,6 +302,8 @@ pub struct FilterCore {
     max_points: usize,
     /// The newest sample of each input (the service updates them).
     pub inputs: Inputs,
+    /// Levelled points of a tilted vehicle's cloud (see [`tilt_of`]).
+    level_buf: std::cell::RefCell<Vec<Vec3>>,
 }
 
 impl FilterCore {
@@ -289,6 +315,7 @@ impl FilterCore {
             timeouts,
             max_points: max_points.max(1),
             inputs: Inputs::default(),
+            level_buf: std::cell::RefCell::new(Vec::new()),
         }
     }
 
@@ -338,9 +365,22 @@ impl FilterCore {
         let used = points.len().min(self.max_points);
         let truncated = points.len() - used;
         let started = Instant::now();
-        let output = self
-            .filter
-            .step(&points[..used], assessment.v, assessment.command.v_in);
+        let tilt = self.inputs.state.and_then(|s| tilt_of(&s.msg));
+        let output = match tilt {
+            // Level (the usual case): the points straight from shared memory.
+            None => self
+                .filter
+                .step(&points[..used], assessment.v, assessment.command.v_in),
+            // Tilted: level the points into a buffer kept between steps
+            // (it only ever grows, so no allocation once warmed up).
+            Some(t) => {
+                let mut buf = self.level_buf.borrow_mut();
+                buf.clear();
+                buf.extend(points[..used].iter().map(|p| t * *p));
+                self.filter
+                    .step(&buf, assessment.v, assessment.command.v_in)
+            }
+        };
         let compute_ns = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
         let reference = self.reference(now_ns, &assessment, &output, truncated, compute_ns);
         Computed {
@@ -608,6 +648,40 @@ mod tests {
         assert!(r.flags & REFERENCE_FLAG_COMMAND_ACTIVE != 0);
         assert!(r.flags & REFERENCE_FLAG_MOTION_ACTIVE != 0);
         assert!((r.d_min_m - 0.5).abs() < 1e-6, "1 m/s at 1 m/s²");
+    }
+
+    #[test]
+    fn a_tilted_vehicle_is_levelled_like_the_lockstep_runner() {
+        // Pitched 20 degrees nose down (and yawed 30 degrees) while flying at
+        // a wall: the body-frame cloud and velocity go to the heading frame
+        // with the same rotation `sepf_sim::lockstep::level_cloud` uses.
+        let filter = Filter::new(Params::default()).unwrap();
+        let mut core = FilterCore::new(filter.clone(), Timeouts::default(), 1_000_000);
+        let yaw = 30f32.to_radians();
+        let q = glam::Quat::from_rotation_z(yaw) * glam::Quat::from_rotation_y(20f32.to_radians());
+        let mut st = state([1.0, 0.0, 0.0], T0);
+        st.msg.orientation = q.to_array();
+        let sim_state = sepf_sim::VehicleState {
+            orientation: q,
+            ..sepf_sim::VehicleState::at_rest(Vec3::ZERO, yaw)
+        };
+        let points = wall();
+        core.inputs = Inputs {
+            cloud: Some(cloud(1, T0, points.len())),
+            command: Some(command([2.0, 0.0, 0.0], T0, true)),
+            state: Some(st),
+        };
+        let c = core.compute(T0 + MS, Some(&points));
+        let mut levelled = points.clone();
+        sepf_sim::lockstep::level_cloud(&sim_state, &mut levelled);
+        let v = sim_state.tilt() * Vec3::X;
+        let expected = filter.step(&levelled, v, Vec3::new(2.0, 0.0, 0.0));
+        for j in 0..3 {
+            assert!((c.reference.v_ref[j] - expected.v_ref[j]).abs() < 1e-5, "{c:?}");
+        }
+        assert!((c.assessment.v - v).length() < 1e-5);
+        // And level means untouched (the zero-copy path).
+        assert!(tilt_of(&state([1.0, 0.0, 0.0], T0).msg).is_none());
     }
 
     #[test]

@@ -12,3 +12,24 @@ pub mod source;
 pub use config::{Args, ConfigError, OperatorConfig};
 pub use service::{run, RunSummary, ServiceError};
 pub use source::{CommandSource, PilotCommand, ScriptSource, SourceKind};
+
+/// What `main` does with parsed arguments: resolve, run, exit status. Also
+/// the entry of `sepf __service sepf-operator` (the multi-call binary).
+pub fn main_with(args: Args) -> i32 {
+    let config = match args.resolve() {
+        Ok(config) => config,
+        Err(e) => {
+            eprintln!("sepf-operator: {e}");
+            return sepf_node::exit_code::USAGE;
+        }
+    };
+    match run(config) {
+        Ok(summary) => summary
+            .exit
+            .map_or(sepf_node::exit_code::OK, |exit| exit.exit_code()),
+        Err(e) => {
+            eprintln!("sepf-operator: {e}");
+            e.exit_code()
+        }
+    }
+}
