@@ -1,14 +1,921 @@
-//! `sepf scenario run|random` (being written).
+//! `sepf scenario run | random | compare`: lockstep simulation runs.
+//!
+//! - `run [FILE...]`: scenario files (paths or `builtin:NAME`; without any,
+//!   the built-in suite). A table on stdout, progress on stderr, `--json OUT`
+//!   in the shape of ARCHITECTURE.md, `--plot DIR` one SVG per scenario.
+//!   Exit 0 when every expectation holds, 1 when one fails, 2 for a bad file
+//!   or argument (the message names the file, the field and the rule).
+//! - `random --count N --seed S`: Monte Carlo episodes from
+//!   [`sepf_sim::montecarlo`] (episode `i` from seed `S + i`). Reports the
+//!   collisions (how many, which episodes), the distribution of the minimum
+//!   clearance over episodes (min, p1, p5, p50) and the command-tracking
+//!   fidelity (`tracking_free`, `tracking_all`: the mean over episodes of
+//!   each episode's mean of `v·v_in/|v_in|²`, over the filter steps with no
+//!   obstacle inside an outer SEPF and over all steps with a command). Exit 1
+//!   when an episode collided. The JSON holds no wall-clock times, so one
+//!   seed always gives the same file.
+//! - `compare`: every rule (`axial`, `extremal`, `sum`, `mean`, and `none` =
+//!   no filter) on the built-in suite and on the same Monte Carlo episodes;
+//!   prints a Markdown table.
+//!
+//! Runs go to a rayon pool (`--threads`, default: all cores); each lockstep
+//! run is single-threaded and deterministic, so results do not depend on the
+//! thread count and are reported in input order.
 
+use std::fs;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use sepf::Aggregate;
+use sepf_sim::montecarlo::{self, quantile, MonteCarloConfig};
+use sepf_sim::resolve::load_scenario_arg;
+use sepf_sim::scenario::ModelKind;
+use sepf_sim::{builtin_scenarios, simulate, Run, RunOptions, Scenario, ScenarioResult};
+use serde::Serialize;
+
+use crate::plot;
+
+/// An `--aggregate` value: a filter rule, or `none` (the filter bypassed:
+/// `v_ref = v_in`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rule {
+    /// Run the filter with this aggregation rule.
+    Filter(Aggregate),
+    /// No filter.
+    None,
+}
+
+impl Rule {
+    /// Every rule of the comparison, in table order.
+    pub const ALL: [Rule; 5] = [
+        Rule::Filter(Aggregate::Axial),
+        Rule::Filter(Aggregate::Extremal),
+        Rule::Filter(Aggregate::Sum),
+        Rule::Filter(Aggregate::Mean),
+        Rule::None,
+    ];
+
+    /// The name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rule::Filter(a) => a.name(),
+            Rule::None => "none",
+        }
+    }
+
+    fn options(rule: Option<Rule>, seed: Option<u64>) -> RunOptions {
+        RunOptions {
+            aggregate: match rule {
+                Some(Rule::Filter(a)) => Some(a),
+                _ => None,
+            },
+            no_filter: rule == Some(Rule::None),
+            seed,
+        }
+    }
+}
+
+impl std::str::FromStr for Rule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Rule, String> {
+        if s == "none" {
+            return Ok(Rule::None);
+        }
+        s.parse::<Aggregate>()
+            .map(Rule::Filter)
+            .map_err(|e| format!("{e}, or none (no filter)"))
+    }
+}
+
+/// `--model` of `scenario random`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModelArg {
+    /// The velocity-tracking point mass the paper assumes.
+    PointMass,
+    /// Thrust + attitude: must tilt (and lag) before it brakes.
+    Quadrotor,
+}
+
+impl ModelArg {
+    fn kind(self) -> ModelKind {
+        match self {
+            ModelArg::PointMass => ModelKind::PointMass,
+            ModelArg::Quadrotor => ModelKind::Quadrotor,
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            ModelArg::PointMass => "point_mass",
+            ModelArg::Quadrotor => "quadrotor",
+        }
+    }
+}
 
 #[derive(Debug, clap::Subcommand)]
 pub enum ScenarioCmd {
     /// Run scenario files (default: the built-in suite) in lockstep.
-    Run,
+    Run(RunArgs),
+    /// Monte Carlo: random cluttered worlds, an operator who aims at obstacles.
+    Random(RandomArgs),
+    /// Every rule (and no filter) on the suite and on Monte Carlo episodes:
+    /// a Markdown table.
+    Compare(CompareArgs),
 }
 
-pub fn run(_cmd: ScenarioCmd) -> ExitCode {
-    eprintln!("sepf scenario: not available in this build yet");
-    ExitCode::from(1)
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Scenario files, or builtin:NAME (default: the whole built-in suite).
+    #[arg(value_name = "FILE")]
+    pub files: Vec<String>,
+    /// Aggregation rule for every scenario (axial, extremal, sum, mean), or
+    /// none to bypass the filter; default: each file's `[filter] aggregate`.
+    #[arg(long, value_name = "RULE")]
+    pub aggregate: Option<Rule>,
+    /// Write the results as JSON to this file (`-`: stdout, the table then
+    /// goes to stderr).
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+    /// Write one SVG per scenario (top view, and a side view when the run
+    /// moves vertically) into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Replaces every file's `[sensor] seed` (noise and dropout draws).
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Worker threads (0: one per core).
+    #[arg(long, value_name = "T", default_value_t = 0)]
+    pub threads: usize,
+    /// No progress lines on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RandomArgs {
+    /// Number of episodes.
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub count: u64,
+    /// Base seed: episode i is generated from seed S + i.
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    pub seed: u64,
+    /// Aggregation rule (axial, extremal, sum, mean) or none; default axial.
+    #[arg(long, value_name = "RULE")]
+    pub aggregate: Option<Rule>,
+    /// Vehicle model.
+    #[arg(long, value_enum, default_value = "point-mass")]
+    pub model: ModelArg,
+    /// Simulated seconds per episode.
+    #[arg(long, value_name = "SECS", default_value_t = 20.0)]
+    pub duration: f64,
+    /// Write the report as JSON to this file (`-`: stdout).
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+    /// Worker threads (0: one per core).
+    #[arg(long, value_name = "T", default_value_t = 0)]
+    pub threads: usize,
+    /// Write the scenario TOML of every collided episode into this
+    /// directory (re-run one with `sepf scenario run FILE --plot DIR`).
+    #[arg(long, value_name = "DIR")]
+    pub save_failures: Option<PathBuf>,
+    /// Write an SVG of every collided episode into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Fewer progress lines on stderr (collisions only).
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Monte Carlo episodes per rule.
+    #[arg(long, value_name = "N", default_value_t = 1000)]
+    pub count: u64,
+    /// Base seed of the Monte Carlo episodes.
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    pub seed: u64,
+    /// Vehicle model of the Monte Carlo episodes.
+    #[arg(long, value_enum, default_value = "point-mass")]
+    pub model: ModelArg,
+    /// Simulated seconds per Monte Carlo episode.
+    #[arg(long, value_name = "SECS", default_value_t = 20.0)]
+    pub duration: f64,
+    /// Write every figure as JSON to this file.
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+    /// Worker threads (0: one per core).
+    #[arg(long, value_name = "T", default_value_t = 0)]
+    pub threads: usize,
+}
+
+/// Entry point of `sepf scenario ...`.
+pub fn run(cmd: ScenarioCmd) -> ExitCode {
+    let (threads, result) = match cmd {
+        ScenarioCmd::Run(a) => (a.threads, Box::new(move || run_files(a)) as Job),
+        ScenarioCmd::Random(a) => (a.threads, Box::new(move || run_random(a)) as Job),
+        ScenarioCmd::Compare(a) => (a.threads, Box::new(move || run_compare(a)) as Job),
+    };
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(p) => p,
+        Err(e) => return fail(&format!("cannot start {threads} worker threads: {e}")),
+    };
+    pool.install(result)
+}
+
+type Job = Box<dyn FnOnce() -> ExitCode + Send>;
+
+/// `sepf scenario: error: ...` on stderr, exit status 2 (bad input).
+fn fail(msg: &str) -> ExitCode {
+    eprintln!("sepf scenario: error: {msg}");
+    ExitCode::from(2)
+}
+
+/// The `--json` document of `scenario run` (ARCHITECTURE.md).
+#[derive(Debug, Serialize)]
+struct RunReport<'a> {
+    scenarios: &'a [ScenarioResult],
+    summary: RunSummary,
+}
+
+#[derive(Debug, Serialize)]
+struct RunSummary {
+    total: usize,
+    passed: usize,
+    collisions: usize,
+}
+
+fn load_all(files: &[String]) -> Result<Vec<Scenario>, String> {
+    if files.is_empty() {
+        return builtin_scenarios().map_err(|e| e.to_string());
+    }
+    files
+        .iter()
+        .map(|f| load_scenario_arg(f).map_err(|e| e.to_string()))
+        .collect()
+}
+
+/// Writes `text` to `path` (`-`: stdout), creating parent directories.
+fn write_out(path: &Path, text: &str) -> Result<(), String> {
+    if path == Path::new("-") {
+        println!("{text}");
+        return Ok(());
+    }
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::create_dir_all(parent).map_err(|e| format!("{}: {e}", parent.display()))?;
+    }
+    fs::write(path, text).map_err(|e| format!("{}: cannot be written: {e}", path.display()))
+}
+
+/// Runs `jobs` on the current pool, in input order, calling `progress` as
+/// each one finishes with `(done, total, result, seconds)`.
+fn par_run<T, R, F, P>(jobs: &[T], work: F, progress: P) -> Vec<R>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(&T) -> R + Sync,
+    P: Fn(usize, usize, &T, &R, f64) + Sync,
+{
+    let done = AtomicUsize::new(0);
+    let total = jobs.len();
+    jobs.par_iter()
+        .with_max_len(1)
+        .map(|job| {
+            let t0 = Instant::now();
+            let r = work(job);
+            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(k, total, job, &r, t0.elapsed().as_secs_f64());
+            r
+        })
+        .collect()
+}
+
+fn run_files(a: RunArgs) -> ExitCode {
+    let scenarios = match load_all(&a.files) {
+        Ok(s) => s,
+        Err(e) => return fail(&e),
+    };
+    if let Some(dir) = &a.plot {
+        if let Err(e) = fs::create_dir_all(dir) {
+            return fail(&format!("{}: cannot create: {e}", dir.display()));
+        }
+    }
+    let opts = Rule::options(a.aggregate, a.seed);
+    let show_progress = !a.quiet && scenarios.len() > 1;
+    let keep_trajectory = a.plot.is_some();
+    let runs: Vec<Run> = par_run(
+        &scenarios,
+        |s| {
+            let mut run = simulate(s, &opts);
+            if !keep_trajectory {
+                run.trajectory = Vec::new();
+            }
+            run
+        },
+        |k, n, s, r, secs| {
+            if show_progress {
+                eprintln!(
+                    "[{k}/{n}] {} … {} ({secs:.1} s)",
+                    s.name,
+                    verdict(&r.result)
+                );
+            }
+        },
+    );
+
+    if let Some(dir) = &a.plot {
+        let mut names = std::collections::HashSet::new();
+        for (s, r) in scenarios.iter().zip(&runs) {
+            let mut stem = plot::file_stem(s);
+            let mut i = 2;
+            while !names.insert(stem.clone()) {
+                stem = format!("{}-{i}", plot::file_stem(s));
+                i += 1;
+            }
+            let path = dir.join(format!("{stem}.svg"));
+            if let Err(e) = plot::scenario_svg(s, r, &path) {
+                return fail(&format!("{}: {e}", path.display()));
+            }
+        }
+    }
+
+    let results: Vec<ScenarioResult> = runs.into_iter().map(|r| r.result).collect();
+    let summary = RunSummary {
+        total: results.len(),
+        passed: results.iter().filter(|r| r.passed).count(),
+        collisions: results.iter().filter(|r| r.collided).count(),
+    };
+    let table = run_table(&results, &summary);
+    let json_to_stdout = a.json.as_deref() == Some(Path::new("-"));
+    if json_to_stdout {
+        eprint!("{table}");
+    } else {
+        print!("{table}");
+    }
+    if let Some(path) = &a.json {
+        let doc = RunReport {
+            scenarios: &results,
+            summary,
+        };
+        let text = serde_json::to_string_pretty(&doc).expect("results serialise");
+        if let Err(e) = write_out(path, &text) {
+            return fail(&e);
+        }
+    }
+    if results.iter().all(|r| r.passed) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
+fn verdict(r: &ScenarioResult) -> &'static str {
+    match (r.passed, r.collided) {
+        (true, _) => "ok",
+        (false, true) => "FAILED (collision)",
+        (false, false) => "FAILED",
+    }
+}
+
+fn run_table(results: &[ScenarioResult], s: &RunSummary) -> String {
+    let mut out = String::new();
+    let w = results
+        .iter()
+        .map(|r| r.name.chars().count())
+        .max()
+        .unwrap_or(8)
+        .max(8);
+    out += &format!(
+        "{:<w$}  {:<8}  {:<6}  {:>9}  {:>10}  {:>8}  final position (m)\n",
+        "scenario", "rule", "result", "collided", "min gap m", "speed",
+    );
+    for r in results {
+        let p = r.final_position;
+        out += &format!(
+            "{:<w$}  {:<8}  {:<6}  {:>9}  {:>10.3}  {:>8.3}  [{:.2}, {:.2}, {:.2}]\n",
+            r.name,
+            r.aggregate,
+            if r.passed { "ok" } else { "FAIL" },
+            if r.collided { "yes" } else { "no" },
+            r.min_clearance_m,
+            r.final_speed_mps,
+            p[0],
+            p[1],
+            p[2],
+        );
+        for c in r.checks.iter().filter(|c| !c.passed) {
+            out += &format!("    failed {}: {}\n", c.name, c.detail);
+        }
+    }
+    out += &format!(
+        "{} of {} passed, {} with a collision\n",
+        s.passed, s.total, s.collisions
+    );
+    out
+}
+
+/// One Monte Carlo episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeOutcome {
+    /// Episode index (0-based).
+    pub index: u64,
+    /// Seed it was generated from.
+    pub seed: u64,
+    /// Ground-truth collision.
+    pub collided: bool,
+    /// First contact, s.
+    pub first_collision_t_s: Option<f64>,
+    /// Smallest clearance between vehicle sphere and obstacles, m.
+    pub min_clearance_m: f32,
+    /// When it occurred, s.
+    pub min_clearance_t_s: f64,
+    /// Tracking with no obstacle inside an outer SEPF (`None`: no such step).
+    pub tracking_free: Option<f32>,
+    /// Tracking over every step with a command.
+    pub tracking_all: Option<f32>,
+    /// Largest speed, m/s.
+    pub max_speed_mps: f32,
+    /// Final position, world ENU, m.
+    pub final_position: [f32; 3],
+    /// Features of the world.
+    pub features: Vec<&'static str>,
+    /// Obstacles in the world.
+    pub obstacles: usize,
+}
+
+/// Aggregate figures over episodes.
+#[derive(Debug, Clone, Serialize)]
+pub struct MonteCarloSummary {
+    /// `axial`, ..., or `none`.
+    pub aggregate: String,
+    /// Episodes run.
+    pub count: u64,
+    /// Base seed.
+    pub seed: u64,
+    /// Vehicle model.
+    pub model: String,
+    /// Simulated seconds per episode.
+    pub duration_s: f64,
+    /// Collisions: how many and which episodes.
+    pub collisions: Collisions,
+    /// Distribution over episodes of each episode's minimum clearance, m.
+    pub min_clearance_m: Distribution,
+    /// Mean over episodes of the per-episode tracking with no obstacle in
+    /// range (1 = the command is flown exactly).
+    pub tracking_free: Tracking,
+    /// The same over every step with a command.
+    pub tracking_all: Tracking,
+}
+
+/// How many episodes collided, and which.
+#[derive(Debug, Clone, Serialize)]
+pub struct Collisions {
+    /// Number of episodes with a collision.
+    pub count: usize,
+    /// Their indices.
+    pub episodes: Vec<u64>,
+}
+
+/// Order statistics of a quantity over episodes.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Distribution {
+    pub min: f32,
+    pub p1: f32,
+    pub p5: f32,
+    pub p50: f32,
+}
+
+/// A mean over the episodes that have the quantity.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Tracking {
+    /// Mean (NaN → null when no episode has it).
+    pub mean: Option<f32>,
+    /// Episodes that contributed.
+    pub episodes: usize,
+}
+
+fn summarise(
+    rule: Rule,
+    count: u64,
+    seed: u64,
+    model: ModelArg,
+    duration_s: f64,
+    outcomes: &[EpisodeOutcome],
+) -> MonteCarloSummary {
+    let mut gaps: Vec<f32> = outcomes.iter().map(|o| o.min_clearance_m).collect();
+    gaps.sort_by(f32::total_cmp);
+    let mean = |f: &dyn Fn(&EpisodeOutcome) -> Option<f32>| {
+        let v: Vec<f64> = outcomes.iter().filter_map(f).map(f64::from).collect();
+        Tracking {
+            mean: (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64) as f32),
+            episodes: v.len(),
+        }
+    };
+    let collided: Vec<u64> = outcomes
+        .iter()
+        .filter(|o| o.collided)
+        .map(|o| o.index)
+        .collect();
+    MonteCarloSummary {
+        aggregate: rule.name().to_string(),
+        count,
+        seed,
+        model: model.name().to_string(),
+        duration_s,
+        collisions: Collisions {
+            count: collided.len(),
+            episodes: collided,
+        },
+        min_clearance_m: Distribution {
+            min: quantile(&gaps, 0.0),
+            p1: quantile(&gaps, 0.01),
+            p5: quantile(&gaps, 0.05),
+            p50: quantile(&gaps, 0.5),
+        },
+        tracking_free: mean(&|o| o.tracking_free),
+        tracking_all: mean(&|o| o.tracking_all),
+    }
+}
+
+fn outcome(e: &montecarlo::Episode, run: &Run) -> EpisodeOutcome {
+    let m = &run.metrics;
+    EpisodeOutcome {
+        index: e.index,
+        seed: e.seed,
+        collided: m.collided,
+        first_collision_t_s: m.first_collision_t_s,
+        min_clearance_m: m.min_clearance_m,
+        min_clearance_t_s: m.min_clearance_t_s,
+        tracking_free: m.tracking_free,
+        tracking_all: m.tracking_all,
+        max_speed_mps: m.max_speed_mps,
+        final_position: m.final_position.to_array(),
+        features: e.features.clone(),
+        obstacles: e.scenario.obstacles.len(),
+    }
+}
+
+fn generate_episodes(
+    count: u64,
+    seed: u64,
+    model: ModelArg,
+    duration: f64,
+) -> Vec<montecarlo::Episode> {
+    let cfg = MonteCarloConfig {
+        duration_s: duration,
+        model: model.kind(),
+        ..MonteCarloConfig::default()
+    };
+    (0..count)
+        .into_par_iter()
+        .map(|i| montecarlo::episode(&cfg, seed, i))
+        .collect()
+}
+
+fn check_duration(d: f64) -> Result<(), String> {
+    if d.is_finite() && d > 0.5 && d <= 3600.0 {
+        Ok(())
+    } else {
+        Err(format!("--duration {d}: must be > 0.5 and <= 3600 s"))
+    }
+}
+
+/// How often (in episodes) a progress line is printed for `n` episodes.
+fn progress_every(n: usize) -> usize {
+    (n / 40).max(1)
+}
+
+fn run_random(a: RandomArgs) -> ExitCode {
+    if let Err(e) = check_duration(a.duration) {
+        return fail(&e);
+    }
+    if a.count == 0 {
+        return fail("--count must be at least 1");
+    }
+    let rule = a.aggregate.unwrap_or(Rule::Filter(Aggregate::Axial));
+    let opts = Rule::options(Some(rule), None);
+    let t0 = Instant::now();
+    let episodes = generate_episodes(a.count, a.seed, a.model, a.duration);
+    let every = progress_every(episodes.len());
+    let quiet = a.quiet;
+    let outcomes: Vec<EpisodeOutcome> = par_run(
+        &episodes,
+        |e| {
+            let mut run = simulate(&e.scenario, &opts);
+            run.trajectory = Vec::new();
+            outcome(e, &run)
+        },
+        |k, n, e, o, secs| {
+            if o.collided {
+                eprintln!(
+                    "[{k}/{n}] {} (seed {}) … COLLISION at t = {:.2} s, min gap {:.3} m ({secs:.1} s)",
+                    e.scenario.name,
+                    e.seed,
+                    o.first_collision_t_s.unwrap_or(f64::NAN),
+                    o.min_clearance_m
+                );
+            } else if !quiet && (k % every == 0 || k == n) {
+                eprintln!(
+                    "[{k}/{n}] {} … ok, min gap {:.3} m ({secs:.1} s)",
+                    e.scenario.name, o.min_clearance_m
+                );
+            }
+        },
+    );
+    let summary = summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes);
+    eprintln!(
+        "{} episodes in {:.1} s of wall time",
+        outcomes.len(),
+        t0.elapsed().as_secs_f64()
+    );
+
+    for o in outcomes.iter().filter(|o| o.collided) {
+        let e = &episodes[o.index as usize];
+        if let Some(dir) = &a.save_failures {
+            let path = dir.join(format!("{}.toml", e.scenario.name));
+            if let Err(err) = write_out(&path, &e.toml) {
+                return fail(&err);
+            }
+        }
+        if let Some(dir) = &a.plot {
+            let run = simulate(&e.scenario, &opts);
+            let path = dir.join(format!("{}.svg", e.scenario.name));
+            if let Err(err) = fs::create_dir_all(dir)
+                .map_err(|x| x.to_string())
+                .and_then(|_| plot::scenario_svg(&e.scenario, &run, &path))
+            {
+                return fail(&format!("{}: {err}", path.display()));
+            }
+        }
+    }
+
+    let report = random_report(&summary);
+    if a.json.as_deref() == Some(Path::new("-")) {
+        eprint!("{report}");
+    } else {
+        print!("{report}");
+    }
+    if let Some(path) = &a.json {
+        #[derive(Serialize)]
+        struct Doc<'a> {
+            #[serde(flatten)]
+            summary: &'a MonteCarloSummary,
+            episodes: &'a [EpisodeOutcome],
+        }
+        let text = serde_json::to_string_pretty(&Doc {
+            summary: &summary,
+            episodes: &outcomes,
+        })
+        .expect("report serialises");
+        if let Err(e) = write_out(path, &text) {
+            return fail(&e);
+        }
+    }
+    if summary.collisions.count == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
+fn fmt_opt(x: Option<f32>) -> String {
+    x.map_or("-".to_string(), |v| format!("{v:.3}"))
+}
+
+fn random_report(s: &MonteCarloSummary) -> String {
+    let d = s.min_clearance_m;
+    let mut out = format!(
+        "Monte Carlo: {} episodes of {} s, seeds {}..{}, rule {}, model {}\n",
+        s.count,
+        s.duration_s,
+        s.seed,
+        s.seed.wrapping_add(s.count - 1),
+        s.aggregate,
+        s.model
+    );
+    out += &format!("collisions: {}", s.collisions.count);
+    if !s.collisions.episodes.is_empty() {
+        let list: Vec<String> = s
+            .collisions
+            .episodes
+            .iter()
+            .map(|i| i.to_string())
+            .collect();
+        out += &format!(" (episodes {})", list.join(", "));
+    }
+    out += "\n";
+    out += &format!(
+        "min clearance (m): min {:.3}  p1 {:.3}  p5 {:.3}  p50 {:.3}\n",
+        d.min, d.p1, d.p5, d.p50
+    );
+    out += &format!(
+        "tracking v·v_in/|v_in|²: free {} ({} episodes), all {} ({} episodes)\n",
+        fmt_opt(s.tracking_free.mean),
+        s.tracking_free.episodes,
+        fmt_opt(s.tracking_all.mean),
+        s.tracking_all.episodes
+    );
+    out
+}
+
+/// The suite part of one row of the comparison.
+#[derive(Debug, Clone, Serialize)]
+struct SuiteFigures {
+    total: usize,
+    passed: usize,
+    collisions: usize,
+    min_clearance_m: f32,
+    failed: Vec<String>,
+    collided: Vec<String>,
+    tracking_free: Tracking,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct CompareRow {
+    rule: &'static str,
+    suite: SuiteFigures,
+    monte_carlo: MonteCarloSummary,
+}
+
+fn run_compare(a: CompareArgs) -> ExitCode {
+    if let Err(e) = check_duration(a.duration) {
+        return fail(&e);
+    }
+    let suite = match builtin_scenarios() {
+        Ok(s) => s,
+        Err(e) => return fail(&e.to_string()),
+    };
+    let t0 = Instant::now();
+    let episodes = generate_episodes(a.count, a.seed, a.model, a.duration);
+    // One job per (rule, scenario) and (rule, episode), so the pool stays
+    // busy; results come back in this order.
+    enum Target<'a> {
+        Suite(&'a Scenario),
+        Episode(&'a montecarlo::Episode),
+    }
+    let mut jobs = Vec::new();
+    for rule in Rule::ALL {
+        for s in &suite {
+            jobs.push((rule, Target::Suite(s)));
+        }
+        for e in &episodes {
+            jobs.push((rule, Target::Episode(e)));
+        }
+    }
+    let every = progress_every(jobs.len());
+    let runs: Vec<(Option<ScenarioResult>, Option<EpisodeOutcome>, Option<f32>)> = par_run(
+        &jobs,
+        |(rule, target)| {
+            let opts = Rule::options(Some(*rule), None);
+            match target {
+                Target::Suite(s) => {
+                    let run = simulate(s, &opts);
+                    (Some(run.result), None, run.metrics.tracking_free)
+                }
+                Target::Episode(e) => {
+                    let mut run = simulate(&e.scenario, &opts);
+                    run.trajectory = Vec::new();
+                    (None, Some(outcome(e, &run)), None)
+                }
+            }
+        },
+        |k, n, (rule, target), _r, secs| {
+            if k % every == 0 || k == n {
+                let name = match target {
+                    Target::Suite(s) => s.name.as_str(),
+                    Target::Episode(e) => e.scenario.name.as_str(),
+                };
+                eprintln!("[{k}/{n}] {} {name} ({secs:.1} s)", rule.name());
+            }
+        },
+    );
+    let per_rule = suite.len() + episodes.len();
+    let mut rows = Vec::new();
+    for (ri, rule) in Rule::ALL.into_iter().enumerate() {
+        let chunk = &runs[ri * per_rule..(ri + 1) * per_rule];
+        let (suite_part, mc_part) = chunk.split_at(suite.len());
+        let results: Vec<&ScenarioResult> =
+            suite_part.iter().filter_map(|r| r.0.as_ref()).collect();
+        let tf: Vec<f64> = suite_part
+            .iter()
+            .filter_map(|r| r.2)
+            .map(f64::from)
+            .collect();
+        let outcomes: Vec<EpisodeOutcome> = mc_part.iter().filter_map(|r| r.1.clone()).collect();
+        rows.push(CompareRow {
+            rule: rule.name(),
+            suite: SuiteFigures {
+                total: results.len(),
+                passed: results.iter().filter(|r| r.passed).count(),
+                collisions: results.iter().filter(|r| r.collided).count(),
+                min_clearance_m: results
+                    .iter()
+                    .map(|r| r.min_clearance_m)
+                    .fold(f32::INFINITY, f32::min),
+                failed: results
+                    .iter()
+                    .filter(|r| !r.passed)
+                    .map(|r| r.name.clone())
+                    .collect(),
+                collided: results
+                    .iter()
+                    .filter(|r| r.collided)
+                    .map(|r| r.name.clone())
+                    .collect(),
+                tracking_free: Tracking {
+                    mean: (!tf.is_empty())
+                        .then(|| (tf.iter().sum::<f64>() / tf.len() as f64) as f32),
+                    episodes: tf.len(),
+                },
+            },
+            monte_carlo: summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes),
+        });
+    }
+    eprintln!(
+        "{} runs in {:.1} s of wall time",
+        runs.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    print!(
+        "{}",
+        compare_table(&rows, a.count, a.seed, a.model, a.duration)
+    );
+    if let Some(path) = &a.json {
+        let text = serde_json::to_string_pretty(&rows).expect("rows serialise");
+        if let Err(e) = write_out(path, &text) {
+            return fail(&e);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+fn compare_table(rows: &[CompareRow], count: u64, seed: u64, model: ModelArg, dur: f64) -> String {
+    let mut out = String::new();
+    let n_suite = rows.first().map_or(0, |r| r.suite.total);
+    out += &format!(
+        "Built-in suite ({n_suite} scenarios) and {count} Monte Carlo episodes ({} s each, seeds {seed}..{}, {}).\n\n",
+        dur,
+        seed.wrapping_add(count.saturating_sub(1)),
+        model.name()
+    );
+    out += "| rule | suite passed | suite collisions | suite min clearance (m) | MC collisions | MC min clearance (m): min / p1 / p5 / p50 | MC tracking free | MC tracking all |\n";
+    out += "|---|---|---|---|---|---|---|---|\n";
+    for r in rows {
+        let m = &r.monte_carlo;
+        let d = m.min_clearance_m;
+        out += &format!(
+            "| {} | {}/{} | {} | {:.3} | {} / {} | {:.3} / {:.3} / {:.3} / {:.3} | {} | {} |\n",
+            r.rule,
+            r.suite.passed,
+            r.suite.total,
+            r.suite.collisions,
+            r.suite.min_clearance_m,
+            m.collisions.count,
+            m.count,
+            d.min,
+            d.p1,
+            d.p5,
+            d.p50,
+            fmt_opt(m.tracking_free.mean),
+            fmt_opt(m.tracking_all.mean),
+        );
+    }
+    out += "\n";
+    for r in rows {
+        if !r.suite.failed.is_empty() {
+            out += &format!(
+                "- `{}` fails in the suite: {}{}\n",
+                r.rule,
+                r.suite.failed.join(", "),
+                if r.suite.collided.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (collides in {})", r.suite.collided.join(", "))
+                }
+            );
+        }
+        if !r.monte_carlo.collisions.episodes.is_empty() {
+            let list: Vec<String> = r
+                .monte_carlo
+                .collisions
+                .episodes
+                .iter()
+                .take(20)
+                .map(|i| i.to_string())
+                .collect();
+            let more = r.monte_carlo.collisions.count.saturating_sub(20);
+            out += &format!(
+                "- `{}` collides in Monte Carlo episodes {}{}\n",
+                r.rule,
+                list.join(", "),
+                if more > 0 {
+                    format!(" and {more} more")
+                } else {
+                    String::new()
+                }
+            );
+        }
+    }
+    out
 }

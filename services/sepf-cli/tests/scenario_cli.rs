@@ -1,0 +1,367 @@
+//! `sepf scenario run | random` and `sepf plot field`, through the real
+//! binary: exit codes, the documented JSON shapes, the pictures.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn sepf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sepf"))
+        .args(args)
+        .output()
+        .expect("the sepf binary runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn read_json(p: &Path) -> Value {
+    let t = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}\n{t}", p.display()))
+}
+
+/// A head-on scenario with `expect` lines appended.
+fn head_on(expect: &str) -> String {
+    format!(
+        r#"name = "cli-head-on"
+duration_s = 10.0
+[vehicle]
+start = [0.0, 0.0, 1.5]
+[sensor]
+h_rays = 90
+v_rays = 9
+[[obstacle]]
+shape = "box"
+center = [6.1, 0.0, 1.5]
+half_extents = [0.1, 10.0, 10.0]
+[[command]]
+from_s = 0.0
+v = [2.0, 0.0, 0.0]
+[expect]
+no_collision = true
+{expect}
+"#
+    )
+}
+
+/// Every SVG in `dir`, as text.
+fn svgs(dir: &Path) -> Vec<(String, String)> {
+    let mut out: Vec<(String, String)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "svg"))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read_to_string(&p).unwrap(),
+            )
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Parses as SVG in the sense that matters here: one `<svg ...>` root that
+/// is closed, balanced quotes, and drawn content.
+fn assert_svg(name: &str, s: &str) {
+    let t = s.trim_start();
+    let t = t
+        .strip_prefix("<?xml")
+        .map_or(t, |r| &r[r.find("?>").unwrap() + 2..]);
+    assert!(t.trim_start().starts_with("<svg"), "{name}: no <svg> root");
+    assert!(s.trim_end().ends_with("</svg>"), "{name}: <svg> not closed");
+    assert_eq!(s.matches("<svg").count(), 1, "{name}: one root");
+    assert_eq!(s.matches('"').count() % 2, 0, "{name}: unbalanced quotes");
+    assert_eq!(
+        s.matches('<').count(),
+        s.matches('>').count(),
+        "{name}: unbalanced tags"
+    );
+}
+
+#[test]
+fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("out/suite.json");
+    let plots = dir.path().join("plots");
+    let out = sepf(&[
+        "scenario",
+        "run",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{stderr}");
+    let n = sepf_sim::builtin_suite().len();
+    // Progress on stderr, one line per scenario; the table on stdout.
+    assert_eq!(
+        stderr.lines().filter(|l| l.starts_with('[')).count(),
+        n,
+        "{stderr}"
+    );
+    assert!(stderr.contains(&format!("[{n}/{n}] ")), "{stderr}");
+    assert!(stdout.contains(&format!("{n} of {n} passed")), "{stdout}");
+
+    let v = read_json(&json);
+    let scenarios = v["scenarios"].as_array().expect("scenarios array");
+    assert_eq!(scenarios.len(), n);
+    let names: Vec<&str> = scenarios
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    for (s, (file, _)) in scenarios.iter().zip(sepf_sim::builtin_suite()) {
+        for key in [
+            "name",
+            "file",
+            "aggregate",
+            "passed",
+            "collided",
+            "min_clearance_m",
+            "final_position",
+            "final_speed_mps",
+            "duration_s",
+            "checks",
+        ] {
+            assert!(s.get(key).is_some(), "{}: no `{key}`", s["name"]);
+        }
+        assert_eq!(s["file"], format!("scenarios/{file}"), "input order");
+        assert_eq!(s["passed"], true);
+        assert_eq!(s["collided"], false);
+        assert!(s["min_clearance_m"].as_f64().unwrap() > 0.0);
+        assert_eq!(s["final_position"].as_array().unwrap().len(), 3);
+        let checks = s["checks"].as_array().unwrap();
+        assert!(!checks.is_empty());
+        for c in checks {
+            assert!(c["name"].is_string() && c["passed"].is_boolean() && c["detail"].is_string());
+        }
+    }
+    assert_eq!(v["summary"]["total"], n);
+    assert_eq!(v["summary"]["passed"], n);
+    assert_eq!(v["summary"]["collisions"], 0);
+
+    // One SVG per scenario, each with the trajectory drawn.
+    let pics = svgs(&plots);
+    assert_eq!(
+        pics.len(),
+        n,
+        "{:?} for {names:?}",
+        pics.iter().map(|p| &p.0).collect::<Vec<_>>()
+    );
+    for (name, s) in &pics {
+        assert_svg(name, s);
+        assert!(
+            s.contains("<polyline") || s.contains("<path"),
+            "{name}: no trajectory"
+        );
+        assert!(s.contains("trajectory"), "{name}: no legend");
+    }
+    // Vertical scenarios get a side view, level ones do not.
+    let get = |f: &str| &pics.iter().find(|p| p.0 == f).unwrap().1;
+    assert!(get("funnel_vertical.svg").contains("side view"));
+    assert!(!get("head_on.svg").contains("side view"));
+}
+
+#[test]
+fn failing_expectation_exits_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("too_far.toml");
+    // The vehicle stops about 0.5 m from the wall: 3 m is impossible.
+    std::fs::write(&f, head_on("min_clearance_m = 3.0")).unwrap();
+    let json = dir.path().join("r.json");
+    let out = sepf(&[
+        "scenario",
+        "run",
+        f.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = text(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{stdout}\n{}",
+        text(&out.stderr)
+    );
+    assert!(
+        stdout.contains("FAIL") && stdout.contains("min_clearance_m"),
+        "{stdout}"
+    );
+    let v = read_json(&json);
+    assert_eq!(v["summary"]["passed"], 0);
+    let checks = v["scenarios"][0]["checks"].as_array().unwrap();
+    let c = checks
+        .iter()
+        .find(|c| c["name"] == "min_clearance_m")
+        .unwrap();
+    assert_eq!(c["passed"], false);
+    assert_eq!(
+        checks.iter().find(|c| c["name"] == "no_collision").unwrap()["passed"],
+        true
+    );
+}
+
+#[test]
+fn malformed_file_exits_2_naming_file_field_and_rule() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("bad.toml");
+    std::fs::write(
+        &f,
+        head_on("").replace(
+            "half_extents = [0.1, 10.0, 10.0]",
+            "half_extents = [0.1, -1.0, 10.0]",
+        ),
+    )
+    .unwrap();
+    let out = sepf(&["scenario", "run", "builtin:head_on", f.to_str().unwrap()]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(f.to_str().unwrap()),
+        "names the file: {stderr}"
+    );
+    assert!(
+        stderr.contains("obstacle[0].half_extents"),
+        "names the field: {stderr}"
+    );
+    assert!(
+        stderr.contains("finite and > 0"),
+        "names the rule: {stderr}"
+    );
+    assert!(out.stdout.is_empty(), "nothing run: {}", text(&out.stdout));
+
+    // Unknown built-in and unknown rule are bad input too.
+    let out = sepf(&["scenario", "run", "builtin:nope"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("head_on"), "lists the built-ins");
+    let out = sepf(&["scenario", "run", "--aggregate", "median"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("axial"));
+}
+
+#[test]
+fn no_filter_rule_collides_head_on() {
+    let out = sepf(&["scenario", "run", "builtin:head_on", "--aggregate", "none"]);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("none") && stdout.contains("yes"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn plot_field_writes_an_svg() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("field.svg");
+    let out = sepf(&[
+        "plot",
+        "field",
+        "--speed",
+        "1.5",
+        "--out",
+        f.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let s = std::fs::read_to_string(&f).unwrap();
+    assert_svg("field.svg", &s);
+    assert!(
+        s.contains("<polyline") || s.contains("<path"),
+        "surfaces drawn"
+    );
+    assert!(s.contains("inner surface") && s.contains("outer surface"));
+    assert!(s.contains("<rect"), "strength cells drawn");
+    // A bad exponent is refused naming the rule.
+    let out = sepf(&["plot", "field", "--n", "1.5", "--out", f.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("--n"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn random_is_reproducible_and_reports_the_documented_fields() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a.json"), dir.path().join("b.json"));
+    for (p, threads) in [(&a, "1"), (&b, "2")] {
+        let out = sepf(&[
+            "scenario",
+            "random",
+            "--count",
+            "5",
+            "--seed",
+            "1",
+            "--threads",
+            threads,
+            "--json",
+            p.to_str().unwrap(),
+        ]);
+        let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+        assert!(
+            matches!(out.status.code(), Some(0 | 1)),
+            "{stdout}\n{stderr}"
+        );
+        assert!(
+            stdout.contains("collisions:") && stdout.contains("p50"),
+            "{stdout}"
+        );
+        assert!(stderr.contains("[5/5]"), "progress on stderr: {stderr}");
+    }
+    let (ta, tb) = (
+        std::fs::read_to_string(&a).unwrap(),
+        std::fs::read_to_string(&b).unwrap(),
+    );
+    assert_eq!(ta, tb, "same seed, same JSON, whatever the thread count");
+    let v: Value = serde_json::from_str(&ta).unwrap();
+    assert_eq!(v["count"], 5);
+    assert_eq!(v["seed"], 1);
+    assert_eq!(v["aggregate"], "axial");
+    assert_eq!(v["model"], "point_mass");
+    let collisions = v["collisions"]["count"].as_u64().unwrap();
+    assert_eq!(
+        v["collisions"]["episodes"].as_array().unwrap().len() as u64,
+        collisions
+    );
+    let d = &v["min_clearance_m"];
+    let q: Vec<f64> = ["min", "p1", "p5", "p50"]
+        .iter()
+        .map(|k| {
+            d[k].as_f64()
+                .unwrap_or_else(|| panic!("min_clearance_m.{k}"))
+        })
+        .collect();
+    assert!(
+        q.windows(2).all(|w| w[0] <= w[1]),
+        "ordered quantiles {q:?}"
+    );
+    for k in ["tracking_free", "tracking_all"] {
+        assert!(
+            v[k].get("mean").is_some() && v[k]["episodes"].is_u64(),
+            "{k}"
+        );
+    }
+    assert!(v["tracking_all"]["mean"].as_f64().unwrap() > 0.0);
+    let eps = v["episodes"].as_array().unwrap();
+    assert_eq!(eps.len(), 5);
+    for (i, e) in eps.iter().enumerate() {
+        assert_eq!(e["index"], i);
+        assert_eq!(e["seed"], 1 + i as u64);
+        assert!(e["min_clearance_m"].is_number() && e["collided"].is_boolean());
+        assert!(!e["features"].as_array().unwrap().is_empty());
+    }
+    // Another seed, other worlds.
+    let c = dir.path().join("c.json");
+    sepf(&[
+        "scenario",
+        "random",
+        "--count",
+        "5",
+        "--seed",
+        "2",
+        "-q",
+        "--json",
+        c.to_str().unwrap(),
+    ]);
+    assert_ne!(std::fs::read_to_string(&c).unwrap(), ta);
+}
