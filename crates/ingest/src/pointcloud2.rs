@@ -206,7 +206,7 @@ pub fn points_to_pointcloud2(
 ) -> (PointCloud2Layout, Vec<u8>) {
     let width = width.max(1);
     assert!(
-        points.len() % width as usize == 0,
+        points.len().is_multiple_of(width as usize),
         "{} points do not fill rows of {width}",
         points.len()
     );

@@ -1,0 +1,525 @@
+//! `sepf-replay`: publishes recorded clouds on `sensor/points`, standing in
+//! for the sensor of a sepf stack.
+//!
+//! Input (`SOURCE`): one frame file, looped; or a directory of frame files
+//! (`.pcd`, `.ply`, `.png` depth images; see `sepf_ingest::source`), in
+//! natural file-name order, looped unless `--once`.
+//!
+//! Timing: `--timing rate` (default) publishes one frame per `--rate-hz`
+//! tick. `--timing recorded` keeps the recorded gaps between frames; the
+//! recorded time of a frame comes from `--timestamps FILE` (default
+//! `SOURCE/timestamps.txt` when it exists), else the PCD `# timestamp`
+//! comment, else the last number in the file name in `--name-time-unit`
+//! (see `sepf_ingest::timing` for the formats). The loop from the last frame
+//! back to the first waits the mean recorded gap. Recorded timing wakes on a
+//! 1 ms tick, so frames go out up to ~1 ms (plus scheduling) after their
+//! time; they are never bunched: a late frame moves the schedule on.
+//!
+//! Frames: each frame's points (sensor frame; camera FLU for depth images)
+//! go through the mount `--mount-xyz x,y,z` (m, body FLU) and
+//! `--mount-rpy-deg r,p,y` (URDF roll-pitch-yaw, see
+//! `sepf_ingest::transform`) into body FLU, then, with `--voxel-m V`,
+//! through voxel downsampling that keeps the point nearest to the sensor in
+//! each voxel. All of this happens once at start: frames are held in memory
+//! (bounded by `--max-memory-mb`), so publishing does no I/O and no parsing,
+//! and every file is checked before the first cloud goes out.
+//!
+//! Publishing: `sepf_node::CloudPublisher` sized once from the largest
+//! frame; `seq` from 0, +1 per cloud (across loops); `stamp_taken_ns` is the
+//! frame's scheduled time on the monotonic clock (the recording's own clock
+//! is not the stack's, and the filter ages clouds by this stamp), and
+//! `stamp_published_ns` right before `send()`. Heartbeats on
+//! `stack/health`; SIGINT/SIGTERM end it with status 0.
+//!
+//! Exit statuses: 0 clean stop (signal, or `--once` done), 1 runtime
+//! failure, 2 bad arguments or input files, 3 IPC setup failure.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::{Parser, ValueEnum};
+use sepf_ingest::depth::{DepthOptions, Intrinsics};
+use sepf_ingest::source::{list_frames, load_frame, recorded_times, LoadOptions, StampSource};
+use sepf_ingest::timing::{recorded_gaps, TimeUnit};
+use sepf_ingest::transform::{parse_triple, Mount};
+use sepf_ingest::voxel::voxel_downsample;
+use sepf_msgs::{monotonic_ns, CloudHeader, Point, FRAME_BODY_FLU};
+use sepf_node::{exit_code, EventLoop, Flow, LoopExit, NodeContext, NodeContextError};
+
+/// The service's name: the default process id.
+pub const SERVICE: &str = "sepf-replay";
+
+/// Highest `--rate-hz` accepted.
+pub const MAX_RATE_HZ: f64 = 1_000.0;
+
+/// The wake-up period of `--timing recorded`.
+pub const RECORDED_TICK: Duration = Duration::from_millis(1);
+
+/// `--timing`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Timing {
+    /// One frame per `--rate-hz` tick.
+    Rate,
+    /// The recorded gaps between frames.
+    Recorded,
+}
+
+/// Command line of `sepf-replay`.
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "sepf-replay",
+    version,
+    about = "Publishes recorded clouds (PCD, PLY, depth PNG) on sensor/points"
+)]
+pub struct Args {
+    /// A frame file (looped) or a directory of frames (.pcd, .ply, .png).
+    pub source: PathBuf,
+    /// iceoryx2 domain of the stack.
+    #[arg(long, env = "SEPF_DOMAIN")]
+    pub domain: String,
+    /// Process id in the stack (heartbeats, logs).
+    #[arg(long, env = "SEPF_PROCESS_ID", default_value = SERVICE)]
+    pub id: String,
+    /// Heartbeat period on stack/health, ms.
+    #[arg(long, default_value_t = 100)]
+    pub heartbeat_ms: u64,
+    /// Frames per second with `--timing rate`.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 10.0)]
+    pub rate_hz: f64,
+    /// `rate`: fixed rate; `recorded`: the recorded gaps.
+    #[arg(long, value_enum, default_value_t = Timing::Rate)]
+    pub timing: Timing,
+    /// Timestamps file for `--timing recorded` [default: SOURCE/timestamps.txt if present].
+    #[arg(long, value_name = "FILE")]
+    pub timestamps: Option<PathBuf>,
+    /// Unit of the numbers in file names, for `--timing recorded`: ns, us, ms, s.
+    #[arg(long, default_value = "ns", value_parser = parse_unit)]
+    pub name_time_unit: TimeUnit,
+    /// Publish every frame once, then exit 0 (default: loop).
+    #[arg(long)]
+    pub once: bool,
+    /// Sensor origin in body FLU, m: x,y,z.
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+    pub mount_xyz: Option<String>,
+    /// Sensor orientation, URDF roll,pitch,yaw in degrees.
+    #[arg(long, value_name = "R,P,Y", allow_hyphen_values = true)]
+    pub mount_rpy_deg: Option<String>,
+    /// Depth camera intrinsics: fx,fy,cx,cy (px), or a .toml/.json file with fx, fy, cx, cy.
+    #[arg(long, value_name = "K")]
+    pub intrinsics: Option<String>,
+    /// Metres per depth-image unit (0.001: millimetres).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.001)]
+    pub depth_scale: f32,
+    /// Drop depth-image points beyond this range along the optical axis, m.
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_depth_m: Option<f32>,
+    /// Voxel edge for downsampling, m (0: off).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
+    pub voxel_m: f32,
+    /// CloudHeader sensor_id.
+    #[arg(long, default_value_t = 0)]
+    pub sensor_id: u32,
+    /// Refuse recordings whose points need more memory than this, MB.
+    #[arg(long, default_value_t = 2048)]
+    pub max_memory_mb: u64,
+}
+
+fn parse_unit(s: &str) -> Result<TimeUnit, String> {
+    s.parse()
+}
+
+/// Bad arguments or input (exit status 2); names the flag or file and the
+/// rule.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A flag's value breaks its rule.
+    #[error("{flag}: {rule}")]
+    Invalid {
+        /// The flag.
+        flag: &'static str,
+        /// The rule, with the value.
+        rule: String,
+    },
+    /// A file could not be used (names the file, position and rule).
+    #[error(transparent)]
+    Input(#[from] sepf_ingest::IngestError),
+}
+
+fn invalid(flag: &'static str, rule: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        flag,
+        rule: rule.into(),
+    }
+}
+
+/// Everything [`run`] needs: the frames ready to send and the schedule.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// iceoryx2 domain.
+    pub domain: String,
+    /// Process id.
+    pub id: String,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// The frames in body FLU, in order.
+    pub frames: Vec<Vec<Point>>,
+    /// Where each frame came from (logs).
+    pub names: Vec<String>,
+    /// `gaps_ns[i]`: wait after frame `i` before the next one (the last
+    /// entry is the wrap back to frame 0).
+    pub gaps_ns: Vec<u64>,
+    /// Wake-up period of the loop.
+    pub tick: Duration,
+    /// Stop after the last frame.
+    pub once: bool,
+    /// `CloudHeader::sensor_id`.
+    pub sensor_id: u32,
+    /// The largest frame, points (sizes the shared memory).
+    pub max_points: usize,
+}
+
+/// Resolves the arguments, loads and transforms every frame, and computes
+/// the schedule. All input errors surface here, before any IPC.
+pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
+    sepf_msgs::validate_domain(&args.domain)
+        .map_err(|e| invalid("--domain", format!("{:?}: {e}", args.domain)))?;
+    if args.id.is_empty()
+        || args.id.len() > sepf_msgs::PROCESS_ID_LEN
+        || args.id.contains(['\0', '/'])
+    {
+        return Err(invalid(
+            "--id",
+            format!("{:?}: 1..=32 bytes, no NUL or '/'", args.id),
+        ));
+    }
+    if args.heartbeat_ms == 0 {
+        return Err(invalid("--heartbeat-ms", "must be > 0"));
+    }
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= MAX_RATE_HZ) {
+        return Err(invalid(
+            "--rate-hz",
+            format!("{} must be > 0 and at most {MAX_RATE_HZ}", args.rate_hz),
+        ));
+    }
+    if !(args.voxel_m.is_finite() && args.voxel_m >= 0.0) {
+        return Err(invalid(
+            "--voxel-m",
+            format!("{} must be >= 0", args.voxel_m),
+        ));
+    }
+    if !(args.depth_scale.is_finite() && args.depth_scale > 0.0) {
+        return Err(invalid(
+            "--depth-scale",
+            format!("{} must be > 0", args.depth_scale),
+        ));
+    }
+    if let Some(m) = args.max_depth_m {
+        if !(m.is_finite() && m > 0.0) {
+            return Err(invalid("--max-depth-m", format!("{m} must be > 0")));
+        }
+    }
+    let xyz = match &args.mount_xyz {
+        Some(s) => parse_triple("--mount-xyz", s).map_err(|r| invalid("--mount-xyz", r))?,
+        None => [0.0; 3],
+    };
+    let rpy = match &args.mount_rpy_deg {
+        Some(s) => parse_triple("--mount-rpy-deg", s).map_err(|r| invalid("--mount-rpy-deg", r))?,
+        None => [0.0; 3],
+    };
+    let mount = Mount::from_xyz_rpy_deg(xyz, rpy);
+    let intrinsics = match &args.intrinsics {
+        None => None,
+        Some(s) if Path::new(s).is_file() => {
+            let text = std::fs::read_to_string(s)
+                .map_err(|e| invalid("--intrinsics", format!("{s}: cannot read: {e}")))?;
+            Some(Intrinsics::parse_file(s, &text)?)
+        }
+        Some(s) => Some(Intrinsics::parse_list(s).map_err(|r| {
+            invalid(
+                "--intrinsics",
+                format!("{r} (or the path of an existing .toml/.json file)"),
+            )
+        })?),
+    };
+    let options = LoadOptions {
+        intrinsics,
+        depth: DepthOptions {
+            depth_scale: args.depth_scale,
+            max_depth_m: args.max_depth_m,
+        },
+    };
+
+    let is_dir = args.source.is_dir();
+    let paths = if is_dir {
+        list_frames(&args.source)?
+    } else if args.source.is_file() {
+        vec![args.source.clone()]
+    } else {
+        return Err(invalid(
+            "SOURCE",
+            format!("{}: no such file or directory", args.source.display()),
+        ));
+    };
+
+    let budget = args.max_memory_mb.saturating_mul(1 << 20);
+    let mut used = 0u64;
+    let mut loaded = Vec::with_capacity(paths.len());
+    for path in &paths {
+        let frame = load_frame(path, &options)?;
+        used += (frame.points.len() * std::mem::size_of::<Point>()) as u64;
+        if used > budget {
+            return Err(invalid(
+                "--max-memory-mb",
+                format!(
+                    "the frames up to {} need more than {} MB; raise the limit or replay fewer frames",
+                    path.display(),
+                    args.max_memory_mb
+                ),
+            ));
+        }
+        loaded.push(frame);
+    }
+
+    let period_ns = (1e9 / args.rate_hz).round() as u64;
+    let gaps_ns = match args.timing {
+        Timing::Rate => vec![period_ns; loaded.len()],
+        Timing::Recorded => {
+            let source = match &args.timestamps {
+                Some(f) => StampSource::File(f.clone()),
+                None if is_dir && args.source.join("timestamps.txt").is_file() => {
+                    StampSource::File(args.source.join("timestamps.txt"))
+                }
+                None => StampSource::InFrames(args.name_time_unit),
+            };
+            let times = recorded_times(&loaded, &source)?;
+            let names: Vec<String> = loaded
+                .iter()
+                .map(|f| f.path.display().to_string())
+                .collect();
+            let mut gaps = recorded_gaps(&times, &names)?;
+            // The wrap from the last frame to the first: the mean gap (the
+            // rate period when there is a single frame).
+            let wrap = if gaps.is_empty() {
+                period_ns
+            } else {
+                gaps.iter().sum::<u64>() / gaps.len() as u64
+            };
+            gaps.push(wrap);
+            gaps
+        }
+    };
+    let tick = match args.timing {
+        Timing::Rate => Duration::from_nanos(period_ns),
+        Timing::Recorded => RECORDED_TICK,
+    };
+
+    let reference = mount.translation;
+    let mut frames = Vec::with_capacity(loaded.len());
+    let mut names = Vec::with_capacity(loaded.len());
+    for mut f in loaded {
+        mount.apply_all(&mut f.points);
+        let pts = if args.voxel_m > 0.0 {
+            voxel_downsample(&f.points, args.voxel_m, reference)
+        } else {
+            f.points
+        };
+        if pts.len() > u32::MAX as usize {
+            return Err(invalid(
+                "SOURCE",
+                format!("{}: more than 2^32 points", f.path.display()),
+            ));
+        }
+        frames.push(pts.into_iter().map(Point::from).collect::<Vec<_>>());
+        names.push(f.path.display().to_string());
+    }
+    let max_points = frames.iter().map(Vec::len).max().unwrap_or(0).max(1);
+    Ok(Plan {
+        domain: args.domain.clone(),
+        id: args.id.clone(),
+        heartbeat: Duration::from_millis(args.heartbeat_ms),
+        frames,
+        names,
+        gaps_ns,
+        tick,
+        once: args.once,
+        sensor_id: args.sensor_id,
+        max_points,
+    })
+}
+
+/// Which frame goes out when: a pure state machine over the monotonic
+/// clock, so the timing rules are unit-tested without IPC.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    gaps_ns: Vec<u64>,
+    next: usize,
+    due_ns: u64,
+    sent: u64,
+    once: bool,
+}
+
+/// What [`Schedule::poll`] says to do now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// Send frame `index`, stamped `stamp_ns` (its scheduled time).
+    Send {
+        /// The frame.
+        index: usize,
+        /// Scheduled time, monotonic ns.
+        stamp_ns: u64,
+    },
+    /// Nothing due yet.
+    Wait,
+    /// `--once` and every frame went out.
+    Done,
+}
+
+impl Schedule {
+    /// Starts with frame 0 due at `start_ns`.
+    pub fn new(gaps_ns: Vec<u64>, once: bool, start_ns: u64) -> Self {
+        Self {
+            gaps_ns,
+            next: 0,
+            due_ns: start_ns,
+            sent: 0,
+            once,
+        }
+    }
+
+    /// At `now_ns`: the frame to send, if one is due. At most one per call
+    /// (latest wins downstream, so a burst would only be dropped); when the
+    /// loop fell behind by more than a gap, the schedule restarts from now
+    /// instead of catching up.
+    pub fn poll(&mut self, now_ns: u64) -> Step {
+        let n = self.gaps_ns.len();
+        if n == 0 || (self.once && self.sent >= n as u64) {
+            return Step::Done;
+        }
+        if now_ns < self.due_ns {
+            return Step::Wait;
+        }
+        let index = self.next;
+        let stamp_ns = self.due_ns;
+        self.sent += 1;
+        self.next = (index + 1) % n;
+        self.due_ns = self.due_ns.saturating_add(self.gaps_ns[index]);
+        if self.due_ns < now_ns {
+            self.due_ns = now_ns;
+        }
+        Step::Send { index, stamp_ns }
+    }
+
+    /// Clouds handed out so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+}
+
+/// [`run`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// iceoryx2 setup failed (exit 3).
+    #[error("setup: {0}")]
+    Setup(String),
+    /// The main loop failed (exit 1).
+    #[error("runtime: {0}")]
+    Runtime(String),
+}
+
+impl RunError {
+    /// The process exit status for this error.
+    pub const fn exit_code(&self) -> i32 {
+        match self {
+            Self::Setup(_) => exit_code::SETUP,
+            Self::Runtime(_) => exit_code::FAILURE,
+        }
+    }
+}
+
+/// Publishes the plan until SIGINT/SIGTERM (or, with `--once`, the last
+/// frame). Returns the clouds sent and why it stopped (`None`: a signal
+/// during setup). Never blocks outside the `EventLoop`.
+pub fn run(plan: &Plan) -> Result<(u64, Option<LoopExit>), RunError> {
+    let setup = |what: &str, e: &dyn std::fmt::Display| RunError::Setup(format!("{what}: {e}"));
+    let ctx = match NodeContext::new(&plan.domain, &plan.id) {
+        Ok(ctx) => ctx,
+        Err(NodeContextError::TerminationRequested) => return Ok((0, None)),
+        Err(e) => return Err(setup("node", &e)),
+    };
+    let clouds = ctx
+        .cloud_publisher(plan.max_points)
+        .map_err(|e| setup("sensor/points", &e))?;
+    let event_loop =
+        EventLoop::with_heartbeat(&ctx, plan.heartbeat).map_err(|e| setup("event loop", &e))?;
+    let tick = event_loop
+        .attach_interval(plan.tick)
+        .map_err(|e| setup("attach interval", &e))?;
+    let mut schedule = Schedule::new(plan.gaps_ns.clone(), plan.once, monotonic_ns());
+    let mut fatal = None;
+    event_loop.set_ready();
+    eprintln!(
+        "started: domain {} id {}: {} frame(s), largest {} points, {}",
+        plan.domain,
+        plan.id,
+        plan.frames.len(),
+        plan.max_points,
+        if plan.once { "once" } else { "looped" }
+    );
+    let exit = event_loop
+        .run(|wake| {
+            if !wake.fired(&tick) {
+                return Flow::Continue;
+            }
+            match schedule.poll(monotonic_ns()) {
+                Step::Wait => Flow::Continue,
+                Step::Done => Flow::Stop,
+                Step::Send { index, stamp_ns } => {
+                    let header = CloudHeader {
+                        stamp_taken_ns: stamp_ns,
+                        sensor_id: plan.sensor_id,
+                        frame: FRAME_BODY_FLU,
+                        ..Default::default()
+                    };
+                    match clouds.publish_from_slice(header, &plan.frames[index]) {
+                        Ok(_) => Flow::Continue,
+                        Err(e) => {
+                            fatal = Some(RunError::Runtime(format!(
+                                "sensor/points ({}): {e}",
+                                plan.names[index]
+                            )));
+                            Flow::Stop
+                        }
+                    }
+                }
+            }
+        })
+        .map_err(|e| RunError::Runtime(e.to_string()))?;
+    if let Some(e) = fatal {
+        return Err(e);
+    }
+    Ok((schedule.sent(), Some(exit)))
+}
+
+/// The whole program: plan, run, report; returns the exit status.
+pub fn main_with(args: Args) -> i32 {
+    let plan = match plan(&args) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("sepf-replay: {e}");
+            return exit_code::USAGE;
+        }
+    };
+    match run(&plan) {
+        Ok((sent, exit)) => {
+            eprintln!("stopped ({exit:?}): {sent} clouds published");
+            exit_code::OK
+        }
+        Err(e) => {
+            eprintln!("sepf-replay: {e}");
+            e.exit_code()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
