@@ -6,6 +6,13 @@ use clap::{Parser, Subcommand};
 
 mod cloud;
 mod kernel;
+mod latency;
+mod latency_baseline;
+mod latency_burn;
+mod latency_ipc;
+mod latency_monitor;
+mod latency_plot;
+mod latency_publisher;
 
 #[derive(Parser)]
 #[command(name = "sepf-bench", version, about = "sepf benchmarks")]
@@ -19,6 +26,18 @@ enum Command {
     /// Filter throughput: naive, scalar, batched, parallel, beside a plain
     /// read of the same bytes (the memory floor).
     Kernel(kernel::KernelArgs),
+    /// The real multi-process stack under K CPU hogs: every hop and end to
+    /// end, beside a raw iceoryx2 ping-pong and the bare kernel, in one run.
+    Latency(latency::LatencyArgs),
+    /// (internal) The latency benchmark's open-loop cloud publisher.
+    #[command(hide = true)]
+    PublishClouds(latency_publisher::PublishArgs),
+    /// (internal) The echo side of the baseline ping-pong.
+    #[command(hide = true)]
+    PingpongEcho(latency_baseline::EchoArgs),
+    /// (internal) One CPU hog for `latency --load`.
+    #[command(hide = true)]
+    Burn,
 }
 
 fn main() {
@@ -39,6 +58,10 @@ fn run() -> Result<()> {
                 eprintln!("kernel: wrote {}", path.display());
             }
         }
+        Command::Latency(args) => latency::main(&args)?,
+        Command::PublishClouds(args) => latency_publisher::run(&args)?,
+        Command::PingpongEcho(args) => latency_baseline::echo(&args)?,
+        Command::Burn => latency_burn::run(),
     }
     Ok(())
 }

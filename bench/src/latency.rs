@@ -1,0 +1,710 @@
+//! `sepf-bench latency`: the real multi-process stack under load, every hop
+//! and end to end, beside a raw iceoryx2 ping-pong and the bare kernel
+//! measured in the same run.
+//!
+//! One run:
+//! 1. `--load K` CPU hogs (`sepf-bench burn` processes) start and run to the
+//!    end.
+//! 2. Baseline: raw iceoryx2 ping-pong with the same payload and wake-up
+//!    mechanism, at the same rate ([`crate::latency_baseline`]).
+//! 3. The stack, through the supervisor library (`sepf_stack::run`): the
+//!    real `sepf-filter` and `sepf-dynamics` processes, and `sepf-bench
+//!    publish-clouds` as the sensor (open loop: `stamp_taken_ns` is the
+//!    scheduled time). A polled monitor thread records every
+//!    `filter/reference` (per-sample hops up to the filter's send); the
+//!    dynamics' stats file gives its receive-side figures (end to end and
+//!    filter → dynamics, its own hdrhistograms).
+//! 4. Kernel: the filter step on the same cloud in this process, at the same
+//!    rate, under the same load.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use sepf_msgs::{monotonic_ns, ReferenceStatus, NO_SEQ};
+use sepf_stack::{Event, IpcHealth, Options};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use crate::latency_baseline::{self, BaselineReport};
+use crate::latency_burn::Load;
+use crate::latency_ipc::{ns_histogram, record_diff, sleep_until, Summary};
+use crate::latency_monitor::Monitor;
+
+/// The services the stack needs besides the harness's own publisher.
+const SERVICES: [&str; 2] = ["sepf-filter", "sepf-dynamics"];
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct LatencyArgs {
+    /// Points per cloud.
+    #[arg(long, default_value_t = 100_000)]
+    pub points: usize,
+    /// Clouds per second (open loop).
+    #[arg(long, default_value_t = 30.0)]
+    pub rate_hz: f64,
+    /// Measured time of the stack, s (after the warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// CPU-burning processes running for the whole run.
+    #[arg(long, default_value_t = 0)]
+    pub load: usize,
+    /// Write the results as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Draw the percentiles of every hop as SVG here.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Clouds of the first seconds left out of the per-sample hops.
+    #[arg(long, default_value_t = 1.0)]
+    pub warmup_s: f64,
+    /// Duration of the ping-pong baseline, s [default: min(duration, 10)].
+    #[arg(long)]
+    pub baseline_s: Option<f64>,
+    /// Where `sepf-filter` and `sepf-dynamics` (or `sepf`) are [default:
+    /// the directory of this executable].
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Sensor: write the points after the scheduled time (the copy counts).
+    #[arg(long)]
+    pub write_at_schedule: bool,
+    /// Sensor: busy-wait the last µs before each scheduled send.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
+    /// Extra argument for `sepf-filter` (repeat for more).
+    #[arg(long = "filter-arg", allow_hyphen_values = true)]
+    pub filter_args: Vec<String>,
+    /// `sepf-dynamics --rate-hz` (integration and vehicle/state rate).
+    #[arg(long, default_value_t = 200.0)]
+    pub dynamics_rate_hz: f64,
+    /// Experiment: run filter, dynamics and sensor SCHED_FIFO at this
+    /// priority (1..=99; needs CAP_SYS_NICE). The hogs stay SCHED_OTHER.
+    #[arg(long)]
+    pub rt_prio: Option<i32>,
+    /// Keep the stack's log and stats files in this directory.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+}
+
+/// Everything a run measured (the `--json` document).
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyReport {
+    /// End-to-end samples (references naming a cloud received by the
+    /// dynamics).
+    pub samples: u64,
+    /// Clouds without a reference in the measured window, plus references
+    /// the dynamics lost.
+    pub lost: u64,
+    /// Cloud scheduled → reference received by the dynamics, µs.
+    pub end_to_end_us: Option<Summary>,
+    pub hops: BTreeMap<String, Summary>,
+    /// The filter step on the same cloud in the bench process, µs.
+    pub kernel_us: Option<Summary>,
+    pub baseline: BaselineReport,
+    pub counts: Counts,
+    pub targets: Targets,
+    pub config: Value,
+}
+
+/// Samples and losses, by seq.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Counts {
+    pub clouds_sent: u64,
+    pub clouds_in_window: u64,
+    pub clouds_with_reference: u64,
+    pub clouds_without_reference: u64,
+    pub clouds_lost_at_filter: Option<u64>,
+    pub references_seen: u64,
+    pub references_braking: u64,
+    pub references_received_by_dynamics: Option<u64>,
+    pub references_lost_by_dynamics: Option<u64>,
+    pub monitor_missed: u64,
+    pub window_s: f64,
+}
+
+/// The issue's targets, checked on this run's figures.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Targets {
+    pub zero_loss: bool,
+    /// 2 × baseline one-way p50 + kernel p50 + 10 µs.
+    pub p50_bound_us: Option<f64>,
+    pub p50_ok: Option<bool>,
+    pub p999_bound_us: f64,
+    pub p999_ok: Option<bool>,
+}
+
+/// How the stack's services are started.
+struct Services {
+    bin_dirs: Vec<PathBuf>,
+    /// `sepf __service` when the service binaries are not there.
+    multi_call: Option<PathBuf>,
+}
+
+fn locate_services(bin_dir: Option<&Path>) -> Result<Services> {
+    let dir = match bin_dir {
+        Some(d) => d.to_path_buf(),
+        None => std::env::current_exe()?
+            .parent()
+            .map(Path::to_path_buf)
+            .ok_or_else(|| anyhow!("the executable has no directory"))?,
+    };
+    if SERVICES.iter().all(|s| dir.join(s).is_file()) {
+        return Ok(Services {
+            bin_dirs: vec![dir],
+            multi_call: None,
+        });
+    }
+    let sepf = dir.join("sepf");
+    if sepf.is_file() {
+        return Ok(Services {
+            bin_dirs: vec![dir],
+            multi_call: Some(sepf),
+        });
+    }
+    Err(anyhow!(
+        "cannot find {} in {} (nor the multi-call `sepf` there): build them first, e.g. \
+         `cargo build --release -p sepf-filter -p sepf-dynamics` (same profile and target dir \
+         as sepf-bench), or pass --bin-dir",
+        SERVICES.join(" and "),
+        dir.display()
+    ))
+}
+
+fn toml_str(s: &str) -> String {
+    // A JSON string is a valid TOML basic string for what is written here.
+    serde_json::to_string(s).expect("strings serialise")
+}
+
+fn toml_list(items: &[String]) -> String {
+    format!(
+        "[{}]",
+        items
+            .iter()
+            .map(|s| toml_str(s))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
+}
+
+/// The stack file of one run: filter first, then the dynamics (so its
+/// state is there before the first cloud), then the sensor. No restarts: a
+/// crash must end the benchmark, not hide in it.
+pub fn stack_toml(args: &LatencyArgs, domain: &str, exe: &Path) -> String {
+    let mut filter_args = vec!["--max-points".to_string(), args.points.to_string()];
+    filter_args.extend(args.filter_args.iter().cloned());
+    let dynamics_args: Vec<String> = vec![
+        "--scenario".into(),
+        "builtin:demo_room".into(),
+        "--rate-hz".into(),
+        args.dynamics_rate_hz.to_string(),
+    ];
+    let mut sensor_args = vec![
+        "publish-clouds".to_string(),
+        "--points".into(),
+        args.points.to_string(),
+        "--rate-hz".into(),
+        args.rate_hz.to_string(),
+        "--spin-us".into(),
+        args.spin_us.to_string(),
+    ];
+    if args.write_at_schedule {
+        sensor_args.push("--write-at-schedule".into());
+    }
+    format!(
+        r#"name = "latency-bench"
+domain = {domain}
+
+[defaults]
+restart = {{ policy = "never" }}
+health = {{ startup_timeout_ms = 20000, heartbeat_timeout_ms = 3000, stop_grace_ms = 3000 }}
+
+[[process]]
+id = "filter"
+bin = "sepf-filter"
+args = {filter_args}
+critical = true
+
+[[process]]
+id = "dynamics"
+bin = "sepf-dynamics"
+args = {dynamics_args}
+critical = true
+after = ["filter"]
+
+[[process]]
+id = "sensor"
+bin = {exe}
+args = {sensor_args}
+critical = true
+after = ["dynamics"]
+"#,
+        domain = toml_str(domain),
+        filter_args = toml_list(&filter_args),
+        dynamics_args = toml_list(&dynamics_args),
+        exe = toml_str(&exe.display().to_string()),
+        sensor_args = toml_list(&sensor_args),
+    )
+}
+
+fn set_fifo(pid: u32, prio: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: a valid sched_param for an existing pid (our child).
+    let rc = unsafe { libc::sched_setscheduler(pid as libc::pid_t, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// Reads the stats files of process `id` in `dir` (one per incarnation; the
+/// newest wins).
+fn stats_of(dir: &Path, id: &str) -> Option<Value> {
+    let mut found: Vec<(std::time::SystemTime, PathBuf)> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "json")
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with(&format!("{id}.")))
+        })
+        .filter_map(|p| Some((p.metadata().ok()?.modified().ok()?, p)))
+        .collect();
+    found.sort();
+    let (_, path) = found.pop()?;
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+/// The filter step on the same cloud, in this process, at the stack's rate.
+fn kernel(points: usize, rate_hz: f64, command_v: f32, rounds: u64) -> Result<Option<Summary>> {
+    let filter = sepf::Filter::new(sepf::Params::default()).map_err(|e| anyhow!("{e}"))?;
+    let cloud = crate::cloud::room_scan(points);
+    let v = glam::Vec3::new(command_v, 0.0, 0.0);
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let mut h = ns_histogram();
+    let t0 = monotonic_ns();
+    for k in 0..rounds {
+        sleep_until(t0 + k * period_ns, 0);
+        let started = Instant::now();
+        std::hint::black_box(filter.step(std::hint::black_box(&cloud), v, v));
+        h.saturating_record(started.elapsed().as_nanos() as u64);
+    }
+    Ok(Summary::of_ns(&h))
+}
+
+/// Per-sample hops from the references the monitor saw.
+struct Analysis {
+    hops: BTreeMap<String, Summary>,
+    counts: Counts,
+}
+
+fn analyse(
+    refs: &[sepf_msgs::VelocityReference],
+    monitor_missed: u64,
+    sensor: &Value,
+    warmup_s: f64,
+) -> Result<Analysis> {
+    let sent = sensor["sent"].as_u64().unwrap_or(0);
+    let period = sensor["period_ns"]
+        .as_u64()
+        .ok_or_else(|| anyhow!("sensor stats file without period_ns"))?;
+    // The window: after the warm-up, and before the stop (the last clouds
+    // may be in flight when the stack is told to stop).
+    let first = ((warmup_s * 1e9) as u64).div_ceil(period.max(1));
+    let tail = (300_000_000u64).div_ceil(period.max(1)).max(2);
+    let end = sent.saturating_sub(tail);
+    let in_window = |seq: u64| seq >= first && seq < end;
+
+    let mut names = [
+        "sensor_send_delay",
+        "sensor_to_filter",
+        "filter_compute",
+        "filter_receive_to_send",
+        "scheduled_to_filter_send",
+    ]
+    .map(|n| (n, ns_histogram()));
+    let mut seen = BTreeSet::new();
+    let mut braking = 0u64;
+    for r in refs {
+        if r.cloud_seq == NO_SEQ || r.cloud_stamp_taken_ns == 0 || !in_window(r.cloud_seq) {
+            continue;
+        }
+        // Only the first reference of each cloud (a status change may make
+        // the filter run again on a cloud it holds).
+        if !seen.insert(r.cloud_seq) {
+            continue;
+        }
+        if r.status().is_ok_and(ReferenceStatus::is_braking) {
+            braking += 1;
+        }
+        record_diff(
+            &mut names[0].1,
+            r.cloud_stamp_published_ns,
+            r.cloud_stamp_taken_ns,
+        );
+        record_diff(
+            &mut names[1].1,
+            r.cloud_received_ns,
+            r.cloud_stamp_published_ns,
+        );
+        names[2].1.saturating_record(u64::from(r.compute_ns));
+        record_diff(&mut names[3].1, r.stamp_published_ns, r.cloud_received_ns);
+        record_diff(
+            &mut names[4].1,
+            r.stamp_published_ns,
+            r.cloud_stamp_taken_ns,
+        );
+    }
+    let hops = names
+        .iter()
+        .filter_map(|(n, h)| Some((n.to_string(), Summary::of_ns(h)?)))
+        .collect();
+    let clouds_in_window = end.saturating_sub(first);
+    let with = seen.len() as u64;
+    Ok(Analysis {
+        hops,
+        counts: Counts {
+            clouds_sent: sent,
+            clouds_in_window,
+            clouds_with_reference: with,
+            clouds_without_reference: clouds_in_window.saturating_sub(with),
+            references_seen: refs.len() as u64,
+            references_braking: braking,
+            monitor_missed,
+            window_s: clouds_in_window as f64 * period as f64 * 1e-9,
+            ..Counts::default()
+        },
+    })
+}
+
+/// Runs the benchmark.
+pub fn run(args: &LatencyArgs) -> Result<LatencyReport> {
+    if args.points == 0 {
+        return Err(anyhow!("--points must be at least 1"));
+    }
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 1000.0) {
+        return Err(anyhow!("--rate-hz must be in (0, 1000]"));
+    }
+    if !(args.duration_s.is_finite() && args.duration_s > 0.0) {
+        return Err(anyhow!("--duration-s must be > 0"));
+    }
+    let exe = std::env::current_exe().context("locating sepf-bench")?;
+    let services = locate_services(args.bin_dir.as_deref())?;
+    let domain = format!(
+        "sepfbench_{}_{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000_007
+    );
+    let work = match &args.keep {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(&domain),
+    };
+    std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
+    let result = run_in(args, &exe, &services, &domain, &work);
+    if let Err(e) = sepf_node::remove_domain_leftovers(&domain) {
+        eprintln!("latency: cleaning up domain {domain}: {e}");
+    }
+    if args.keep.is_none() {
+        if result.is_err() {
+            if let Ok(log) = std::fs::read_to_string(work.join("stack.log")) {
+                let lines: Vec<&str> = log.lines().collect();
+                let from = lines.len().saturating_sub(40);
+                eprintln!("latency: last lines of the stack's log:");
+                for l in &lines[from..] {
+                    eprintln!("  {l}");
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&work);
+    }
+    result
+}
+
+fn run_in(
+    args: &LatencyArgs,
+    exe: &Path,
+    services: &Services,
+    domain: &str,
+    work: &Path,
+) -> Result<LatencyReport> {
+    let load = Load::start(exe, args.load)?;
+    eprintln!(
+        "latency: {} points @ {} Hz, {} s, load {} (pids {:?}), domain {domain}",
+        args.points,
+        args.rate_hz,
+        args.duration_s,
+        args.load,
+        load.pids()
+    );
+    std::thread::sleep(Duration::from_millis(300));
+
+    let baseline_s = args.baseline_s.unwrap_or(args.duration_s.min(10.0));
+    eprintln!("latency: baseline ping-pong for {baseline_s} s ...");
+    let baseline = latency_baseline::run(exe, domain, args.points, args.rate_hz, baseline_s)?;
+    eprintln!(
+        "latency: baseline one-way p50 {:?} µs over {} rounds ({} lost)",
+        baseline.one_way_us.map(|s| s.p50),
+        baseline.rounds,
+        baseline.lost
+    );
+
+    // The stack.
+    let text = stack_toml(args, domain, exe);
+    std::fs::write(work.join("stack.toml"), &text)?;
+    let stack = sepf_stack::parse_stack(&text, "<latency bench stack>", work)
+        .map_err(|e| anyhow!("generated stack: {e}"))?;
+    let stats_dir = work.join("stats");
+    std::fs::create_dir_all(&stats_dir)?;
+    let log = std::fs::File::create(work.join("stack.log"))?;
+    let multi_call = services.multi_call.clone();
+    let mut opts = Options {
+        bin_dirs: services.bin_dirs.clone(),
+        duration: Some(Duration::from_secs_f64(
+            args.warmup_s + args.duration_s + 1.0,
+        )),
+        log: Arc::new(Mutex::new(log)),
+        ..Options::default()
+    };
+    opts.env
+        .insert("SEPF_STATS_DIR".into(), stats_dir.display().to_string());
+    if let Some(sepf) = multi_call {
+        opts.bin_fallback = Some(Arc::new(move |bin: &str| {
+            SERVICES
+                .contains(&bin)
+                .then(|| (sepf.clone(), vec!["__service".to_string(), bin.to_string()]))
+        }));
+    }
+    let monitor = Monitor::start(domain, Duration::from_millis(5))?;
+    let mut health = IpcHealth::new(domain, "supervisor").map_err(|e| anyhow!("{e}"))?;
+    eprintln!("latency: starting the stack ...");
+    let started = Instant::now();
+    let mut rt_errors = Vec::new();
+    let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
+        Event::Spawned { id, pid } => {
+            if let Some(prio) = args.rt_prio {
+                if let Err(e) = set_fifo(*pid, prio) {
+                    rt_errors.push(format!("{id}: {e}"));
+                }
+            }
+        }
+        Event::Ready { id, after } => eprintln!(
+            "latency: {id} ready after {:.2} s (t = {:.1} s)",
+            after.as_secs_f64(),
+            started.elapsed().as_secs_f64()
+        ),
+        Event::Exited { id, status, .. } => {
+            eprintln!("latency: {id} exited: {status}")
+        }
+        Event::Stopping { reason } => eprintln!("latency: stopping the stack ({reason})"),
+        Event::GaveUp { id, .. } | Event::StartTimeout { id } | Event::Hung { id, .. } => {
+            eprintln!("latency: {id} failed: {ev:?}")
+        }
+        _ => {}
+    })
+    .map_err(|e| anyhow!("{e}"))?;
+    drop(health);
+    let observed = monitor.finish()?;
+    if !rt_errors.is_empty() {
+        return Err(anyhow!("--rt-prio: {}", rt_errors.join("; ")));
+    }
+    if !report.reason.is_clean() || !report.killed_at_stop.is_empty() {
+        return Err(anyhow!(
+            "the stack did not run cleanly: {} (killed at stop: {:?})",
+            report.reason,
+            report.killed_at_stop
+        ));
+    }
+    let sensor = stats_of(&stats_dir, "sensor")
+        .ok_or_else(|| anyhow!("no stats file from the sensor in {}", stats_dir.display()))?;
+    let dynamics = stats_of(&stats_dir, "dynamics")
+        .ok_or_else(|| anyhow!("no stats file from the dynamics in {}", stats_dir.display()))?;
+    let filter = stats_of(&stats_dir, "filter");
+
+    let mut analysis = analyse(
+        &observed.references,
+        observed.missed,
+        &sensor,
+        args.warmup_s,
+    )?;
+    let refs_topic = sepf_msgs::FILTER_REFERENCE.service;
+    let cloud_topic = sepf_msgs::SENSOR_POINTS.service;
+    let c = &mut analysis.counts;
+    c.references_received_by_dynamics = dynamics["received"][refs_topic].as_u64();
+    c.references_lost_by_dynamics = dynamics["lost"][refs_topic].as_u64();
+    c.clouds_lost_at_filter = filter
+        .as_ref()
+        .and_then(|f| f["lost"][cloud_topic].as_u64());
+    let end_to_end = Summary::of_stats_json(&dynamics["end_to_end_us"]);
+    if let Some(s) = Summary::of_stats_json(&dynamics["filter_to_dynamics_us"]) {
+        analysis.hops.insert("filter_to_dynamics".into(), s);
+    }
+    if let Some(s) = serde_json::from_value::<Summary>(sensor["late_us"].clone()).ok() {
+        analysis.hops.entry("sensor_send_delay".into()).or_insert(s);
+    }
+
+    let kernel_rounds = ((3.0 * args.rate_hz).ceil() as u64).clamp(30, 300);
+    eprintln!("latency: kernel in-process, {kernel_rounds} steps ...");
+    let kernel_us = kernel(args.points, args.rate_hz, 1.0, kernel_rounds)?;
+    drop(load);
+
+    let lost = analysis.counts.clouds_without_reference
+        + analysis.counts.references_lost_by_dynamics.unwrap_or(0);
+    let p50_bound = match (baseline.one_way_us, kernel_us) {
+        (Some(b), Some(k)) => Some(2.0 * b.p50 + k.p50 + 10.0),
+        _ => None,
+    };
+    let targets = Targets {
+        zero_loss: lost == 0 && analysis.counts.clouds_with_reference > 0,
+        p50_bound_us: p50_bound,
+        p50_ok: p50_bound.zip(end_to_end).map(|(b, e)| e.p50 <= b),
+        p999_bound_us: 3000.0,
+        p999_ok: end_to_end.map(|e| e.p999 <= 3000.0),
+    };
+    let config = json!({
+        "points": args.points,
+        "rate_hz": args.rate_hz,
+        "duration_s": args.duration_s,
+        "warmup_s": args.warmup_s,
+        "load": args.load,
+        "baseline_s": baseline_s,
+        "write_at_schedule": args.write_at_schedule,
+        "spin_us": args.spin_us,
+        "filter_args": args.filter_args,
+        "dynamics_rate_hz": args.dynamics_rate_hz,
+        "rt_prio": args.rt_prio,
+        "services": if services.multi_call.is_some() { "sepf __service" } else { "binaries" },
+        "machine": crate::kernel::machine(),
+        "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string()),
+        "stack_elapsed_s": report.elapsed.as_secs_f64(),
+    });
+    Ok(LatencyReport {
+        samples: end_to_end.map_or(0, |e| e.count),
+        lost,
+        end_to_end_us: end_to_end,
+        hops: analysis.hops,
+        kernel_us,
+        baseline,
+        counts: analysis.counts,
+        targets,
+        config,
+    })
+}
+
+/// The order and labels of the table's rows.
+pub const ROWS: [(&str, &str); 7] = [
+    ("sensor_send_delay", "sensor: scheduled → sent"),
+    ("sensor_to_filter", "sensor sent → filter received"),
+    ("filter_compute", "filter compute"),
+    ("filter_receive_to_send", "filter received → sent"),
+    ("filter_to_dynamics", "filter sent → dynamics received"),
+    ("scheduled_to_filter_send", "scheduled → filter sent"),
+    ("", ""),
+];
+
+fn row(out: &mut impl Write, label: &str, s: Option<&Summary>) -> std::io::Result<()> {
+    match s {
+        Some(s) => writeln!(
+            out,
+            "  {label:<34} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
+            s.p50, s.p90, s.p99, s.p999, s.max, s.count
+        ),
+        None => writeln!(out, "  {label:<34} {:>9}", "-"),
+    }
+}
+
+/// The human table (stdout).
+pub fn print_table(r: &LatencyReport) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    let c = &r.config;
+    writeln!(
+        out,
+        "latency: {} points @ {} Hz, {} s, load {}: {} samples, {} lost",
+        c["points"], c["rate_hz"], c["duration_s"], c["load"], r.samples, r.lost
+    )?;
+    writeln!(
+        out,
+        "  {:<34} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "µs", "p50", "p90", "p99", "p99.9", "max", "n"
+    )?;
+    row(
+        &mut out,
+        "END TO END (scheduled → dynamics)",
+        r.end_to_end_us.as_ref(),
+    )?;
+    for (key, label) in ROWS.iter().filter(|(k, _)| !k.is_empty()) {
+        row(&mut out, label, r.hops.get(*key))?;
+    }
+    row(&mut out, "kernel (in-process step)", r.kernel_us.as_ref())?;
+    row(
+        &mut out,
+        "baseline one-way (stamps)",
+        r.baseline.one_way_us.as_ref(),
+    )?;
+    row(
+        &mut out,
+        "  ping → echo (echo slept)",
+        r.baseline.ping_to_echo_us.as_ref(),
+    )?;
+    row(
+        &mut out,
+        "  echo → ping (ping just waiting)",
+        r.baseline.echo_to_ping_us.as_ref(),
+    )?;
+    row(&mut out, "baseline RTT/2", r.baseline.rtt_half_us.as_ref())?;
+    let k = &r.counts;
+    writeln!(
+        out,
+        "  clouds sent {}, in window {} ({:.1} s), with reference {}, without {}; filter lost \
+         {:?} clouds; dynamics received {:?} references, lost {:?}; monitor missed {}",
+        k.clouds_sent,
+        k.clouds_in_window,
+        k.window_s,
+        k.clouds_with_reference,
+        k.clouds_without_reference,
+        k.clouds_lost_at_filter,
+        k.references_received_by_dynamics,
+        k.references_lost_by_dynamics,
+        k.monitor_missed
+    )?;
+    let t = &r.targets;
+    let verdict = |b: Option<bool>| match b {
+        Some(true) => "ok",
+        Some(false) => "MISSED",
+        None => "n/a",
+    };
+    writeln!(
+        out,
+        "  targets: zero loss {}; e2e p50 {:?} ≤ 2×baseline p50 + kernel p50 + 10 = {:.1?} µs {}; \
+         e2e p99.9 {:?} ≤ {} µs {}",
+        if t.zero_loss { "ok" } else { "MISSED" },
+        r.end_to_end_us.map(|e| e.p50),
+        t.p50_bound_us,
+        verdict(t.p50_ok),
+        r.end_to_end_us.map(|e| e.p999),
+        t.p999_bound_us,
+        verdict(t.p999_ok),
+    )?;
+    Ok(())
+}
+
+/// `sepf-bench latency`: run, print, write JSON and plot.
+pub fn main(args: &LatencyArgs) -> Result<()> {
+    let report = run(args)?;
+    print_table(&report)?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("latency: wrote {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        crate::latency_plot::draw(&report, path)?;
+        eprintln!("latency: wrote {}", path.display());
+    }
+    Ok(())
+}

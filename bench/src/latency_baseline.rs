@@ -1,0 +1,278 @@
+//! The baseline: a raw iceoryx2 ping-pong between two processes with the
+//! stack's payload (an N-point slice with a `CloudHeader`, the
+//! `sensor/points` QoS) and the stack's wake-up mechanism (publisher +
+//! event notify; the other side waits in a `WaitSet`), at the stack's rate.
+//!
+//! The pinger is the bench process itself, the echo a `sepf-bench
+//! pingpong-echo` child. Each side fills its sample before sending (as the
+//! harness's sensor does), so what is measured is send → notify → wake-up →
+//! receive. One-way latency comes from the monotonic stamps (both
+//! directions), and from half the round trip.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::waitset::WaitSetRunResult;
+use sepf_msgs::{monotonic_ns, CloudHeader, Point, SENSOR_POINTS};
+use sepf_node::{Ipc, NodeContext};
+use serde::Serialize;
+
+use crate::latency_ipc::{self, ns_histogram, record_diff, sleep_until, Summary};
+
+const PING: &str = "bench/ping";
+const PING_EVENT: &str = "bench/ping/event";
+const PONG: &str = "bench/pong";
+const PONG_EVENT: &str = "bench/pong/event";
+/// `CloudHeader::flags` of the handshake pings (not measured).
+const HANDSHAKE: u32 = 1;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct EchoArgs {
+    /// iceoryx2 domain.
+    #[arg(long)]
+    pub domain: String,
+    /// Points per reply.
+    #[arg(long)]
+    pub points: usize,
+}
+
+/// The baseline's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct BaselineReport {
+    /// One-way latency from stamps, both directions (send → receive).
+    pub one_way_us: Option<Summary>,
+    /// Half the round trip (includes the echo's turnaround).
+    pub rtt_half_us: Option<Summary>,
+    /// Ping → echo alone: the echo slept a whole period (as the filter
+    /// does between clouds).
+    pub ping_to_echo_us: Option<Summary>,
+    /// Echo → ping alone: the pinger had just started to wait.
+    pub echo_to_ping_us: Option<Summary>,
+    pub rounds: u64,
+    pub lost: u64,
+    pub points: usize,
+    pub rate_hz: f64,
+}
+
+type Outgoing = SampleMut<Ipc, [Point], CloudHeader>;
+
+fn prefill(port: &latency_ipc::CloudPort, points: &[Point]) -> Result<Outgoing> {
+    let s = port
+        .loan_slice_uninit(points.len())
+        .map_err(|e| anyhow!("loan: {e:?}"))?;
+    Ok(s.write_from_slice(points))
+}
+
+fn stamp_and_send(
+    mut s: Outgoing,
+    header: CloudHeader,
+    notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
+) -> Result<u64> {
+    let now = monotonic_ns();
+    *s.user_header_mut() = CloudHeader {
+        stamp_published_ns: now,
+        ..header
+    };
+    s.send().map_err(|e| anyhow!("send: {e:?}"))?;
+    notifier.notify().map_err(|e| anyhow!("notify: {e:?}"))?;
+    Ok(now)
+}
+
+/// The echo side (`sepf-bench pingpong-echo`): answers every ping with a
+/// pong of the same size until SIGTERM.
+pub fn echo(args: &EchoArgs) -> Result<()> {
+    latency_ipc::die_with_parent();
+    let ctx = NodeContext::new(&args.domain, "bench-echo").map_err(|e| anyhow!("{e}"))?;
+    let pings = latency_ipc::cloud_subscriber(&ctx, PING, &SENSOR_POINTS)?;
+    let ping_listener = latency_ipc::listener(&ctx, PING_EVENT, &SENSOR_POINTS)?;
+    let pongs = latency_ipc::cloud_publisher(&ctx, PONG, &SENSOR_POINTS, args.points)?;
+    let pong_event = latency_ipc::notifier(&ctx, PONG_EVENT, &SENSOR_POINTS)?;
+    let points: Vec<Point> = crate::cloud::room_scan(args.points)
+        .into_iter()
+        .map(Point::from)
+        .collect();
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&ping_listener)
+        .map_err(|e| anyhow!("attach: {e:?}"))?;
+    let mut ready = Some(prefill(&pongs, &points)?);
+    loop {
+        let r = waitset
+            .wait_and_process_once(|_| CallbackProgression::Stop)
+            .map_err(|e| anyhow!("wait: {e:?}"))?;
+        if r == WaitSetRunResult::TerminationRequest {
+            return Ok(());
+        }
+        let _ = ping_listener.try_wait(|_| {});
+        while let Some(ping) = pings.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
+            let received = monotonic_ns();
+            let h = *ping.user_header();
+            drop(ping);
+            let out = match ready.take() {
+                Some(s) => s,
+                None => prefill(&pongs, &points)?,
+            };
+            stamp_and_send(
+                out,
+                CloudHeader {
+                    seq: h.seq,
+                    stamp_taken_ns: received,
+                    num_points: points.len() as u32,
+                    flags: h.flags,
+                    ..Default::default()
+                },
+                &pong_event,
+            )?;
+            ready = Some(prefill(&pongs, &points)?);
+        }
+    }
+}
+
+struct EchoChild(Child);
+
+impl Drop for EchoChild {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM);
+        }
+        for _ in 0..100 {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Runs the ping side for `seconds` at `rate_hz` against an echo child.
+pub fn run(
+    exe: &Path,
+    domain: &str,
+    points: usize,
+    rate_hz: f64,
+    seconds: f64,
+) -> Result<BaselineReport> {
+    latency_ipc::tight_timer_slack();
+    let ctx = NodeContext::new(domain, "bench-ping").map_err(|e| anyhow!("{e}"))?;
+    let pongs = latency_ipc::cloud_subscriber(&ctx, PONG, &SENSOR_POINTS)?;
+    let pong_listener = latency_ipc::listener(&ctx, PONG_EVENT, &SENSOR_POINTS)?;
+    let pings = latency_ipc::cloud_publisher(&ctx, PING, &SENSOR_POINTS, points)?;
+    let ping_event = latency_ipc::notifier(&ctx, PING_EVENT, &SENSOR_POINTS)?;
+    let _echo = EchoChild(
+        Command::new(exe)
+            .args(["pingpong-echo", "--domain", domain, "--points"])
+            .arg(points.to_string())
+            .stdin(Stdio::null())
+            .spawn()
+            .map_err(|e| anyhow!("cannot start the echo process: {e}"))?,
+    );
+    let cloud: Vec<Point> = crate::cloud::room_scan(points)
+        .into_iter()
+        .map(Point::from)
+        .collect();
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&pong_listener)
+        .map_err(|e| anyhow!("attach: {e:?}"))?;
+
+    // Waits up to `timeout` for the pong of `seq`; its header and receive time.
+    let await_pong = |seq: u64, timeout: Duration| -> Result<Option<(CloudHeader, u64)>> {
+        let until = monotonic_ns() + timeout.as_nanos() as u64;
+        loop {
+            let left = until.saturating_sub(monotonic_ns());
+            if left == 0 {
+                return Ok(None);
+            }
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Stop,
+                    Duration::from_nanos(left),
+                )
+                .map_err(|e| anyhow!("wait: {e:?}"))?;
+            let _ = pong_listener.try_wait(|_| {});
+            while let Some(s) = pongs.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
+                let received = monotonic_ns();
+                let h = *s.user_header();
+                if h.seq == seq {
+                    return Ok(Some((h, received)));
+                }
+            }
+        }
+    };
+
+    // Handshake: until the echo answers (it connects after it started).
+    let mut connected = false;
+    for i in 0..200u64 {
+        let s = prefill(&pings, &cloud)?;
+        let header = CloudHeader {
+            seq: u64::MAX - i,
+            flags: HANDSHAKE,
+            num_points: cloud.len() as u32,
+            ..Default::default()
+        };
+        stamp_and_send(s, header, &ping_event)?;
+        if await_pong(u64::MAX - i, Duration::from_millis(50))?.is_some() {
+            connected = true;
+            break;
+        }
+    }
+    if !connected {
+        return Err(anyhow!("baseline: the echo process did not answer in 10 s"));
+    }
+
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let rounds = ((seconds * rate_hz).ceil() as u64).max(1);
+    let mut one_way: Histogram<u64> = ns_histogram();
+    let mut rtt_half: Histogram<u64> = ns_histogram();
+    let mut there: Histogram<u64> = ns_histogram();
+    let mut back: Histogram<u64> = ns_histogram();
+    let mut lost = 0;
+    let t0 = monotonic_ns() + 10_000_000;
+    for k in 0..rounds {
+        let due = t0 + k * period_ns;
+        sleep_until(due.saturating_sub(period_ns / 2), 0);
+        let s = prefill(&pings, &cloud)?;
+        sleep_until(due, 0);
+        let header = CloudHeader {
+            seq: k,
+            stamp_taken_ns: due,
+            num_points: cloud.len() as u32,
+            ..Default::default()
+        };
+        let sent = stamp_and_send(s, header, &ping_event)?;
+        let timeout = Duration::from_nanos(period_ns.max(100_000_000));
+        match await_pong(k, timeout)? {
+            Some((pong, received)) => {
+                record_diff(&mut one_way, pong.stamp_taken_ns, sent);
+                record_diff(&mut one_way, received, pong.stamp_published_ns);
+                record_diff(&mut there, pong.stamp_taken_ns, sent);
+                record_diff(&mut back, received, pong.stamp_published_ns);
+                rtt_half.saturating_record(received.saturating_sub(sent) / 2);
+            }
+            None => lost += 1,
+        }
+    }
+    Ok(BaselineReport {
+        one_way_us: Summary::of_ns(&one_way),
+        rtt_half_us: Summary::of_ns(&rtt_half),
+        ping_to_echo_us: Summary::of_ns(&there),
+        echo_to_ping_us: Summary::of_ns(&back),
+        rounds,
+        lost,
+        points,
+        rate_hz,
+    })
+}
