@@ -10,6 +10,12 @@
 //! the child: run the supervisor on a thread that lives as long as it does
 //! (the main thread, in `sepf up`).
 //!
+//! A process with `tty = true` gets the supervisor's terminal: stdin and
+//! stdout are passed through, its process group becomes the terminal's
+//! foreground group (when the supervisor's is), and the supervisor takes the
+//! terminal back whenever it ends. Its exit 0 stops the stack
+//! ([`StopReason::TtyExited`]).
+//!
 //! Liveness comes from a [`HealthSource`]: the iceoryx2 heartbeat subscriber
 //! in the real stack, which is also where the supervisor waits (so SIGINT and
 //! SIGTERM end it cleanly).
@@ -68,6 +74,10 @@ pub struct Options {
     /// Consulted when a `bin` is found nowhere: may name a program and
     /// leading arguments that provide it (e.g. a multi-call binary).
     pub bin_fallback: Option<Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>>,
+    /// Consulted for every `bin` before the search, same answer shape: lets
+    /// a multi-call binary that carries the services run them itself, so a
+    /// supervisor never runs stale copies found next to it or on `PATH`.
+    pub bin_resolver: Option<Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>>,
 }
 
 impl Default for Options {
@@ -84,6 +94,7 @@ impl Default for Options {
             log: Arc::new(Mutex::new(std::io::stderr())),
             tick: Duration::from_millis(20),
             bin_fallback: None,
+            bin_resolver: None,
         }
     }
 }
@@ -140,6 +151,9 @@ pub enum StopReason {
     AllExited,
     /// A critical process exceeded its restart limit (or could not start).
     CriticalGaveUp(String),
+    /// The process that had the terminal (`tty = true`) exited 0: the user
+    /// quit it.
+    TtyExited(String),
 }
 
 impl StopReason {
@@ -147,7 +161,10 @@ impl StopReason {
     pub fn is_clean(&self) -> bool {
         matches!(
             self,
-            StopReason::Signal | StopReason::Duration | StopReason::AllExited
+            StopReason::Signal
+                | StopReason::Duration
+                | StopReason::AllExited
+                | StopReason::TtyExited(_)
         )
     }
 }
@@ -161,6 +178,7 @@ impl std::fmt::Display for StopReason {
             StopReason::CriticalGaveUp(id) => {
                 write!(f, "critical process `{id}` exceeded its restart limit")
             }
+            StopReason::TtyExited(id) => write!(f, "`{id}` (it had the terminal) exited"),
         }
     }
 }
@@ -218,6 +236,18 @@ struct Managed {
     recent: VecDeque<Instant>,
     restarts: u32,
     failed_at: Option<Instant>,
+    /// It was given the terminal (`tty = true`), to take back at its end.
+    has_terminal: bool,
+}
+
+/// The leading arguments `Options::bin_resolver` gives for `bin` (none
+/// when it does not take it).
+fn resolved_lead(opts: &Options, bin: &str) -> Vec<String> {
+    opts.bin_resolver
+        .as_ref()
+        .and_then(|f| f(bin))
+        .map(|r| r.1)
+        .unwrap_or_default()
 }
 
 /// Resolves `bin` like a shell would, after `bin_dirs`.
@@ -265,6 +295,38 @@ fn signal_group(pid: u32, sig: libc::c_int) {
     }
 }
 
+/// Whether this process's group is the foreground group of the terminal on
+/// stdin (so it may hand the terminal to a `tty = true` child).
+fn owns_terminal() -> bool {
+    // SAFETY: isatty, tcgetpgrp and getpgrp only read process/terminal state.
+    unsafe { libc::isatty(0) == 1 && libc::tcgetpgrp(0) == libc::getpgrp() }
+}
+
+/// Makes `pgrp` the foreground group of the terminal on stdin, with SIGTTOU
+/// blocked on this thread (a background group calling tcsetpgrp would get
+/// it). Async-signal-safe: also used between fork and exec.
+fn give_terminal(pgrp: libc::pid_t) {
+    // SAFETY: sigset manipulation on a local, pthread_sigmask and tcsetpgrp
+    // are async-signal-safe and touch no Rust memory.
+    unsafe {
+        let mut block: libc::sigset_t = std::mem::zeroed();
+        let mut old: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut block);
+        libc::sigaddset(&mut block, libc::SIGTTOU);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &block, &mut old);
+        libc::tcsetpgrp(0, pgrp);
+        libc::pthread_sigmask(libc::SIG_SETMASK, &old, std::ptr::null_mut());
+    }
+}
+
+/// Takes the terminal back after a `tty = true` child that had it ended.
+fn reclaim_terminal(p: &mut Managed) {
+    if std::mem::take(&mut p.has_terminal) {
+        // SAFETY: getpgrp has no preconditions.
+        give_terminal(unsafe { libc::getpgrp() });
+    }
+}
+
 /// Forwards a child's output line by line with a `[id]` prefix.
 fn forward(
     id: &str,
@@ -303,8 +365,14 @@ pub fn run<H: HealthSource>(
     let started = Instant::now();
     let mut procs = Vec::new();
     for (index, spec) in stack.processes.iter().enumerate() {
-        let (program, lead_args) = match resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs) {
-            Ok(p) => (p, Vec::new()),
+        let resolved = opts.bin_resolver.as_ref().and_then(|f| f(&spec.bin));
+        let searched = match resolved {
+            Some(r) => Ok(r.0),
+            None => resolve_bin(&spec.bin, &stack.base_dir, &opts.bin_dirs),
+        };
+        let lead = resolved_lead(opts, &spec.bin);
+        let (program, lead_args) = match searched {
+            Ok(p) => (p, lead),
             Err(searched) => opts
                 .bin_fallback
                 .as_ref()
@@ -325,6 +393,7 @@ pub fn run<H: HealthSource>(
             recent: VecDeque::new(),
             restarts: 0,
             failed_at: None,
+            has_terminal: false,
         });
     }
     let parent_pid = std::process::id();
@@ -426,15 +495,24 @@ fn spawn(
         .env("SEPF_DOMAIN", &stack.domain)
         .env("SEPF_PROCESS_ID", &p.spec.id)
         .env("SEPF_STACK", &stack.name)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
         .stderr(Stdio::piped());
+    if p.spec.tty {
+        cmd.stdin(Stdio::inherit()).stdout(Stdio::inherit());
+    } else {
+        cmd.stdin(Stdio::null()).stdout(Stdio::piped());
+    }
+    let take_terminal = p.spec.tty && owns_terminal();
     let ppid = parent_pid as libc::pid_t;
     // SAFETY: between fork and exec only async-signal-safe calls (setpgid,
-    // prctl, getppid, _exit), no allocation.
+    // tcsetpgrp, pthread_sigmask, prctl, getppid, _exit), no allocation.
     unsafe {
         cmd.pre_exec(move || {
             libc::setpgid(0, 0);
+            if take_terminal {
+                // Foreground before exec, so the program may set the
+                // terminal up at once (no SIGTTOU/SIGTTIN).
+                give_terminal(libc::getpid());
+            }
             libc::prctl(
                 libc::PR_SET_PDEATHSIG,
                 libc::SIGKILL as libc::c_ulong,
@@ -462,6 +540,12 @@ fn spawn(
                 id: p.spec.id.clone(),
                 pid: child.id(),
             });
+            if take_terminal {
+                // Also from here: whichever of the two runs first wins the
+                // race, the result is the same (as a job-control shell does).
+                give_terminal(child.id() as libc::pid_t);
+                p.has_terminal = true;
+            }
             p.child = Some(child);
             p.phase = if p.spec.heartbeat {
                 Phase::Starting { since: now }
@@ -543,6 +627,7 @@ fn kill_now(p: &mut Managed) {
         let _ = child.kill();
         let _ = child.wait();
     }
+    reclaim_terminal(p);
 }
 
 /// One round of watching. Returns a stop reason when the stack must stop.
@@ -605,12 +690,17 @@ fn step<H: HealthSource>(
                 // Whatever is left of its group goes too.
                 signal_group(child.id(), libc::SIGKILL);
                 p.child = None;
+                reclaim_terminal(p);
                 let failure = !status.success();
                 on_event(&Event::Exited {
                     id: p.spec.id.clone(),
                     status: describe(status),
                     failure,
                 });
+                if p.spec.tty && !failure {
+                    p.phase = Phase::Done;
+                    return Some(StopReason::TtyExited(p.spec.id.clone()));
+                }
                 p.failed_at = Some(now);
                 if !schedule_restart(p, failure, on_event) && p.spec.critical {
                     return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
@@ -700,6 +790,7 @@ fn stop_all<H: HealthSource>(
         }
         // Children of the child, if any, do not outlive it.
         signal_group(child.id(), libc::SIGKILL);
+        reclaim_terminal(p);
         p.phase = Phase::Done;
         if was_killed {
             killed.push(p.spec.id.clone());

@@ -1,8 +1,11 @@
-//! The service binaries behind one executable. The supervisor looks for a
-//! `bin` next to `sepf` and on `PATH` first; when a `sepf-*` service is found
-//! nowhere (e.g. `cargo run --bin sepf` built only this binary), it runs
-//! `sepf __service <bin> ARGS...`, which calls the very same library entry
-//! the service's own `main` calls. Each is still its own process.
+//! The service binaries behind one executable. `sepf` carries the four
+//! services: for `bin = "sepf-filter"` (and the others) `sepf up` runs
+//! `sepf __service sepf-filter ARGS...`, which calls the very same library
+//! entry the service's own `main` calls; each is still its own process. So
+//! the supervisor always runs services of its own build (never a stale copy
+//! left next to it or on `PATH`), and `cargo run --bin sepf` needs nothing
+//! else built. A separately built service runs when the stack names it by a
+//! path (`bin = "./bin/sepf-filter"`) or `--bin-dir` holds it.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -11,15 +14,17 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 4] = [
+pub const SERVICES: [&str; 5] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
+    "sepf-fault-fixture",
 ];
 
-/// The program (and leading arguments) that provides `bin`, if any.
-pub fn fallback(bin: &str) -> Option<(PathBuf, Vec<String>)> {
+/// The program (and leading arguments) that provides `bin`, if this binary
+/// carries it.
+pub fn carried(bin: &str) -> Option<(PathBuf, Vec<String>)> {
     if !SERVICES.contains(&bin) {
         return None;
     }
@@ -41,6 +46,9 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
         }
         "sepf-filter" => {
             sepf_filter_service::main_with(sepf_filter_service::Args::parse_from(argv))
+        }
+        "sepf-fault-fixture" => {
+            sepf_fault_fixture::main_with(sepf_fault_fixture::Args::parse_from(argv))
         }
         other => {
             eprintln!(

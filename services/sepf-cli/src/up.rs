@@ -76,6 +76,20 @@ fn default_bin_dirs(extra: &[PathBuf]) -> Vec<PathBuf> {
     dirs
 }
 
+/// Services this binary carries run from it, unless `--bin-dir` holds a
+/// separately built one (see services.rs).
+fn resolver(
+    explicit_dirs: &[PathBuf],
+) -> Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync> {
+    let dirs = explicit_dirs.to_vec();
+    Arc::new(move |bin: &str| {
+        if dirs.iter().any(|d| d.join(bin).is_file()) {
+            return None;
+        }
+        crate::services::carried(bin)
+    })
+}
+
 /// `sepf validate STACK`: exit 0 and the start order, or 2 and the error.
 pub fn validate(args: ValidateArgs) -> ExitCode {
     let stack = match load(Some(&args.stack)) {
@@ -89,7 +103,7 @@ pub fn validate(args: ValidateArgs) -> ExitCode {
     let mut ok = true;
     for (i, p) in stack.processes.iter().enumerate() {
         if let Err(searched) = sepf_stack::supervisor::resolve_bin(&p.bin, &stack.base_dir, &dirs) {
-            if crate::services::fallback(&p.bin).is_none() {
+            if crate::services::carried(&p.bin).is_none() {
                 eprintln!(
                     "sepf validate: warning: {}: process {} (`{}`): bin `{}` not found ({searched})",
                     stack.file, i, p.id, p.bin
@@ -228,7 +242,8 @@ impl Monitor {
 /// The supervisor's log sink: forwards children's lines and keeps the live
 /// status line (on a terminal) below them.
 struct StatusAwareLog {
-    out: std::io::Stderr,
+    /// stderr, or the log file while a `tty = true` process has the terminal.
+    out: Box<dyn Write + Send>,
     status_shown: bool,
 }
 
@@ -549,6 +564,43 @@ pub fn up(args: UpArgs) -> ExitCode {
         eprintln!("sepf up: error: cannot create {}: {e}", stats_dir.display());
         return ExitCode::from(2);
     }
+    // A `tty = true` process (a TUI) gets the terminal: no live status line,
+    // and while stderr is that terminal the logs go to a file instead.
+    let tty_id = stack.tty_process().map(|p| p.id.clone());
+    let mut log_file: Option<PathBuf> = None;
+    let mut log_out: Box<dyn Write + Send> = Box::new(std::io::stderr());
+    if let Some(id) = &tty_id {
+        if !(std::io::stdin().is_terminal() && std::io::stdout().is_terminal()) {
+            eprintln!(
+                "sepf up: error: {}: process `{id}` has tty = true, but stdin and stdout of \
+                 `sepf up` are not both a terminal: run it in a terminal (over SSH: `ssh -t`)",
+                stack.file
+            );
+            return ExitCode::from(2);
+        }
+        if std::io::stderr().is_terminal() {
+            let path = match &args.report {
+                Some(dir) => dir.join("log.txt"),
+                None => std::env::temp_dir().join(format!(
+                    "sepf-up-{}-{}.log",
+                    stack.name,
+                    std::process::id()
+                )),
+            };
+            match std::fs::File::create(&path) {
+                Ok(f) => log_out = Box::new(f),
+                Err(e) => {
+                    eprintln!("sepf up: error: cannot create {}: {e}", path.display());
+                    return ExitCode::from(2);
+                }
+            }
+            eprintln!(
+                "sepf up: `{id}` gets the terminal; the log goes to {}",
+                path.display()
+            );
+            log_file = Some(path);
+        }
+    }
     let mut health = match IpcHealth::new(&stack.domain, "supervisor") {
         Ok(h) => h,
         Err(e) => {
@@ -567,7 +619,7 @@ pub fn up(args: UpArgs) -> ExitCode {
         }
     };
     let log = Arc::new(Mutex::new(StatusAwareLog {
-        out: std::io::stderr(),
+        out: log_out,
         status_shown: false,
     }));
     let monitor = Rc::new(RefCell::new(Monitor {
@@ -586,7 +638,7 @@ pub fn up(args: UpArgs) -> ExitCode {
         last_print: Instant::now(),
         restarts: 0,
         tty: std::io::stderr().is_terminal(),
-        quiet: args.quiet,
+        quiet: args.quiet || tty_id.is_some(),
         log: Arc::clone(&log),
     }));
     {
@@ -598,7 +650,7 @@ pub fn up(args: UpArgs) -> ExitCode {
         bin_dirs: default_bin_dirs(&args.bin_dirs),
         duration: args.duration.map(Duration::from_secs_f64),
         log: Arc::new(Mutex::new(SharedLog(Arc::clone(&log)))),
-        bin_fallback: Some(Arc::new(crate::services::fallback)),
+        bin_resolver: Some(resolver(&args.bin_dirs)),
         ..Options::default()
     };
     opts.env
@@ -665,6 +717,9 @@ pub fn up(args: UpArgs) -> ExitCode {
         );
     }
     print_summary(&summary_json);
+    if let Some(path) = &log_file {
+        println!("  log: {}", path.display());
+    }
     if let Some(dir) = &args.report {
         let write = || -> std::io::Result<()> {
             std::fs::create_dir_all(dir)?;
