@@ -72,8 +72,21 @@ pub struct ProcessSpec {
     /// not (a foreign publisher) is ready once spawned and watched by its
     /// exit only.
     pub heartbeat: bool,
+    /// It gets the supervisor's terminal (`tty = true`): stdin and stdout
+    /// are passed through and it becomes the terminal's foreground process
+    /// group (a TUI such as the keyboard teleop); its stderr is still
+    /// forwarded with the prefix. Its clean exit (exit 0: the user quit)
+    /// stops the stack. At most one process per stack.
+    pub tty: bool,
     pub restart: Restart,
     pub health: Health,
+}
+
+impl Stack {
+    /// The process with `tty = true`, if any.
+    pub fn tty_process(&self) -> Option<&ProcessSpec> {
+        self.processes.iter().find(|p| p.tty)
+    }
 }
 
 /// A validated stack: what the supervisor runs.
@@ -142,6 +155,8 @@ struct RawProcess {
     #[serde(default)]
     after: Vec<String>,
     heartbeat: Option<bool>,
+    #[serde(default)]
+    tty: bool,
     restart: Option<RawRestart>,
     health: Option<RawHealth>,
 }
@@ -292,6 +307,7 @@ pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, Sta
         return Err(ctx.err("process", "at least one [[process]] is required"));
     }
     let mut seen: HashMap<String, usize> = HashMap::new();
+    let mut tty_owner: Option<usize> = None;
     let mut processes = Vec::new();
     for (i, p) in raw.process.iter().enumerate() {
         let f = format!("process[{i}]");
@@ -325,6 +341,15 @@ pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, Sta
                 ));
             }
         }
+        if p.tty {
+            if let Some(j) = tty_owner {
+                return Err(ctx.err(
+                    format!("{f}.tty"),
+                    format!("only one process can have the terminal; process[{j}] has tty = true"),
+                ));
+            }
+            tty_owner = Some(i);
+        }
         let cwd = match &p.cwd {
             Some(c) => base_dir.join(c),
             None => base_dir.to_path_buf(),
@@ -338,6 +363,7 @@ pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, Sta
             critical: p.critical,
             after: p.after.clone(),
             heartbeat: p.heartbeat.unwrap_or(true),
+            tty: p.tty,
             restart: merge_restart(&ctx, restart, p.restart.as_ref(), &format!("{f}.restart"))?,
             health: merge_health(&ctx, health, p.health.as_ref(), &format!("{f}.health"))?,
         });
