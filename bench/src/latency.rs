@@ -248,19 +248,6 @@ after = ["dynamics"]
     )
 }
 
-fn set_fifo(pid: u32, prio: i32) -> std::io::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: prio,
-    };
-    // SAFETY: a valid sched_param for an existing pid (our child).
-    let rc = unsafe { libc::sched_setscheduler(pid as libc::pid_t, libc::SCHED_FIFO, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
-}
-
 /// Reads the stats files of process `id` in `dir` (one per incarnation; the
 /// newest wins).
 fn stats_of(dir: &Path, id: &str) -> Option<Value> {
@@ -446,7 +433,24 @@ fn run_in(
 
     let baseline_s = args.baseline_s.unwrap_or(args.duration_s.min(10.0));
     eprintln!("latency: baseline ping-pong for {baseline_s} s ...");
-    let baseline = latency_baseline::run(exe, domain, args.points, args.rate_hz, baseline_s)?;
+    // With --rt-prio the baseline runs at the stack's priority (the echo
+    // sets its own), and this thread goes back to SCHED_OTHER before the
+    // supervisor spawns anything.
+    if let Some(prio) = args.rt_prio {
+        crate::latency_ipc::set_fifo(0, prio)?;
+    }
+    let baseline = latency_baseline::run(
+        exe,
+        domain,
+        args.points,
+        args.rate_hz,
+        baseline_s,
+        args.rt_prio,
+    );
+    if args.rt_prio.is_some() {
+        crate::latency_ipc::set_fifo(0, 0)?;
+    }
+    let baseline = baseline?;
     eprintln!(
         "latency: baseline one-way p50 {:?} µs over {} rounds ({} lost)",
         baseline.one_way_us.map(|s| s.p50),
@@ -488,7 +492,7 @@ fn run_in(
     let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
         Event::Spawned { id, pid } => {
             if let Some(prio) = args.rt_prio {
-                if let Err(e) = set_fifo(*pid, prio) {
+                if let Err(e) = crate::latency_ipc::set_fifo(*pid, prio) {
                     rt_errors.push(format!("{id}: {e}"));
                 }
             }
@@ -550,6 +554,13 @@ fn run_in(
 
     let kernel_rounds = ((3.0 * args.rate_hz).ceil() as u64).clamp(30, 300);
     eprintln!("latency: kernel in-process, {kernel_rounds} steps ...");
+    if let Some(prio) = args.rt_prio {
+        crate::latency_ipc::set_fifo(0, prio)?;
+        // The rayon workers too (the filter's inherit its priority).
+        rayon::broadcast(|_| crate::latency_ipc::set_fifo(0, prio))
+            .into_iter()
+            .collect::<Result<Vec<()>>>()?;
+    }
     let kernel_us = kernel(args.points, args.rate_hz, 1.0, kernel_rounds)?;
     drop(load);
 
@@ -707,4 +718,96 @@ pub fn main(args: &LatencyArgs) -> Result<()> {
         eprintln!("latency: wrote {}", path.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sepf_msgs::VelocityReference;
+
+    fn args() -> LatencyArgs {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Wrap {
+            #[command(flatten)]
+            a: LatencyArgs,
+        }
+        Wrap::parse_from([
+            "x",
+            "--points",
+            "1000",
+            "--filter-arg",
+            "--cloud-timeout-ms=300",
+        ])
+        .a
+    }
+
+    #[test]
+    fn the_generated_stack_is_valid_and_ordered() {
+        let exe = Path::new("/opt/bench/sepf-bench");
+        let text = stack_toml(&args(), "bench_dom", exe);
+        let stack = sepf_stack::parse_stack(&text, "gen", Path::new("/tmp")).unwrap();
+        let ids: Vec<&str> = stack.processes.iter().map(|p| p.id.as_str()).collect();
+        assert_eq!(ids, ["filter", "dynamics", "sensor"]);
+        assert_eq!(stack.domain, "bench_dom");
+        assert_eq!(stack.processes[2].bin, exe.display().to_string());
+        assert_eq!(stack.processes[2].args[0], "publish-clouds");
+        assert!(stack.processes[0]
+            .args
+            .contains(&"--cloud-timeout-ms=300".to_string()));
+        assert!(stack.processes.iter().all(|p| p.critical));
+    }
+
+    fn reference(seq: u64, cloud_seq: u64, period: u64) -> VelocityReference {
+        let taken = 1_000_000_000 + cloud_seq * period;
+        VelocityReference {
+            seq,
+            cloud_seq,
+            cloud_stamp_taken_ns: taken,
+            cloud_stamp_published_ns: taken + 1_000,
+            cloud_received_ns: taken + 41_000,
+            compute_ns: 500_000,
+            stamp_published_ns: taken + 600_000,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn analysis_counts_by_seq_in_the_window_and_takes_the_first_reference() {
+        let period = 10_000_000; // 100 Hz
+        let sensor = json!({"sent": 200, "t0_ns": 1_000_000_000u64, "period_ns": period});
+        // Clouds 0..200 sent; the window is [100 (1 s warm-up), 170 (300 ms
+        // tail)). Cloud 120 has no reference, cloud 130 two (the second,
+        // slower, must not count).
+        let mut refs = vec![VelocityReference {
+            cloud_seq: NO_SEQ,
+            ..Default::default()
+        }];
+        let mut seq = 1;
+        for c in 0..200 {
+            if c == 120 {
+                continue;
+            }
+            refs.push(reference(seq, c, period));
+            seq += 1;
+            if c == 130 {
+                let mut again = reference(seq, c, period);
+                again.stamp_published_ns += 50_000_000;
+                refs.push(again);
+                seq += 1;
+            }
+        }
+        let a = analyse(&refs, 0, &sensor, 1.0).unwrap();
+        let c = &a.counts;
+        assert_eq!(c.clouds_sent, 200);
+        assert_eq!(c.clouds_in_window, 70);
+        assert_eq!(c.clouds_with_reference, 69);
+        assert_eq!(c.clouds_without_reference, 1);
+        let s = a.hops["sensor_to_filter"];
+        assert_eq!(s.count, 69);
+        assert!((s.p50 - 40.0).abs() < 0.2, "{s:?}");
+        let e = a.hops["scheduled_to_filter_send"];
+        assert!((e.max - 600.0).abs() < 1.0, "the repeat was counted: {e:?}");
+        assert!((a.hops["filter_compute"].p50 - 500.0).abs() < 1.0);
+    }
 }

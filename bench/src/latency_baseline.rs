@@ -39,6 +39,13 @@ pub struct EchoArgs {
     /// Points per reply.
     #[arg(long)]
     pub points: usize,
+    /// The ping rate: the next reply is written half a period after a send
+    /// (not right after it, which would compete with the pinger's wake-up).
+    #[arg(long)]
+    pub rate_hz: f64,
+    /// Run SCHED_FIFO at this priority.
+    #[arg(long)]
+    pub rt_prio: Option<i32>,
 }
 
 /// The baseline's figures.
@@ -87,6 +94,10 @@ fn stamp_and_send(
 /// pong of the same size until SIGTERM.
 pub fn echo(args: &EchoArgs) -> Result<()> {
     latency_ipc::die_with_parent();
+    if let Some(prio) = args.rt_prio {
+        latency_ipc::set_fifo(0, prio)?;
+    }
+    let half_period_ns = (0.5e9 / args.rate_hz.max(0.1)) as u64;
     let ctx = NodeContext::new(&args.domain, "bench-echo").map_err(|e| anyhow!("{e}"))?;
     let pings = latency_ipc::cloud_subscriber(&ctx, PING, &SENSOR_POINTS)?;
     let ping_listener = latency_ipc::listener(&ctx, PING_EVENT, &SENSOR_POINTS)?;
@@ -104,12 +115,20 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
         .attach_notification(&ping_listener)
         .map_err(|e| anyhow!("attach: {e:?}"))?;
     let mut ready = Some(prefill(&pongs, &points)?);
+    let mut prefill_at: Option<u64> = None;
     loop {
+        let timeout = prefill_at.map_or(Duration::MAX, |t| {
+            Duration::from_nanos(t.saturating_sub(monotonic_ns()))
+        });
         let r = waitset
-            .wait_and_process_once(|_| CallbackProgression::Stop)
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
             .map_err(|e| anyhow!("wait: {e:?}"))?;
         if r == WaitSetRunResult::TerminationRequest {
             return Ok(());
+        }
+        if prefill_at.is_some_and(|t| monotonic_ns() >= t) {
+            ready = Some(prefill(&pongs, &points)?);
+            prefill_at = None;
         }
         let _ = ping_listener.try_wait(|_| {});
         while let Some(ping) = pings.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
@@ -131,7 +150,7 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
                 },
                 &pong_event,
             )?;
-            ready = Some(prefill(&pongs, &points)?);
+            prefill_at = Some(monotonic_ns() + half_period_ns);
         }
     }
 }
@@ -162,6 +181,7 @@ pub fn run(
     points: usize,
     rate_hz: f64,
     seconds: f64,
+    rt_prio: Option<i32>,
 ) -> Result<BaselineReport> {
     latency_ipc::tight_timer_slack();
     let ctx = NodeContext::new(domain, "bench-ping").map_err(|e| anyhow!("{e}"))?;
@@ -169,11 +189,16 @@ pub fn run(
     let pong_listener = latency_ipc::listener(&ctx, PONG_EVENT, &SENSOR_POINTS)?;
     let pings = latency_ipc::cloud_publisher(&ctx, PING, &SENSOR_POINTS, points)?;
     let ping_event = latency_ipc::notifier(&ctx, PING_EVENT, &SENSOR_POINTS)?;
+    let mut echo = Command::new(exe);
+    echo.args(["pingpong-echo", "--domain", domain, "--points"])
+        .arg(points.to_string())
+        .arg("--rate-hz")
+        .arg(rate_hz.to_string());
+    if let Some(prio) = rt_prio {
+        echo.arg("--rt-prio").arg(prio.to_string());
+    }
     let _echo = EchoChild(
-        Command::new(exe)
-            .args(["pingpong-echo", "--domain", domain, "--points"])
-            .arg(points.to_string())
-            .stdin(Stdio::null())
+        echo.stdin(Stdio::null())
             .spawn()
             .map_err(|e| anyhow!("cannot start the echo process: {e}"))?,
     );

@@ -219,3 +219,26 @@ pub fn die_with_parent() {
         }
     }
 }
+
+/// Makes thread/process `pid` (0: the calling thread) SCHED_FIFO at `prio`,
+/// or SCHED_OTHER when `prio` is 0. Needs CAP_SYS_NICE.
+pub fn set_fifo(pid: u32, prio: i32) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    let policy = if prio == 0 {
+        libc::SCHED_OTHER
+    } else {
+        libc::SCHED_FIFO
+    };
+    // SAFETY: a valid sched_param; pid is 0 (this thread) or our child.
+    let rc = unsafe { libc::sched_setscheduler(pid as libc::pid_t, policy, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "sched_setscheduler(pid {pid}, prio {prio}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
