@@ -118,7 +118,10 @@ fn wait_exit(child: &mut Child, timeout: Duration, what: &str) -> ExitStatus {
         if let Some(status) = child.try_wait().expect("try_wait") {
             return status;
         }
-        assert!(Instant::now() < end, "{what} did not exit within {timeout:?}");
+        assert!(
+            Instant::now() < end,
+            "{what} did not exit within {timeout:?}"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -136,8 +139,12 @@ fn python_wall_makes_the_real_filter_brake() {
 
     let ctx = NodeContext::new(&domain, "pytest").expect("node");
     let states = ctx.publisher::<VehicleState>().expect("vehicle/state");
-    let commands = ctx.publisher::<OperatorCommand>().expect("operator/command");
-    let references = ctx.subscriber::<VelocityReference>().expect("filter/reference");
+    let commands = ctx
+        .publisher::<OperatorCommand>()
+        .expect("operator/command");
+    let references = ctx
+        .subscriber::<VelocityReference>()
+        .expect("filter/reference");
 
     let mut filter = Killed(Some(
         filter_command()
@@ -151,7 +158,7 @@ fn python_wall_makes_the_real_filter_brake() {
         Command::new(&python)
             .arg(root.join("examples/python/publish_cloud.py"))
             .args(["--domain", &domain, "--id", "py-sensor", "--rate-hz", "20"])
-            .args(["--wall-x", &WALL_X.to_string(), "--duration-s", "4"])
+            .args(["--wall-x", &WALL_X.to_string(), "--duration-s", "30"])
             .stderr(Stdio::inherit())
             .spawn()
             .expect("spawn the Python publisher"),
@@ -225,7 +232,11 @@ fn python_wall_makes_the_real_filter_brake() {
             r.v_in,
             r.nearest_distance_m
         );
-        assert!((r.v_in[0] - V_CMD).abs() < 1e-3 || r.flags & 0b10 != 0, "{:?}", r.v_in);
+        assert!(
+            (r.v_in[0] - V_CMD).abs() < 1e-3 || r.flags & 0b10 != 0,
+            "{:?}",
+            r.v_in
+        );
         assert!(r.points_used > 0, "the Python points were used");
         assert!(
             (r.nearest_distance_m - WALL_X).abs() < 0.05,
@@ -242,12 +253,33 @@ fn python_wall_makes_the_real_filter_brake() {
         seqs.last().unwrap() > &seqs[0],
         "clouds keep coming: {seqs:?}"
     );
-    assert!(with_cloud.iter().all(|r| r.cloud_stamp_taken_ns > 0
-        && r.cloud_stamp_published_ns >= r.cloud_stamp_taken_ns));
+    assert!(with_cloud.iter().all(
+        |r| r.cloud_stamp_taken_ns > 0 && r.cloud_stamp_published_ns >= r.cloud_stamp_taken_ns
+    ));
 
+    eprintln!(
+        "{} references with a Python cloud, {} Ok; e.g. v_ref {:?} for v_in {:?}, nearest {} m, \
+         cloud seq {}..={}",
+        with_cloud.len(),
+        ok.len(),
+        ok[0].v_ref,
+        ok[0].v_in,
+        ok[0].nearest_distance_m,
+        seqs[0],
+        seqs.last().unwrap()
+    );
+
+    // SIGTERM (what the supervisor sends) ends the Python loop cleanly:
+    // `node.wait()` raises NodeWaitFailure, the ports are deleted, exit 0.
     let py = publisher.0.as_mut().unwrap();
+    // SAFETY: plain kill(2) of our own child.
+    unsafe { libc::kill(py.id() as i32, libc::SIGTERM) };
     let status = wait_exit(py, Duration::from_secs(10), "the Python publisher");
-    assert_eq!(status.code(), Some(0), "the Python publisher ends cleanly");
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "the Python publisher ends cleanly on SIGTERM"
+    );
     publisher.0 = None;
 
     let f = filter.0.as_mut().unwrap();
