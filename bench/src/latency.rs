@@ -83,6 +83,12 @@ pub struct LatencyArgs {
     /// priority (1..=99; needs CAP_SYS_NICE). The hogs stay SCHED_OTHER.
     #[arg(long)]
     pub rt_prio: Option<i32>,
+    /// Experiment: half a second after the sensor is ready, pin the main
+    /// threads of sensor, filter and dynamics to this CPU (the filter's
+    /// rayon workers, made earlier, stay free), so every wake-up of the
+    /// chain is a same-core one.
+    #[arg(long)]
+    pub pin_cpu: Option<usize>,
     /// Keep the stack's log and stats files in this directory.
     #[arg(long)]
     pub keep: Option<PathBuf>,
@@ -489,19 +495,34 @@ fn run_in(
     eprintln!("latency: starting the stack ...");
     let started = Instant::now();
     let mut rt_errors = Vec::new();
+    let mut pids: Vec<u32> = Vec::new();
     let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
         Event::Spawned { id, pid } => {
+            pids.push(*pid);
             if let Some(prio) = args.rt_prio {
                 if let Err(e) = crate::latency_ipc::set_fifo(*pid, prio) {
                     rt_errors.push(format!("{id}: {e}"));
                 }
             }
         }
-        Event::Ready { id, after } => eprintln!(
-            "latency: {id} ready after {:.2} s (t = {:.1} s)",
-            after.as_secs_f64(),
-            started.elapsed().as_secs_f64()
-        ),
+        Event::Ready { id, after } => {
+            eprintln!(
+                "latency: {id} ready after {:.2} s (t = {:.1} s)",
+                after.as_secs_f64(),
+                started.elapsed().as_secs_f64()
+            );
+            if let (Some(cpu), "sensor") = (args.pin_cpu, id.as_str()) {
+                let pids = pids.clone();
+                std::thread::spawn(move || {
+                    std::thread::sleep(Duration::from_millis(500));
+                    for pid in pids {
+                        if let Err(e) = crate::latency_ipc::pin_thread(pid, cpu) {
+                            eprintln!("latency: --pin-cpu: {e}");
+                        }
+                    }
+                });
+            }
+        }
         Event::Exited { id, status, .. } => {
             eprintln!("latency: {id} exited: {status}")
         }
@@ -548,7 +569,7 @@ fn run_in(
     if let Some(s) = Summary::of_stats_json(&dynamics["filter_to_dynamics_us"]) {
         analysis.hops.insert("filter_to_dynamics".into(), s);
     }
-    if let Some(s) = serde_json::from_value::<Summary>(sensor["late_us"].clone()).ok() {
+    if let Ok(s) = serde_json::from_value::<Summary>(sensor["late_us"].clone()) {
         analysis.hops.entry("sensor_send_delay".into()).or_insert(s);
     }
 
@@ -589,6 +610,7 @@ fn run_in(
         "filter_args": args.filter_args,
         "dynamics_rate_hz": args.dynamics_rate_hz,
         "rt_prio": args.rt_prio,
+        "pin_cpu": args.pin_cpu,
         "services": if services.multi_call.is_some() { "sepf __service" } else { "binaries" },
         "machine": crate::kernel::machine(),
         "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string()),

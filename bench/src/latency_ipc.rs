@@ -242,3 +242,27 @@ pub fn set_fifo(pid: u32, prio: i32) -> Result<()> {
         ))
     }
 }
+
+/// Pins thread `tid` (a process's main thread when `tid` is its pid) to
+/// `cpu`; threads it made before keep their own affinity.
+pub fn pin_thread(tid: u32, cpu: usize) -> Result<()> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it;
+    // sched_setaffinity reads `size_of::<cpu_set_t>()` bytes of it.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(
+            tid as libc::pid_t,
+            std::mem::size_of::<libc::cpu_set_t>(),
+            &set,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "sched_setaffinity(tid {tid}, cpu {cpu}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
