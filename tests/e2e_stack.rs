@@ -297,3 +297,26 @@ fn sigkilled_supervisor_takes_its_children_along() {
     sepf_node::remove_domain_leftovers(&domain).unwrap();
     assert!(leftovers(&domain).is_empty());
 }
+
+/// Every service `sepf` says it carries is really dispatched by it.
+#[test]
+fn every_carried_service_runs_from_the_multi_call_entry() {
+    let out = sepf().args(["__service", "sepf-nope"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let listed = String::from_utf8_lossy(&out.stderr).to_string();
+    let names: Vec<&str> = listed
+        .split("have: ")
+        .nth(1)
+        .expect("the error lists the carried services")
+        .trim()
+        .trim_end_matches(')')
+        .split(", ")
+        .collect();
+    assert!(names.len() >= 4, "{listed}");
+    for name in names {
+        let out = sepf().args(["__service", name, "--version"]).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(out.status.code(), Some(0), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(text.contains(name), "{name} --version printed {text:?}");
+    }
+}
