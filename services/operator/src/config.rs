@@ -5,7 +5,9 @@ use core::time::Duration;
 use clap::Parser;
 use serde_json::{json, Value};
 
+use crate::keyboard::KeyboardOptions;
 use crate::source::{CommandSource, SourceError, SourceKind, SourceOptions};
+use crate::tui::KeyProtocol;
 
 /// The default process id when neither `--id` nor `SEPF_PROCESS_ID` is set.
 pub const DEFAULT_ID: &str = "operator";
@@ -40,6 +42,34 @@ pub struct Args {
     /// Repeat the script (long demos) instead of handing off at its end.
     #[arg(long = "loop")]
     pub looping: bool,
+    /// Keyboard: the largest speed the `+` steps reach, m/s.
+    #[arg(long, default_value_t = 2.0)]
+    pub v_max: f32,
+    /// Keyboard: the starting speed, m/s (steps of 0.25 with `+` / `-`).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f32,
+    /// Keyboard: the yaw rate while Q or E is held, deg/s.
+    #[arg(long, default_value_t = 45.0)]
+    pub yaw_rate_dps: f32,
+    /// Keyboard: a newly pressed key counts as held this long without
+    /// another event (covers the terminal's initial key-repeat delay), ms.
+    #[arg(long, default_value_t = 450)]
+    pub key_hold_ms: u64,
+    /// Keyboard: once a key repeats, it counts as held this long after each
+    /// repeat (a repeat interval plus jitter), ms.
+    #[arg(long, default_value_t = 150)]
+    pub key_repeat_ms: u64,
+    /// Keyboard: ask the terminal for real key releases (`auto`) or rely on
+    /// key repeats only (`legacy`).
+    #[arg(long, value_enum, default_value_t = KeyProtocol::Auto)]
+    pub keys: KeyProtocol,
+    /// Keyboard: half the size of the live view's map, m.
+    #[arg(long, default_value_t = 5.0)]
+    pub view_range: f32,
+    /// Gamepad: the mapping file (TOML; default: the built-in Xbox 360
+    /// mapping).
+    #[arg(long, value_name = "FILE")]
+    pub gamepad_map: Option<std::path::PathBuf>,
 }
 
 fn parse_rate(s: &str) -> Result<f64, String> {
@@ -84,6 +114,17 @@ pub struct OperatorConfig {
     pub source: Box<dyn CommandSource>,
     /// Publishing period (1 / rate).
     pub period: Duration,
+    /// The live view (keyboard source only).
+    pub view: Option<ViewOptions>,
+}
+
+/// The keyboard teleop's live view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewOptions {
+    /// Half the map's short side, m.
+    pub range_m: f32,
+    /// How keys are read.
+    pub keys: KeyProtocol,
 }
 
 impl core::fmt::Debug for OperatorConfig {
@@ -107,9 +148,32 @@ impl Args {
         if self.id.is_empty() || sepf_msgs::encode_process_id(&self.id).is_none() {
             return Err(ConfigError::Id(self.id.clone()));
         }
+        let view = match self.source {
+            SourceKind::Keyboard => {
+                if !(self.view_range.is_finite() && self.view_range >= 0.5) {
+                    return Err(ConfigError::Source(SourceError::Option {
+                        name: "keyboard",
+                        rule: format!("--view-range {}: must be >= 0.5 m", self.view_range),
+                    }));
+                }
+                Some(ViewOptions {
+                    range_m: self.view_range,
+                    keys: self.keys,
+                })
+            }
+            _ => None,
+        };
         let source = self.source.build(&SourceOptions {
             scenario: self.scenario.clone(),
             looping: self.looping,
+            keyboard: KeyboardOptions {
+                v_max: self.v_max,
+                speed: self.speed,
+                yaw_rate: self.yaw_rate_dps.to_radians(),
+                hold: Duration::from_millis(self.key_hold_ms),
+                repeat_hold: Duration::from_millis(self.key_repeat_ms),
+            },
+            gamepad_map: self.gamepad_map.clone(),
         })?;
         Ok(OperatorConfig {
             domain: self.domain.clone(),
@@ -118,6 +182,7 @@ impl Args {
             source_kind: self.source,
             source,
             period: Duration::from_secs_f64(1.0 / self.rate_hz),
+            view,
         })
     }
 }
@@ -165,5 +230,50 @@ mod tests {
             .resolve()
             .unwrap_err();
         assert!(e.to_string().contains("a.b"), "{e}");
+    }
+
+    #[test]
+    fn keyboard_and_gamepad_options_are_checked() {
+        // Tests run without a terminal on stdout: the keyboard refuses
+        // clearly (the PTY test covers the terminal case).
+        if !std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+            let e = parse(&["--domain", "d", "--source", "keyboard"])
+                .unwrap()
+                .resolve()
+                .unwrap_err();
+            assert!(e.to_string().contains("not a terminal"), "{e}");
+        }
+        let e = parse(&["--domain", "d", "--source", "keyboard", "--speed", "5"])
+            .unwrap()
+            .resolve()
+            .unwrap_err();
+        assert!(e.to_string().contains("--speed"), "{e}");
+        let e = parse(&["--domain", "d", "--source", "keyboard", "--view-range", "0"])
+            .unwrap()
+            .resolve()
+            .unwrap_err();
+        assert!(e.to_string().contains("--view-range"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let map = dir.path().join("pad.toml");
+        std::fs::write(&map, "deadman = \"lbx\"\n").unwrap();
+        let e = parse(&["--domain", "d", "--source", "gamepad", "--gamepad-map"])
+            .map(|_| ())
+            .unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        let a = parse(&[
+            "--domain",
+            "d",
+            "--source",
+            "gamepad",
+            "--gamepad-map",
+            map.to_str().unwrap(),
+        ])
+        .unwrap();
+        let e = a.resolve().unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("pad.toml") && text.contains("deadman"),
+            "{text}"
+        );
     }
 }

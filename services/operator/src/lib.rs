@@ -1,13 +1,19 @@
 //! The `sepf-operator` service: the pilot's input, published on
 //! `operator/command` at a fixed rate.
 //!
-//! The input comes from a [`source::CommandSource`]; `--source script` plays
-//! a scenario's `[[command]]` script (keyboard and gamepad sources are later
-//! additions of the same trait). The process id defaults to `operator`.
+//! The input comes from a [`source::CommandSource`]: `--source script` plays
+//! a scenario's `[[command]]` script; `--source keyboard` is terminal teleop
+//! with a live top-down view ([`keyboard`], [`view`], [`tui`]); `--source
+//! gamepad` reads an Xbox-style pad ([`gamepad`]). The process id defaults
+//! to `operator`.
 
 pub mod config;
+pub mod gamepad;
+pub mod keyboard;
 pub mod service;
 pub mod source;
+pub mod tui;
+pub mod view;
 
 pub use config::{Args, ConfigError, OperatorConfig};
 pub use service::{run, RunSummary, ServiceError};

@@ -1,18 +1,34 @@
 //! The operator's main loop: a WaitSet interval at the publishing rate;
-//! each tick polls the source and publishes what it says.
+//! each tick polls the source (non-blocking) and publishes what it says.
+//! With the keyboard source a second interval (20 Hz) redraws the live
+//! view from the latest `sensor/points`, `filter/reference` and
+//! `vehicle/state`; the terminal is restored on every way out.
 
 use core::time::Duration;
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 
-use sepf_msgs::{monotonic_ns, OperatorCommand, COMMAND_FLAG_VALID, OPERATOR_COMMAND};
+use sepf_msgs::{
+    monotonic_ns, OperatorCommand, VehicleState, VelocityReference, COMMAND_FLAG_VALID,
+    OPERATOR_COMMAND,
+};
 use sepf_node::{
-    exit_code, EventLoop, Flow, LoopError, LoopExit, NodeContext, NodeContextError, PortError,
-    Publisher,
+    exit_code, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit, NodeContext,
+    NodeContextError, PortError, Publisher, Subscriber,
 };
 use serde_json::{json, Value};
 
-use crate::config::OperatorConfig;
-use crate::source::{CommandSource, PilotCommand};
+use crate::config::{OperatorConfig, ViewOptions};
+use crate::source::{CommandSource, InputFlow, PilotCommand};
+use crate::tui::TerminalGuard;
+use crate::view::{self, ViewData};
+
+/// The live view's redraw period (20 Hz).
+pub const REDRAW: Duration = Duration::from_millis(50);
+/// Most points the view draws per cloud.
+pub const VIEW_MAX_POINTS: usize = 4000;
 
 /// The service could not run.
 #[derive(Debug, thiserror::Error)]
@@ -26,6 +42,12 @@ pub enum ServiceError {
     /// The main loop failed.
     #[error("main loop: {0}")]
     Loop(#[from] LoopError),
+    /// The terminal could not be set up or drawn to.
+    #[error("terminal: {0}")]
+    Terminal(#[from] std::io::Error),
+    /// The input device failed.
+    #[error("{0}")]
+    Input(String),
 }
 
 impl ServiceError {
@@ -34,7 +56,9 @@ impl ServiceError {
     pub fn exit_code(&self) -> i32 {
         match self {
             ServiceError::Node(_) | ServiceError::Port(_) => exit_code::SETUP,
-            ServiceError::Loop(_) => exit_code::FAILURE,
+            ServiceError::Loop(_) | ServiceError::Terminal(_) | ServiceError::Input(_) => {
+                exit_code::FAILURE
+            }
         }
     }
 }
@@ -61,24 +85,73 @@ pub fn to_message(pilot: &PilotCommand, taken_ns: u64) -> OperatorCommand {
     }
 }
 
+/// Log lines: to stderr, or, while the live view owns a terminal that is
+/// also stderr, kept (the newest shown in the view, the last few printed
+/// once the terminal is restored).
+struct Log {
+    capture: bool,
+    kept: RefCell<VecDeque<String>>,
+    dropped: RefCell<u64>,
+}
+
+/// Lines kept while capturing.
+const LOG_KEEP: usize = 12;
+
+impl Log {
+    fn line(&self, text: String) {
+        if !self.capture {
+            eprintln!("{text}");
+            return;
+        }
+        let mut kept = self.kept.borrow_mut();
+        if kept.len() == LOG_KEEP {
+            kept.pop_front();
+            *self.dropped.borrow_mut() += 1;
+        }
+        kept.push_back(text);
+    }
+
+    fn newest(&self) -> Option<String> {
+        self.kept.borrow().back().cloned()
+    }
+
+    /// Prints what was kept (after the terminal is restored).
+    fn flush(&self) {
+        let dropped = std::mem::take(&mut *self.dropped.borrow_mut());
+        if dropped > 0 {
+            eprintln!("({dropped} earlier log lines of the teleop session not shown)");
+        }
+        for l in self.kept.borrow_mut().drain(..) {
+            eprintln!("{l}");
+        }
+    }
+}
+
 struct Poller {
     start_ns: u64,
     published: u64,
     publish_errors: u64,
     changes: u64,
     last: Option<Option<PilotCommand>>,
+    current: PilotCommand,
     logged_error: bool,
 }
 
 impl Poller {
-    fn poll(&mut self, source: &mut dyn CommandSource, publisher: &Publisher<OperatorCommand>) {
+    fn poll(
+        &mut self,
+        source: &mut dyn CommandSource,
+        publisher: &Publisher<OperatorCommand>,
+        log: &Log,
+    ) -> Result<InputFlow, String> {
         let now_ns = monotonic_ns();
         let t = Duration::from_nanos(now_ns.saturating_sub(self.start_ns));
+        let flow = source.poll_input(t)?;
         let pilot = source.command(t);
         if self.last != Some(pilot) {
             self.changes += 1;
-            match &pilot {
-                Some(p) => eprintln!(
+            log.line(match &pilot {
+                Some(p) => format!(
                     "t {:.3} s: v_in [{:.3}, {:.3}, {:.3}] m/s, yaw rate {:.4} rad/s, deadman {}",
                     t.as_secs_f64(),
                     p.v_in.x,
@@ -87,27 +160,75 @@ impl Poller {
                     p.yaw_rate,
                     if p.deadman { "held" } else { "released" }
                 ),
-                None => eprintln!(
+                None => format!(
                     "t {:.3} s: no input from the {} source: not publishing",
                     t.as_secs_f64(),
                     source.name()
                 ),
-            }
+            });
             self.last = Some(pilot);
         }
-        let Some(pilot) = pilot else { return };
+        let Some(pilot) = pilot else {
+            self.current = PilotCommand::RELEASED;
+            return Ok(flow);
+        };
+        self.current = pilot;
         match publisher.publish(to_message(&pilot, now_ns)) {
             Ok(_) => self.published += 1,
             Err(e) => {
                 self.publish_errors += 1;
                 if !std::mem::replace(&mut self.logged_error, true) {
-                    eprintln!(
+                    log.line(format!(
                         "operator/command: publish failed: {e} (further ones counted in \
                          publish_errors)"
-                    );
+                    ));
                 }
             }
         }
+        Ok(flow)
+    }
+}
+
+/// The keyboard teleop's terminal and what it shows.
+struct LiveView {
+    guard: TerminalGuard,
+    cloud: CloudSubscriber,
+    refs: Subscriber<VelocityReference>,
+    states: Subscriber<VehicleState>,
+    data: ViewData,
+}
+
+impl LiveView {
+    /// Takes the newest sample of each topic (drains the buffers).
+    fn refresh(&mut self) {
+        if let Ok(Some(r)) = self.refs.take_latest() {
+            self.data.reference = Some(r);
+        }
+        if let Ok(Some(s)) = self.states.take_latest() {
+            self.data.state = Some(s);
+        }
+        if let Ok(Some(c)) = self.cloud.take_latest() {
+            let range = self.data.range_m * 2.0;
+            self.data.cloud =
+                view::downsample(c.points(), range, self.data.range_m / 80.0, VIEW_MAX_POINTS);
+            self.data.cloud_total = c.points().len();
+            self.data.cloud_received_ns = c.received_ns();
+        }
+    }
+
+    fn draw(
+        &mut self,
+        pilot: &PilotCommand,
+        source_status: &str,
+        log: &Log,
+    ) -> std::io::Result<()> {
+        self.data.message = log.newest();
+        let lines = view::status_lines(&self.data, monotonic_ns(), pilot, source_status);
+        let data = &self.data;
+        self.guard
+            .terminal
+            .draw(|frame| view::draw(frame, data, &lines, pilot))?;
+        Ok(())
     }
 }
 
@@ -150,6 +271,29 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
     let publisher = ctx.publisher::<OperatorCommand>()?;
     let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)?;
     let tick = event_loop.attach_interval(config.period)?;
+    let redraw = match config.view {
+        Some(_) => Some(event_loop.attach_interval(REDRAW)?),
+        None => None,
+    };
+    let mut live = match config.view {
+        Some(options) => Some(open_view(&ctx, &event_loop, options)?),
+        None => None,
+    };
+    let log = Log {
+        capture: live.is_some() && std::io::stderr().is_terminal(),
+        kept: RefCell::new(VecDeque::new()),
+        dropped: RefCell::new(0),
+    };
+    if let Some(l) = &live {
+        log.line(format!(
+            "terminal: {}",
+            if l.guard.reports_releases() {
+                "key releases reported (kitty keyboard protocol)"
+            } else {
+                "key repeats only (a key is held while its repeats keep coming)"
+            }
+        ));
+    }
     event_loop.set_ready();
     let mut poller = Poller {
         start_ns: monotonic_ns(),
@@ -157,17 +301,54 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
         publish_errors: 0,
         changes: 0,
         last: None,
+        current: PilotCommand::RELEASED,
         logged_error: false,
     };
-    eprintln!("ready: {} clock started", config.source.name());
+    log.line(format!("ready: {} clock started", config.source.name()));
     let source = config.source.as_mut();
-    poller.poll(source, &publisher);
-    let exit = event_loop.run(|wake| {
-        if wake.fired(&tick) {
-            poller.poll(source, &publisher);
+    let mut failure: Option<ServiceError> = None;
+    let mut quit = false;
+    // One tick: read the device, publish; Stop on quit or a device error.
+    let step = |source: &mut dyn CommandSource,
+                poller: &mut Poller,
+                failure: &mut Option<ServiceError>,
+                quit: &mut bool| match poller.poll(source, &publisher, &log) {
+        Ok(InputFlow::Continue) => Flow::Continue,
+        Ok(InputFlow::Quit) => {
+            *quit = true;
+            Flow::Stop
         }
-        Flow::Continue
-    });
+        Err(e) => {
+            *failure = Some(ServiceError::Input(e));
+            Flow::Stop
+        }
+    };
+    let exit = if step(source, &mut poller, &mut failure, &mut quit) == Flow::Stop {
+        Ok(LoopExit::Stopped)
+    } else {
+        event_loop.run(|wake| {
+            if wake.fired(&tick) && step(source, &mut poller, &mut failure, &mut quit) == Flow::Stop
+            {
+                return Flow::Stop;
+            }
+            if let (Some(redraw), Some(view)) = (&redraw, live.as_mut()) {
+                if wake.fired(redraw) {
+                    view.refresh();
+                    if let Err(e) = view.draw(&poller.current, &source.status(), &log) {
+                        failure = Some(ServiceError::Terminal(e));
+                        return Flow::Stop;
+                    }
+                }
+            }
+            Flow::Continue
+        })
+    };
+    // The terminal first, so everything below prints on a normal screen.
+    drop(live);
+    log.flush();
+    if quit {
+        eprintln!("the pilot quit (Esc / Ctrl-C)");
+    }
     let elapsed_s = (monotonic_ns().saturating_sub(poller.start_ns)) as f64 / 1e9;
     let doc = json!({
         "id": config.id,
@@ -190,9 +371,37 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
         Ok(None) => {}
         Err(e) => eprintln!("cannot write the stats file: {e}"),
     }
+    if let Some(e) = failure {
+        return Err(e);
+    }
     Ok(RunSummary {
         exit: Some(exit?),
         stats: doc,
+    })
+}
+
+/// Subscribes to what the view shows and takes the terminal.
+fn open_view(
+    ctx: &NodeContext,
+    event_loop: &EventLoop,
+    options: ViewOptions,
+) -> Result<LiveView, ServiceError> {
+    let cloud = ctx.cloud_subscriber()?;
+    let refs = ctx.subscriber::<VelocityReference>()?;
+    let states = ctx.subscriber::<VehicleState>()?;
+    event_loop.track_cloud(&cloud);
+    event_loop.track(&refs);
+    event_loop.track(&states);
+    let guard = TerminalGuard::enter(options.keys)?;
+    Ok(LiveView {
+        guard,
+        cloud,
+        refs,
+        states,
+        data: ViewData {
+            range_m: options.range_m,
+            ..ViewData::default()
+        },
     })
 }
 

@@ -1,12 +1,16 @@
 //! Where the pilot's input comes from: the [`CommandSource`] trait and its
-//! implementations. Only the scripted source exists now; a keyboard or
-//! gamepad source is one more implementation, one more [`SourceKind`]
-//! variant and one more arm in [`SourceKind::build`].
+//! implementations: a scenario's script ([`ScriptSource`]), the terminal's
+//! keyboard ([`crate::keyboard::KeyboardSource`], with the live view) and a
+//! gamepad ([`crate::gamepad`]). A new source is one more implementation, one
+//! more [`SourceKind`] variant and one more arm in [`SourceKind::build`].
 
 use core::time::Duration;
 
 use glam::Vec3;
 use sepf_sim::scenario::{CommandSegment, Scenario};
+
+use crate::gamepad::GamepadMap;
+use crate::keyboard::{KeyboardOptions, KeyboardSource};
 
 /// What the pilot asks for at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -40,10 +44,32 @@ pub trait CommandSource {
     /// One line describing the source's configuration (startup log).
     fn describe(&self) -> String;
 
+    /// Reads what the device has (called before [`Self::command`] on every
+    /// tick, `t` as there), without blocking. `Quit`: the pilot asked to
+    /// leave (the operator stops as on SIGTERM). `Err`: the device failed.
+    fn poll_input(&mut self, _t: Duration) -> Result<InputFlow, String> {
+        Ok(InputFlow::Continue)
+    }
+
     /// The pilot's input `t` after the operator became ready. `None`: no
-    /// input at this instant (e.g. a device not yet connected); nothing is
-    /// published and the filter's command timeout takes over.
+    /// input at this instant; nothing is published and the filter's command
+    /// timeout takes over.
     fn command(&mut self, t: Duration) -> Option<PilotCommand>;
+
+    /// One short line about the source's live state, for the live view
+    /// (e.g. the speed step and the keys held); empty by default.
+    fn status(&self) -> String {
+        String::new()
+    }
+}
+
+/// What the pilot wants after [`CommandSource::poll_input`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputFlow {
+    /// Keep going.
+    Continue,
+    /// Leave (Esc, Ctrl-C in the terminal).
+    Quit,
 }
 
 /// The sources `--source` can select.
@@ -51,6 +77,12 @@ pub trait CommandSource {
 pub enum SourceKind {
     /// Play a scenario's `[[command]]` script.
     Script,
+    /// Teleop from the terminal's keyboard with a live top-down view (needs
+    /// a terminal on stdin and stdout).
+    Keyboard,
+    /// A gamepad (Xbox-style mapping, `--gamepad-map FILE`; needs the
+    /// `gamepad` build feature).
+    Gamepad,
 }
 
 /// What the sources may need from the command line.
@@ -60,6 +92,11 @@ pub struct SourceOptions {
     pub scenario: Option<String>,
     /// `--loop`: repeat the script.
     pub looping: bool,
+    /// The keyboard source's settings.
+    pub keyboard: KeyboardOptions,
+    /// `--gamepad-map`: the gamepad mapping file (default: the built-in
+    /// Xbox 360 mapping).
+    pub gamepad_map: Option<std::path::PathBuf>,
 }
 
 /// A source cannot be built from the options (exit status 2).
@@ -79,6 +116,25 @@ pub enum SourceError {
     /// The script is unusable (names the field).
     #[error("{0}")]
     Script(#[from] ScriptError),
+    /// An option is out of range (names the option and the rule).
+    #[error("--source {name}: {rule}")]
+    Option {
+        /// The source's name.
+        name: &'static str,
+        /// The option and the rule broken.
+        rule: String,
+    },
+    /// The gamepad mapping file is unusable (names the file, field, rule).
+    #[error("--gamepad-map {0}")]
+    GamepadMap(#[from] crate::gamepad::MapError),
+    /// The source cannot work here (no terminal, no gamepad support).
+    #[error("--source {name}: {reason}")]
+    Unavailable {
+        /// The source's name.
+        name: &'static str,
+        /// Why, and what to do.
+        reason: String,
+    },
 }
 
 impl SourceKind {
@@ -86,6 +142,8 @@ impl SourceKind {
     pub fn name(self) -> &'static str {
         match self {
             SourceKind::Script => "script",
+            SourceKind::Keyboard => "keyboard",
+            SourceKind::Gamepad => "gamepad",
         }
     }
 
@@ -103,6 +161,30 @@ impl SourceKind {
                     &scenario,
                     options.looping,
                 )?))
+            }
+            SourceKind::Keyboard => {
+                options
+                    .keyboard
+                    .validate()
+                    .map_err(|rule| SourceError::Option {
+                        name: "keyboard",
+                        rule,
+                    })?;
+                crate::tui::check_terminal().map_err(|reason| SourceError::Unavailable {
+                    name: "keyboard",
+                    reason,
+                })?;
+                Ok(Box::new(KeyboardSource::new(options.keyboard)))
+            }
+            SourceKind::Gamepad => {
+                let map = match &options.gamepad_map {
+                    Some(path) => GamepadMap::load(path)?,
+                    None => GamepadMap::default(),
+                };
+                crate::gamepad::open_source(map).map_err(|reason| SourceError::Unavailable {
+                    name: "gamepad",
+                    reason,
+                })
             }
         }
     }
@@ -397,7 +479,7 @@ yaw_rate_dps = -90.0
         let e = SourceKind::Script
             .build(&SourceOptions {
                 scenario: Some("builtin:nope".into()),
-                looping: false,
+                ..Default::default()
             })
             .err()
             .unwrap();

@@ -1,0 +1,155 @@
+//! `tty = true`: the schema (default off, at most one per stack) and the
+//! supervisor (stdin/stdout passed through, stderr still prefixed, a clean
+//! exit stops the stack). The terminal hand-off itself is exercised through
+//! a pseudo-terminal by the operator's `teleop_pty` test.
+
+use sepf_stack::{parse_stack, run, NoHeartbeats, Options, StopReason};
+use std::io::Write;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+#[derive(Clone, Default)]
+struct Sink(Arc<Mutex<Vec<u8>>>);
+impl Write for Sink {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+fn text(body: &str) -> String {
+    format!("name = \"t\"\ndomain = \"t_tty\"\n{body}")
+}
+
+#[test]
+fn tty_defaults_off_and_only_one_process_may_have_it() {
+    let s = parse_stack(
+        &text(
+            r#"
+[[process]]
+id = "a"
+bin = "sh"
+[[process]]
+id = "ui"
+bin = "sh"
+tty = true
+"#,
+        ),
+        "t.toml",
+        Path::new("/tmp"),
+    )
+    .unwrap();
+    assert!(!s.processes[0].tty);
+    assert!(s.processes[1].tty);
+    assert_eq!(s.tty_process().map(|p| p.id.as_str()), Some("ui"));
+
+    let e = parse_stack(
+        &text(
+            r#"
+[[process]]
+id = "a"
+bin = "sh"
+tty = true
+[[process]]
+id = "b"
+bin = "sh"
+tty = true
+"#,
+        ),
+        "t.toml",
+        Path::new("/tmp"),
+    )
+    .unwrap_err();
+    assert_eq!(e.file, "t.toml");
+    assert_eq!(e.field, "process[1].tty");
+    assert!(e.rule.contains("only one process"), "{e}");
+
+    let e = parse_stack(
+        &text("[[process]]\nid = \"a\"\nbin = \"sh\"\ntty = \"yes\"\n"),
+        "t.toml",
+        Path::new("/tmp"),
+    )
+    .unwrap_err();
+    assert!(e.rule.contains("bool"), "{e}");
+}
+
+#[test]
+fn the_tty_process_keeps_stdout_its_stderr_is_prefixed_and_its_exit_stops_the_stack() {
+    let dir = tempfile::tempdir().unwrap();
+    let marker = dir.path().join("stdin");
+    let s = parse_stack(
+        &text(&format!(
+            r#"
+[[process]]
+id = "worker"
+bin = "sh"
+args = ["-c", "echo worker-out; exec sleep 30"]
+heartbeat = false
+
+[[process]]
+id = "ui"
+bin = "sh"
+# stdin is passed through (not /dev/null): record what it is, then quit.
+args = ["-c", "readlink /proc/self/fd/0 > {}; echo ui-out; echo ui-err >&2; sleep 0.3; exit 0"]
+heartbeat = false
+tty = true
+after = ["worker"]
+"#,
+            marker.display()
+        )),
+        "t.toml",
+        Path::new("/tmp"),
+    )
+    .unwrap();
+    let sink = Sink::default();
+    let opts = Options {
+        duration: Some(Duration::from_secs(20)),
+        log: Arc::new(Mutex::new(sink.clone())),
+        ..Options::default()
+    };
+    let report = run(&s, &mut NoHeartbeats::new(), &opts, |_| {}).unwrap();
+    assert_eq!(report.reason, StopReason::TtyExited("ui".into()));
+    assert!(report.reason.is_clean());
+    assert!(report.elapsed < Duration::from_secs(10), "{report:?}");
+    let log = String::from_utf8(sink.0.lock().unwrap().clone()).unwrap();
+    assert!(log.contains("[worker] worker-out"), "{log}");
+    assert!(log.contains("[ui] ui-err"), "{log}");
+    // Its stdout went to ours, not into the log.
+    assert!(!log.contains("ui-out"), "{log}");
+    // Its stdin is ours, not /dev/null (unless ours is /dev/null).
+    let ours = std::fs::read_link("/proc/self/fd/0").unwrap();
+    let theirs = std::fs::read_to_string(&marker).unwrap();
+    assert_eq!(theirs.trim(), ours.display().to_string());
+}
+
+#[test]
+fn a_failing_tty_process_is_restarted_by_policy_not_a_stop() {
+    let s = parse_stack(
+        &text(
+            r#"
+[[process]]
+id = "ui"
+bin = "sh"
+args = ["-c", "exit 3"]
+heartbeat = false
+tty = true
+restart = { policy = "on-failure", max = 2, window_s = 60, backoff_ms = [10, 20] }
+"#,
+        ),
+        "t.toml",
+        Path::new("/tmp"),
+    )
+    .unwrap();
+    let opts = Options {
+        duration: Some(Duration::from_secs(20)),
+        log: Arc::new(Mutex::new(Sink::default())),
+        ..Options::default()
+    };
+    let report = run(&s, &mut NoHeartbeats::new(), &opts, |_| {}).unwrap();
+    assert_eq!(report.restarts["ui"], 2);
+    assert_eq!(report.reason, StopReason::AllExited);
+}
