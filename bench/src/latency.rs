@@ -70,8 +70,9 @@ pub struct LatencyArgs {
     /// Sensor: write the points after the scheduled time (the copy counts).
     #[arg(long)]
     pub write_at_schedule: bool,
-    /// Sensor: busy-wait the last µs before each scheduled send.
-    #[arg(long, default_value_t = 0)]
+    /// Sensor: busy-wait the last µs before each scheduled send (a timer
+    /// wake-up alone is ~50-60 µs late on this VM class; 0: sleep only).
+    #[arg(long, default_value_t = 150)]
     pub spin_us: u64,
     /// Extra argument for `sepf-filter` (repeat for more).
     #[arg(long = "filter-arg", allow_hyphen_values = true)]
