@@ -24,13 +24,16 @@ pub enum HealthError {
     Port(#[from] PortError),
 }
 
+/// Work run on the supervisor's thread after every wait.
+type TickHook = Box<dyn FnMut(&NodeContext)>;
+
 /// Heartbeats of every process of the domain.
 pub struct IpcHealth {
     ctx: NodeContext,
     beats: Subscriber<Heartbeat>,
     /// Extra work done after each wait (e.g. the `sepf up` monitor draining
     /// its own subscribers); it runs on the supervisor's thread.
-    on_tick: Option<Box<dyn FnMut(&NodeContext)>>,
+    on_tick: Option<TickHook>,
     log: BeatLog,
 }
 

@@ -57,6 +57,9 @@ pub trait HealthSource {
     fn cleanup_dead(&mut self);
 }
 
+/// Maps a stack file's `bin` to a program and leading arguments.
+pub type BinResolver = Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>;
+
 /// Supervisor options beyond the stack file.
 #[derive(Clone)]
 pub struct Options {
@@ -73,11 +76,11 @@ pub struct Options {
     pub tick: Duration,
     /// Consulted when a `bin` is found nowhere: may name a program and
     /// leading arguments that provide it (e.g. a multi-call binary).
-    pub bin_fallback: Option<Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>>,
+    pub bin_fallback: Option<BinResolver>,
     /// Consulted for every `bin` before the search, same answer shape: lets
     /// a multi-call binary that carries the services run them itself, so a
     /// supervisor never runs stale copies found next to it or on `PATH`.
-    pub bin_resolver: Option<Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync>>,
+    pub bin_resolver: Option<BinResolver>,
 }
 
 impl Default for Options {

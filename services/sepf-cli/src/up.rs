@@ -78,9 +78,7 @@ fn default_bin_dirs(extra: &[PathBuf]) -> Vec<PathBuf> {
 
 /// Services this binary carries run from it, unless `--bin-dir` holds a
 /// separately built one (see services.rs).
-fn resolver(
-    explicit_dirs: &[PathBuf],
-) -> Arc<dyn Fn(&str) -> Option<(PathBuf, Vec<String>)> + Send + Sync> {
+fn resolver(explicit_dirs: &[PathBuf]) -> sepf_stack::supervisor::BinResolver {
     let dirs = explicit_dirs.to_vec();
     Arc::new(move |bin: &str| {
         if dirs.iter().any(|d| d.join(bin).is_file()) {
