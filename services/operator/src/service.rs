@@ -276,7 +276,7 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
         None => None,
     };
     let mut live = match config.view {
-        Some(options) => Some(open_view(&ctx, &event_loop, options)?),
+        Some(options) => Some(open_view(&ctx, options)?),
         None => None,
     };
     let log = Log {
@@ -381,17 +381,12 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
 }
 
 /// Subscribes to what the view shows and takes the terminal.
-fn open_view(
-    ctx: &NodeContext,
-    event_loop: &EventLoop,
-    options: ViewOptions,
-) -> Result<LiveView, ServiceError> {
+fn open_view(ctx: &NodeContext, options: ViewOptions) -> Result<LiveView, ServiceError> {
     let cloud = ctx.cloud_subscriber()?;
     let refs = ctx.subscriber::<VelocityReference>()?;
     let states = ctx.subscriber::<VehicleState>()?;
-    event_loop.track_cloud(&cloud);
-    event_loop.track(&refs);
-    event_loop.track(&states);
+    // Not tracked for the heartbeats' loss counters: the view takes only
+    // the newest sample at 20 Hz on purpose; what it skips is not loss.
     let guard = TerminalGuard::enter(options.keys)?;
     Ok(LiveView {
         guard,
