@@ -314,9 +314,17 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
         .collect();
     assert!(names.len() >= 4, "{listed}");
     for name in names {
-        let out = sepf().args(["__service", name, "--version"]).output().unwrap();
+        let out = sepf()
+            .args(["__service", name, "--version"])
+            .output()
+            .unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
-        assert_eq!(out.status.code(), Some(0), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         assert!(text.contains(name), "{name} --version printed {text:?}");
     }
 }

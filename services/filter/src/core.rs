@@ -677,7 +677,10 @@ mod tests {
         let v = sim_state.tilt() * Vec3::X;
         let expected = filter.step(&levelled, v, Vec3::new(2.0, 0.0, 0.0));
         for j in 0..3 {
-            assert!((c.reference.v_ref[j] - expected.v_ref[j]).abs() < 1e-5, "{c:?}");
+            assert!(
+                (c.reference.v_ref[j] - expected.v_ref[j]).abs() < 1e-5,
+                "{c:?}"
+            );
         }
         assert!((c.assessment.v - v).length() < 1e-5);
         // And level means untouched (the zero-copy path).
