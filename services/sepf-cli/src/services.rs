@@ -19,7 +19,6 @@ pub const SERVICES: [&str; 4] = [
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
-
 ];
 
 /// The program (and leading arguments) that provides `bin`, if this binary
