@@ -33,7 +33,7 @@ fn alive(pid: i32) -> bool {
     // A zombie still "exists": count it as dead if its state is Z.
     r == 0
         && std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .map(|s| !s.split(' ').nth(2).is_some_and(|st| st == "Z"))
+            .map(|s| s.split(' ').nth(2).is_none_or(|st| st != "Z"))
             .unwrap_or(false)
 }
 
