@@ -45,6 +45,35 @@ fn quiet_iceoryx2_logs() {
     });
 }
 
+/// iceoryx2 0.10 creates each domain's persistent node counter
+/// (`/dev/shm/<prefix>…_node.…global_mgmt`) readable and writable by every
+/// user (0666, `enable_global_access`), while every other file of a domain
+/// is owner-only. A sepf stack runs as one user: the counter becomes
+/// owner-only too (0600), so another local user cannot open, corrupt or
+/// exhaust it. Only a file this user owns is changed; failures are ignored
+/// (the node works either way).
+pub(crate) fn restrict_global_mgmt(prefix: &str) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir(crate::SHM_DIR) else {
+        return;
+    };
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let euid = unsafe { libc::geteuid() };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(prefix) && name.ends_with(crate::GLOBAL_MGMT_SUFFIX)) {
+            continue;
+        }
+        let path = entry.path();
+        if let Ok(meta) = std::fs::symlink_metadata(&path) {
+            if meta.is_file() && meta.uid() == euid && meta.mode() & 0o077 != 0 {
+                let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
+}
+
 /// One process's iceoryx2 node under the stack's domain.
 ///
 /// Every port made from it lives in the domain's iceoryx2 prefix
@@ -102,6 +131,8 @@ impl NodeContext {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
             .map_err(NodeContextError::NodeCreation)?;
+
+        restrict_global_mgmt(&prefix);
 
         // A zero-length wait installs iceoryx2's signal handler (it is lazy)
         // and reports a signal that already arrived.

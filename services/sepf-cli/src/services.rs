@@ -14,11 +14,12 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 4] = [
+pub const SERVICES: [&str; 5] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
+    "sepf-fault-fixture",
 ];
 
 /// The program (and leading arguments) that provides `bin`, if this binary
@@ -48,6 +49,9 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
         }
         "sepf-operator" => {
             sepf_operator_service::main_with(sepf_operator_service::Args::parse_from(argv))
+        }
+        "sepf-fault-fixture" => {
+            sepf_fault_fixture::main_with(sepf_fault_fixture::Args::parse_from(argv))
         }
         other => {
             eprintln!(
