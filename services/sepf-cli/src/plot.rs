@@ -43,7 +43,7 @@ pub struct FieldArgs {
     #[arg(long, value_name = "N", default_value_t = 4.0)]
     pub n: f32,
     /// Grid cells along the longer side of each slice.
-    #[arg(long, value_name = "CELLS", default_value_t = 160)]
+    #[arg(long, value_name = "CELLS", default_value_t = 120)]
     pub grid: usize,
     /// Output SVG file.
     #[arg(long, value_name = "FILE", default_value = "sepf_field.svg")]
@@ -98,11 +98,27 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
         .validate()
         .map_err(|e| format!("--n: {} (got {})", e.rule, e.value))?;
     let setup = StepSetup::new(&params, Vec3::X * a.speed, Vec3::X * command);
-    let sepfs: Vec<Sepf> = setup.sepfs().copied().collect();
+    // With `v` along `v_in` and a command given, the motion SEPF has the
+    // command SEPF's axis and shape: draw it once.
+    let mut sepfs: Vec<Sepf> = Vec::new();
+    for s in setup.sepfs() {
+        let same = sepfs
+            .iter()
+            .any(|t| t.frame == s.frame && t.outer == s.outer && t.inner == s.inner);
+        if !same {
+            sepfs.push(*s);
+        }
+    }
     let Some(main) = sepfs.first().copied() else {
         return Err("with --speed 0 and --command 0 there is no SEPF to draw".into());
     };
-    let kind = format!("{:?}", main.kind).to_lowercase();
+    let kind = if setup.sepfs().count() > sepfs.len() {
+        "command SEPF = motion SEPF".to_string()
+    } else {
+        format!("{:?} SEPF", main.kind)
+            .to_lowercase()
+            .replace("sepf", "SEPF")
+    };
 
     // Extent of the slices: the outer surface plus a margin.
     let x0 = -params.b_o - 1.0;
@@ -115,7 +131,7 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
     title
         .draw(&Text::new(
             format!(
-                "SEPF strength, {kind} SEPF: |v| = {:.2} m/s forward, |v_in| = {:.2} m/s forward, n = {}, d_min = {:.2} m{}",
+                "SEPF strength, {kind}: |v| = {:.2} m/s forward, |v_in| = {:.2} m/s forward, n = {}, d_min = {:.2} m{}",
                 a.speed,
                 command,
                 a.n,
@@ -285,7 +301,7 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .label_font(("sans-serif", 13))
-                .position(SeriesLabelPosition::UpperLeft)
+                .position(SeriesLabelPosition::UpperRight)
                 .draw()
                 .map_err(pe)?;
         }

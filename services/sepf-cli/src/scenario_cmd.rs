@@ -183,6 +183,9 @@ pub struct RandomArgs {
     /// Write an SVG of every collided episode into this directory.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// With --save-failures / --plot: every episode, not only collided ones.
+    #[arg(long)]
+    pub all: bool,
     /// Fewer progress lines on stderr (collisions only).
     #[arg(long, short)]
     pub quiet: bool,
@@ -630,7 +633,7 @@ fn run_random(a: RandomArgs) -> ExitCode {
         t0.elapsed().as_secs_f64()
     );
 
-    for o in outcomes.iter().filter(|o| o.collided) {
+    for o in outcomes.iter().filter(|o| o.collided || a.all) {
         let e = &episodes[o.index as usize];
         if let Some(dir) = &a.save_failures {
             let path = dir.join(format!("{}.toml", e.scenario.name));
