@@ -129,6 +129,10 @@ fn bad_clouds_are_counted_and_the_filter_keeps_going() {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    if fixture_done_at.is_none() {
+        let _ = fixture.kill();
+    }
+    let _ = fixture.wait();
     let sent: Value = serde_json::from_str(fixture_out.join().unwrap().trim())
         .unwrap_or_else(|e| panic!("fixture output: {e}\n{}", fixture_err.join().unwrap()));
     let seqs = |kind: &str| -> Vec<u64> {

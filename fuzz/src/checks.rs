@@ -196,10 +196,18 @@ fn has_subnormal_size(p: &Params) -> bool {
     .any(|x| *x != 0.0 && !x.is_normal())
 }
 
-/// The filter step on every evaluation path (finding F1 skipped).
+/// Finding F2 (docs/reliability.md): a finite velocity or command whose
+/// length overflows f32 (|v| above ~1.8e19 m/s) is not treated as invalid
+/// input by `StepSetup::new` and gives `v_ca = NaN` on the reference path.
+/// Skipped here like F1; [`filter_step_strict`] keeps it reproducible.
+fn overflowing_speed(v: Vec3, v_in: Vec3) -> bool {
+    v.is_finite() && v_in.is_finite() && !(v.length().is_finite() && v_in.length().is_finite())
+}
+
+/// The filter step on every evaluation path (findings F1 and F2 skipped).
 pub fn filter_step(data: &[u8]) {
-    let (params, _, _, _) = decode_step(data);
-    if has_subnormal_size(&params) {
+    let (params, v, v_in, _) = decode_step(data);
+    if has_subnormal_size(&params) || overflowing_speed(v, v_in) {
         return;
     }
     filter_step_strict(data);

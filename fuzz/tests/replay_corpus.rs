@@ -53,3 +53,25 @@ fn filter_step_finding_f1_subnormal_sizes() {
     let data = std::fs::read(dir.join("f1_subnormal_r_u")).unwrap();
     checks::filter_step_strict(&data);
 }
+
+/// Finding F2 (docs/reliability.md): a finite velocity whose length
+/// overflows f32 gives NaN outputs. Fails until `crates/sepf` is fixed.
+#[test]
+#[ignore = "finding F2, fix belongs in crates/sepf (StepSetup::new)"]
+fn filter_step_finding_f2_overflowing_speed() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/filter_step");
+    let data = std::fs::read(dir.join("f2_overflowing_speed")).unwrap();
+    checks::filter_step_strict(&data);
+}
+
+/// Finding F3 (docs/reliability.md): with a large exponent (n = 17.9) the
+/// fast paths differ from the reference by 0.7 % (documented: 1e-5
+/// relative, tested for n <= 8). Fails until `crates/sepf` bounds `n` or
+/// its fast log2/exp2 keep the precision there.
+#[test]
+#[ignore = "finding F3, fix belongs in crates/sepf (fastmath precision or an n range)"]
+fn filter_step_finding_f3_fast_path_precision_at_large_n() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/filter_step");
+    let data = std::fs::read(dir.join("f3_fast_path_precision")).unwrap();
+    checks::filter_step_strict(&data);
+}

@@ -79,7 +79,7 @@ pub fn alive(pid: i32) -> bool {
     let r = unsafe { libc::kill(pid, 0) };
     r == 0
         && std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .map(|s| !s.split(' ').nth(2).is_some_and(|st| st == "Z"))
+            .map(|s| s.split(' ').nth(2).is_none_or(|st| st != "Z"))
             .unwrap_or(false)
 }
 
