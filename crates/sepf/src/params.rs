@@ -116,6 +116,12 @@ impl Default for Params {
     }
 }
 
+/// Largest accepted tip exponent `n` (see [`Params::validate`]).
+pub const MAX_N: f32 = 12.0;
+
+/// Smallest accepted `r_u` (m) and `a_max` (m/s²).
+pub const MIN_SIZE: f32 = 1e-6;
+
 /// A parameter set refused by [`Params::validate`]: which parameter, which rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("parameter `{param}`: {rule} (got {value})")]
@@ -173,11 +179,24 @@ impl Params {
         if self.n < 2.0 {
             return err("n", "must be >= 2", self.n);
         }
+        // Extension: beyond 12 the f32 powers of the fast paths lose the
+        // 1e-5 agreement with the reference (fuzzing found 0.7% at n = 17.9),
+        // and the shape is already within a few % of its box.
+        if self.n > MAX_N {
+            return err("n", "must be <= 12", self.n);
+        }
         if self.r_u <= 0.0 {
             return err("r_u", "must be > 0", self.r_u);
         }
         if self.a_max <= 0.0 {
             return err("a_max", "must be > 0", self.a_max);
+        }
+        // Extension: sizes below a micrometre are no vehicle; subnormal
+        // ones broke the fast paths' reciprocals (found by fuzzing).
+        for (name, v) in [("r_u", self.r_u), ("a_max", self.a_max)] {
+            if v < MIN_SIZE {
+                return err(name, "must be >= 1e-6", v);
+            }
         }
         // Extensions: signs the formulas rely on.
         if self.d_s < 0.0 {
@@ -268,6 +287,9 @@ mod tests {
             ),
             (Params { n: 1.9, ..d }, "n", "must be >= 2"),
             (Params { r_u: 0.0, ..d }, "r_u", "must be > 0"),
+            (Params { r_u: 5.8e-39, ..d }, "r_u", "must be >= 1e-6"),
+            (Params { a_max: 1e-9, ..d }, "a_max", "must be >= 1e-6"),
+            (Params { n: 17.9, ..d }, "n", "must be <= 12"),
             (Params { a_max: 0.0, ..d }, "a_max", "must be > 0"),
             (Params { a_max: -1.0, ..d }, "a_max", "must be > 0"),
             (

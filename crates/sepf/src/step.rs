@@ -132,7 +132,12 @@ impl StepSetup {
     /// Sets up the command and motion SEPFs for velocity `v` and command `v_in`.
     /// `params` must be valid (see [`Params::validate`]).
     pub fn new(params: &Params, v: Vec3, v_in: Vec3) -> StepSetup {
-        let invalid_input = !(v.is_finite() && v_in.is_finite());
+        // A finite vector whose length overflows (|v| ~ 1e36) is as unusable
+        // as a NaN one (found by fuzzing: it made the reference return NaN).
+        let invalid_input = !(v.is_finite()
+            && v_in.is_finite()
+            && v.length().is_finite()
+            && v_in.length().is_finite());
         let (v, v_in_raw) = if invalid_input {
             (Vec3::ZERO, Vec3::ZERO)
         } else {

@@ -52,7 +52,9 @@ fn exponent() -> impl Strategy<Value = f32> {
         Just(4.0),
         Just(7.5),
         Just(6.0),
-        Just(8.0)
+        Just(8.0),
+        Just(11.7),
+        Just(12.0)
     ]
 }
 

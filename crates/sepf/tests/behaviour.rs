@@ -387,3 +387,16 @@ fn auto_path_goes_parallel_only_above_the_crossover() {
     let big = f.step(&wall_ahead(3.0, 10), Vec3::X, Vec3::X);
     assert_eq!(big.diagnostics.path, EvalPath::Parallel);
 }
+
+#[test]
+fn a_finite_velocity_whose_length_overflows_brakes() {
+    // Found by fuzzing: |v| overflowed to infinity and the reference gave NaN.
+    let f = filter(Aggregate::Axial);
+    for path in PATHS {
+        let v = Vec3::new(-1.3e36, -3.3e34, 0.0);
+        let out = f.step_with(path, &wall_ahead(3.0, 3), v, Vec3::X);
+        assert!(out.diagnostics.invalid_input, "{path:?}");
+        assert_eq!(out.v_ref, Vec3::ZERO);
+        assert!(out.v_ca.is_finite());
+    }
+}
