@@ -315,7 +315,7 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
     assert!(names.len() >= 4, "{listed}");
     for name in names {
         let out = sepf()
-            .args(["__service", name, "--version"])
+            .args(["__service", name, "--help"])
             .output()
             .unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
@@ -325,6 +325,6 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
             "{name}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(text.contains(name), "{name} --version printed {text:?}");
+        assert!(text.contains(name), "{name} --help printed {text:?}");
     }
 }
