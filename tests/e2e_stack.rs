@@ -314,10 +314,7 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
         .collect();
     assert!(names.len() >= 4, "{listed}");
     for name in names {
-        let out = sepf()
-            .args(["__service", name, "--help"])
-            .output()
-            .unwrap();
+        let out = sepf().args(["__service", name, "--help"]).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
         assert_eq!(
             out.status.code(),
