@@ -178,6 +178,10 @@ pub fn pointcloud2_to_points(
         }
     }
     let be = layout.is_bigendian;
+    // An empty cloud (width or height 0) has no rows to slice.
+    if w == 0 || h == 0 {
+        return Ok(Vec::new());
+    }
     let mut out = Vec::with_capacity(w * h);
     for r in 0..h {
         let row = &data[r * row_step..r * row_step + row_bytes];
