@@ -44,6 +44,7 @@ mod heartbeat;
 mod ports;
 mod seq;
 mod staleness;
+pub mod stats;
 
 pub use cleanup::{
     domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,

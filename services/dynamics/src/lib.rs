@@ -30,7 +30,8 @@
 //! (`{p50, p90, p99, p999, max, count}`), `trajectory_rows`.
 
 pub mod core;
-pub mod stats;
+/// The stats file and latency summaries, shared by every service.
+pub use sepf_node::stats;
 pub mod trajectory;
 
 use std::path::PathBuf;

@@ -23,7 +23,8 @@
 //! (`{p50, p90, p99, p999, max, count}`).
 
 pub mod core;
-pub mod stats;
+/// The stats file and latency summaries, shared by every service.
+pub use sepf_node::stats;
 
 use std::path::PathBuf;
 use std::time::Duration;
