@@ -175,46 +175,12 @@ pub fn decode_step(data: &[u8]) -> (Params, Vec3, Vec3, Vec<Vec3>) {
     (p, v, v_in, points)
 }
 
-/// Finding F1 (docs/reliability.md): with a subnormal `r_u` or `d_s` (a
-/// vehicle 1e-39 m wide, which `Params::validate` accepts), the fast paths
-/// return `v_ca = 0` where the reference brakes. Until `crates/sepf`
-/// refuses such sizes (or its fast log2 handles subnormals), the fuzz target
-/// skips them so it can keep looking for other faults;
-/// [`filter_step_strict`] keeps the finding reproducible.
-fn has_subnormal_size(p: &Params) -> bool {
-    [
-        p.r_u,
-        p.d_s,
-        p.b_o,
-        p.c_o,
-        p.inner_width(),
-        p.inner_height(),
-        p.margin,
-        p.r_s,
-    ]
-    .iter()
-    .any(|x| *x != 0.0 && !x.is_normal())
-}
-
-/// Finding F2 (docs/reliability.md): a finite velocity or command whose
-/// length overflows f32 (|v| above ~1.8e19 m/s) is not treated as invalid
-/// input by `StepSetup::new` and gives `v_ca = NaN` on the reference path.
-/// Skipped here like F1; [`filter_step_strict`] keeps it reproducible.
-fn overflowing_speed(v: Vec3, v_in: Vec3) -> bool {
-    v.is_finite() && v_in.is_finite() && !(v.length().is_finite() && v_in.length().is_finite())
-}
-
-/// The filter step on every evaluation path (findings F1 and F2 skipped).
-pub fn filter_step(data: &[u8]) {
-    let (params, v, v_in, _) = decode_step(data);
-    if has_subnormal_size(&params) || overflowing_speed(v, v_in) {
-        return;
-    }
-    filter_step_strict(data);
-}
-
 /// The filter step on every evaluation path, every valid parameter set.
-pub fn filter_step_strict(data: &[u8]) {
+///
+/// Findings F1-F3 of docs/reliability.md (subnormal sizes, an overflowing
+/// |v|, n = 17.9) were once skipped here; `crates/sepf` now refuses them
+/// (`Params::validate`, invalid input), so nothing is skipped.
+pub fn filter_step(data: &[u8]) {
     let (params, v, v_in, points) = decode_step(data);
     let Ok(filter) = Filter::new(params) else {
         return;

@@ -43,35 +43,51 @@ fn filter_step_corpus() {
     replay("filter_step", checks::filter_step);
 }
 
-/// Finding F1 (docs/reliability.md): a subnormal `r_u` passes validation and
-/// the fast paths then disagree with the reference. Fails until
-/// `crates/sepf` is fixed; run with `--ignored`.
+fn regression(name: &str) -> Vec<u8> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/regressions/filter_step")
+        .join(name);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Finding F1 (docs/reliability.md): a subnormal `r_u` once passed
+/// validation and the fast paths then returned 0 where the reference
+/// braked. Now `Params::validate` refuses it, naming `r_u`.
 #[test]
-#[ignore = "finding F1, fix belongs in crates/sepf (Params::validate or fastmath)"]
-fn filter_step_finding_f1_subnormal_sizes() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/filter_step");
-    let data = std::fs::read(dir.join("f1_subnormal_r_u")).unwrap();
-    checks::filter_step_strict(&data);
+fn filter_step_finding_f1_subnormal_size_is_refused() {
+    let data = regression("f1_subnormal_r_u");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(params.r_u != 0.0 && !params.r_u.is_normal(), "{params:?}");
+    let err = sepf::Filter::new(params).expect_err("a subnormal r_u must be refused");
+    assert_eq!(err.param, "r_u", "{err}");
+    checks::filter_step(&data);
 }
 
 /// Finding F2 (docs/reliability.md): a finite velocity whose length
-/// overflows f32 gives NaN outputs. Fails until `crates/sepf` is fixed.
+/// overflows f32 once gave NaN outputs. Now it is invalid input: the filter
+/// brakes (v_ref = 0) and says so.
 #[test]
-#[ignore = "finding F2, fix belongs in crates/sepf (StepSetup::new)"]
-fn filter_step_finding_f2_overflowing_speed() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/filter_step");
-    let data = std::fs::read(dir.join("f2_overflowing_speed")).unwrap();
-    checks::filter_step_strict(&data);
+fn filter_step_finding_f2_overflowing_speed_brakes() {
+    let data = regression("f2_overflowing_speed");
+    let (params, v, v_in, points) = checks::decode_step(&data);
+    assert!(v.is_finite() && v_in.is_finite());
+    assert!(!(v.length().is_finite() && v_in.length().is_finite()));
+    let filter = sepf::Filter::new(params).expect("the finding's parameters are valid");
+    let out = filter.step(&points, v, v_in);
+    assert!(out.diagnostics.invalid_input, "{:?}", out.diagnostics);
+    assert_eq!(out.v_ref, sepf::Vec3::ZERO, "invalid input brakes");
+    checks::filter_step(&data);
 }
 
-/// Finding F3 (docs/reliability.md): with a large exponent (n = 17.9) the
-/// fast paths differ from the reference by 0.7 % (documented: 1e-5
-/// relative, tested for n <= 8). Fails until `crates/sepf` bounds `n` or
-/// its fast log2/exp2 keep the precision there.
+/// Finding F3 (docs/reliability.md): at n = 17.9 the fast paths differed
+/// from the reference by 0.7 %. Now n is bounded (n <= 12, where the fast
+/// log2/exp2 keep 1e-5) and the parameter set is refused, naming `n`.
 #[test]
-#[ignore = "finding F3, fix belongs in crates/sepf (fastmath precision or an n range)"]
-fn filter_step_finding_f3_fast_path_precision_at_large_n() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/filter_step");
-    let data = std::fs::read(dir.join("f3_fast_path_precision")).unwrap();
-    checks::filter_step_strict(&data);
+fn filter_step_finding_f3_large_exponent_is_refused() {
+    let data = regression("f3_fast_path_precision");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(params.n > 12.0, "{params:?}");
+    let err = sepf::Filter::new(params).expect_err("n > 12 must be refused");
+    assert_eq!(err.param, "n", "{err}");
+    checks::filter_step(&data);
 }
