@@ -54,6 +54,29 @@ pub struct Health {
     pub stop_grace_ms: u64,
 }
 
+/// A scheduling policy (`sched.policy`), as `sched_setscheduler(2)` knows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SchedPolicy {
+    /// `SCHED_OTHER`: the normal time-shared policy (priority 0).
+    Other,
+    /// `SCHED_FIFO`: real-time, runs until it blocks or a higher priority
+    /// wakes.
+    Fifo,
+    /// `SCHED_RR`: real-time, like FIFO with a time slice among equals.
+    Rr,
+}
+
+/// Highest real-time priority Linux gives `SCHED_FIFO` and `SCHED_RR`.
+pub const SCHED_PRIORITY_MAX: i64 = 99;
+
+/// The scheduling a process is given before exec (`sched = {...}`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sched {
+    pub policy: SchedPolicy,
+    /// 1 to 99 for `Fifo` and `Rr`, 0 for `Other`.
+    pub priority: i32,
+}
+
 /// One process of a validated stack.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProcessSpec {
@@ -80,6 +103,12 @@ pub struct ProcessSpec {
     pub tty: bool,
     pub restart: Restart,
     pub health: Health,
+    /// Scheduling set in the child before exec (`sched = {...}`); `None`:
+    /// inherited from the supervisor.
+    pub sched: Option<Sched>,
+    /// CPU affinity set in the child before exec (`cpus = [...]`, distinct
+    /// indices, ascending); empty: inherited from the supervisor.
+    pub cpus: Vec<usize>,
 }
 
 impl Stack {
@@ -159,6 +188,16 @@ struct RawProcess {
     tty: bool,
     restart: Option<RawRestart>,
     health: Option<RawHealth>,
+    sched: Option<RawSched>,
+    cpus: Option<Vec<i64>>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSched {
+    /// A string (not an enum) so an unknown policy is named by its field.
+    policy: Option<String>,
+    priority: Option<i64>,
 }
 
 /// Defaults when the file says nothing (ARCHITECTURE.md's sketch).
@@ -265,6 +304,86 @@ fn merge_health(
     Ok(h)
 }
 
+const PRIORITY_WITH_OTHER: &str =
+    "must be absent or 0 with policy \"other\" (a priority needs \"fifo\" or \"rr\")";
+
+fn parse_sched(ctx: &Ctx, raw: &RawSched, field: &str) -> Result<Sched, StackError> {
+    let policy = match raw.policy.as_deref() {
+        None | Some("other") => SchedPolicy::Other,
+        Some("fifo") => SchedPolicy::Fifo,
+        Some("rr") => SchedPolicy::Rr,
+        Some(p) => {
+            return Err(ctx.err(
+                format!("{field}.policy"),
+                format!("`{p}` is not a policy: \"other\" (the default), \"fifo\" or \"rr\""),
+            ))
+        }
+    };
+    let at = format!("{field}.priority");
+    let priority = match (policy, raw.priority) {
+        (SchedPolicy::Other, None | Some(0)) => 0,
+        (SchedPolicy::Other, Some(_)) => return Err(ctx.err(at, PRIORITY_WITH_OTHER)),
+        (_, None) => {
+            return Err(ctx.err(
+                at,
+                format!("required with policy \"{policy}\" (1 to {SCHED_PRIORITY_MAX})"),
+            ))
+        }
+        (_, Some(p)) if (1..=SCHED_PRIORITY_MAX).contains(&p) => p as i32,
+        (_, Some(_)) => {
+            return Err(ctx.err(
+                at,
+                format!("must be between 1 and {SCHED_PRIORITY_MAX} with policy \"{policy}\""),
+            ))
+        }
+    };
+    Ok(Sched { policy, priority })
+}
+
+/// The number of CPUs this machine has (configured, online or not), at
+/// most the `CPU_SETSIZE` an affinity mask holds: `cpus` indices must be
+/// below it.
+pub fn machine_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
+    let n = if n < 1 { 1 } else { n as usize };
+    n.min(libc::CPU_SETSIZE as usize)
+}
+
+fn parse_cpus(ctx: &Ctx, raw: &[i64], field: &str) -> Result<Vec<usize>, StackError> {
+    if raw.is_empty() {
+        return Err(ctx.err(
+            field,
+            "must not be empty (leave `cpus` out to keep the supervisor's affinity)",
+        ));
+    }
+    let have = machine_cpus();
+    let mut out: Vec<usize> = Vec::with_capacity(raw.len());
+    for (k, &c) in raw.iter().enumerate() {
+        if c < 0 {
+            return Err(ctx.err(format!("{field}[{k}]"), "must be a CPU index >= 0"));
+        }
+        if c as u64 >= have as u64 {
+            return Err(ctx.err(
+                format!("{field}[{k}]"),
+                format!(
+                    "CPU {c} does not exist: this machine has {have} CPUs (0 to {})",
+                    have - 1
+                ),
+            ));
+        }
+        if let Some(j) = raw[..k].iter().position(|&d| d == c) {
+            return Err(ctx.err(
+                format!("{field}[{k}]"),
+                format!("CPU {c} is listed twice (also {field}[{j}])"),
+            ));
+        }
+        out.push(c as usize);
+    }
+    out.sort_unstable();
+    Ok(out)
+}
+
 fn valid_id(id: &str) -> bool {
     !id.is_empty()
         && id.len() <= PROCESS_ID_MAX_LEN
@@ -366,6 +485,15 @@ pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, Sta
             tty: p.tty,
             restart: merge_restart(&ctx, restart, p.restart.as_ref(), &format!("{f}.restart"))?,
             health: merge_health(&ctx, health, p.health.as_ref(), &format!("{f}.health"))?,
+            sched: p
+                .sched
+                .as_ref()
+                .map(|s| parse_sched(&ctx, s, &format!("{f}.sched")))
+                .transpose()?,
+            cpus: match &p.cpus {
+                Some(c) => parse_cpus(&ctx, c, &format!("{f}.cpus"))?,
+                None => Vec::new(),
+            },
         });
     }
     for (i, p) in processes.iter().enumerate() {
@@ -476,6 +604,39 @@ pub fn load_stack(path: &Path) -> Result<Stack, StackError> {
         .unwrap_or(Path::new("."));
     let base = base.canonicalize().unwrap_or_else(|_| base.to_path_buf());
     parse_stack(&text, &file, &base)
+}
+
+impl fmt::Display for SchedPolicy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            SchedPolicy::Other => "other",
+            SchedPolicy::Fifo => "fifo",
+            SchedPolicy::Rr => "rr",
+        })
+    }
+}
+
+impl SchedPolicy {
+    /// The `SCHED_*` constant for `sched_setscheduler(2)`.
+    pub fn libc_policy(self) -> libc::c_int {
+        match self {
+            SchedPolicy::Other => libc::SCHED_OTHER,
+            SchedPolicy::Fifo => libc::SCHED_FIFO,
+            SchedPolicy::Rr => libc::SCHED_RR,
+        }
+    }
+}
+
+impl fmt::Display for Sched {
+    /// `SCHED_FIFO priority 40`, as a message says what was asked.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let name = match self.policy {
+            SchedPolicy::Other => "SCHED_OTHER",
+            SchedPolicy::Fifo => "SCHED_FIFO",
+            SchedPolicy::Rr => "SCHED_RR",
+        };
+        write!(f, "{name} priority {}", self.priority)
+    }
 }
 
 impl fmt::Display for RestartPolicy {

@@ -6,7 +6,10 @@ pub mod config;
 pub mod health;
 pub mod supervisor;
 
-pub use config::{load_stack, parse_stack, ProcessSpec, Restart, RestartPolicy, Stack, StackError};
+pub use config::{
+    load_stack, machine_cpus, parse_stack, ProcessSpec, Restart, RestartPolicy, Sched, SchedPolicy,
+    Stack, StackError,
+};
 pub use health::{BeatLog, HealthError, IpcHealth};
 pub use supervisor::{
     run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, WaitOutcome,

@@ -16,13 +16,20 @@
 //! terminal back whenever it ends. Its exit 0 stops the stack
 //! ([`StopReason::TtyExited`]).
 //!
+//! A process with `sched` or `cpus` in the stack file gets that scheduling
+//! policy and CPU affinity in the child, before exec (so every thread it
+//! starts inherits them). If the kernel refuses (no CAP_SYS_NICE, RLIMIT_RTPRIO
+//! too low, CPUs not available), the start fails like an exec failure would,
+//! and the log says which process, what was asked, the errno and what to do.
+//!
 //! Liveness comes from a [`HealthSource`]: the iceoryx2 heartbeat subscriber
 //! in the real stack, which is also where the supervisor waits (so SIGINT and
 //! SIGTERM end it cleanly).
 
-use crate::config::{ProcessSpec, RestartPolicy, Stack};
+use crate::config::{ProcessSpec, RestartPolicy, SchedPolicy, Stack};
 use std::collections::{BTreeMap, VecDeque};
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -330,6 +337,104 @@ fn reclaim_terminal(p: &mut Managed) {
     }
 }
 
+/// Which step of applying `sched` / `cpus` failed in the child, sent to the
+/// supervisor over [`StepPipe`] (the errno travels through `spawn`'s error).
+const STEP_AFFINITY: u8 = 1;
+/// `sched_setaffinity` succeeded but the kernel kept only some of the CPUs.
+const STEP_AFFINITY_NARROWED: u8 = 2;
+const STEP_SCHED: u8 = 3;
+
+/// A close-on-exec pipe on which a child that failed to apply its `sched`
+/// or `cpus` writes one byte naming the step, before `spawn` fails.
+struct StepPipe {
+    read: OwnedFd,
+    write: Option<OwnedFd>,
+}
+
+impl StepPipe {
+    fn new() -> Option<StepPipe> {
+        let mut fds = [-1; 2];
+        // SAFETY: pipe2 fills the two-element array; the fds are ours.
+        let rc = unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC | libc::O_NONBLOCK) };
+        if rc != 0 {
+            return None;
+        }
+        // SAFETY: both fds were just created and are owned by nobody else.
+        unsafe {
+            Some(StepPipe {
+                read: OwnedFd::from_raw_fd(fds[0]),
+                write: Some(OwnedFd::from_raw_fd(fds[1])),
+            })
+        }
+    }
+
+    /// The step a child reported, once `spawn` has returned.
+    fn step(mut self) -> Option<u8> {
+        drop(self.write.take());
+        let mut b = [0u8; 1];
+        match std::fs::File::from(self.read).read(&mut b) {
+            Ok(1) => Some(b[0]),
+            _ => None,
+        }
+    }
+}
+
+/// The `cpu_set_t` for `cpus` (validated: distinct, below `CPU_SETSIZE`).
+fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
+    // SAFETY: cpu_set_t is plain bits; CPU_ZERO/CPU_SET only index them, and
+    // the indices are below CPU_SETSIZE (config.rs).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_ZERO(&mut set);
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        set
+    }
+}
+
+/// Why a start failed, when the child reported a `sched` / `cpus` step:
+/// what was asked, the errno text and what to do about it.
+fn apply_failure(spec: &ProcessSpec, step: u8, err: &std::io::Error) -> String {
+    let cpus = spec
+        .cpus
+        .iter()
+        .map(|c| c.to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    match step {
+        STEP_SCHED => {
+            let sched = spec.sched.map(|s| s.to_string()).unwrap_or_default();
+            let mut m = format!("sched = {sched} refused by sched_setscheduler: {err}");
+            let rt = spec.sched.is_some_and(|s| s.policy != SchedPolicy::Other);
+            if rt && err.raw_os_error() == Some(libc::EPERM) {
+                m.push_str(&format!(
+                    "; real-time scheduling needs privilege: run as root, grant CAP_SYS_NICE \
+                     (setcap cap_sys_nice+ep on the supervisor's binary, or systemd \
+                     AmbientCapabilities=CAP_SYS_NICE), or raise `ulimit -r` (RLIMIT_RTPRIO) \
+                     to at least {}",
+                    spec.sched.map_or(0, |s| s.priority)
+                ));
+            }
+            m
+        }
+        STEP_AFFINITY => {
+            let mut m = format!("cpus = [{cpus}] refused by sched_setaffinity: {err}");
+            if err.raw_os_error() == Some(libc::EINVAL) {
+                m.push_str(
+                    "; none of these CPUs is online and allowed to this process (its cgroup cpuset)",
+                );
+            }
+            m
+        }
+        STEP_AFFINITY_NARROWED => format!(
+            "cpus = [{cpus}]: sched_setaffinity kept only some of them; the others are offline \
+             or outside this process's cgroup cpuset"
+        ),
+        _ => err.to_string(),
+    }
+}
+
 /// Forwards a child's output line by line with a `[id]` prefix.
 fn forward(
     id: &str,
@@ -506,8 +611,30 @@ fn spawn(
     }
     let take_terminal = p.spec.tty && owns_terminal();
     let ppid = parent_pid as libc::pid_t;
+    // Scheduling and affinity, prepared here: nothing is allocated after fork.
+    let affinity = (!p.spec.cpus.is_empty()).then(|| cpu_set(&p.spec.cpus));
+    let sched = p.spec.sched.map(|s| {
+        (
+            s.policy.libc_policy(),
+            libc::sched_param {
+                sched_priority: s.priority,
+            },
+        )
+    });
+    let steps = if affinity.is_some() || sched.is_some() {
+        StepPipe::new()
+    } else {
+        None
+    };
+    let step_fd = steps
+        .as_ref()
+        .and_then(|s| s.write.as_ref())
+        .map_or(-1, AsRawFd::as_raw_fd);
     // SAFETY: between fork and exec only async-signal-safe calls (setpgid,
-    // tcsetpgrp, pthread_sigmask, prctl, getppid, _exit), no allocation.
+    // tcsetpgrp, pthread_sigmask, prctl, getppid, _exit, sched_setaffinity,
+    // sched_getaffinity, sched_setscheduler, write), no allocation: the
+    // cpu_set_t and sched_param are copies made before fork, and an
+    // io::Error from a raw errno allocates nothing.
     unsafe {
         cmd.pre_exec(move || {
             libc::setpgid(0, 0);
@@ -527,11 +654,39 @@ fn spawn(
             if libc::getppid() != ppid {
                 libc::_exit(1);
             }
+            // The step that failed goes to the supervisor on the pipe, the
+            // errno through spawn's own error.
+            let fail = |step: u8, err: std::io::Error| {
+                libc::write(step_fd, (&step as *const u8).cast(), 1);
+                Err(err)
+            };
+            if let Some(set) = &affinity {
+                let size = std::mem::size_of::<libc::cpu_set_t>();
+                if libc::sched_setaffinity(0, size, set) != 0 {
+                    return fail(STEP_AFFINITY, std::io::Error::last_os_error());
+                }
+                // The kernel silently drops offline CPUs and those outside
+                // the cpuset: refuse rather than run elsewhere than asked.
+                let mut got: libc::cpu_set_t = std::mem::zeroed();
+                if libc::sched_getaffinity(0, size, &mut got) == 0 && !libc::CPU_EQUAL(&got, set) {
+                    return fail(
+                        STEP_AFFINITY_NARROWED,
+                        std::io::Error::from_raw_os_error(libc::EINVAL),
+                    );
+                }
+            }
+            if let Some((policy, param)) = &sched {
+                if libc::sched_setscheduler(0, *policy, param) != 0 {
+                    return fail(STEP_SCHED, std::io::Error::last_os_error());
+                }
+            }
             Ok(())
         });
     }
     let now = Instant::now();
-    match cmd.spawn() {
+    let spawned = cmd.spawn();
+    let step = steps.and_then(StepPipe::step);
+    match spawned {
         Ok(mut child) => {
             if let Some(out) = child.stdout.take() {
                 forward(&p.spec.id, out, opts.log.clone());
@@ -562,7 +717,11 @@ fn spawn(
         }
         Err(e) => {
             let mut log = opts.log.lock().unwrap_or_else(|e| e.into_inner());
-            let _ = writeln!(log, "[supervisor] cannot start `{}`: {e}", p.spec.id);
+            let why = match step {
+                Some(step) => apply_failure(&p.spec, step, &e),
+                None => e.to_string(),
+            };
+            let _ = writeln!(log, "[supervisor] cannot start `{}`: {why}", p.spec.id);
             drop(log);
             p.child = None;
             p.phase = Phase::Done;
