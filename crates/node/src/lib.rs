@@ -2,7 +2,8 @@
 //! typed ports paired with their twin event services, the `WaitSet` main
 //! loop (notifications, deadlines, intervals, clean exit on SIGINT/SIGTERM),
 //! heartbeats, seq-gap (loss) tracking and the leftover-file cleanup tests
-//! use.
+//! use; and, with the `testing` feature (dev-dependencies only), the
+//! integration tests' support (`testing`).
 //!
 //! Threading: iceoryx2 `ipc::Service` ports are not `Send`, and the types
 //! here hold them, so they stay on the thread that made them (they use `Cell`
@@ -45,6 +46,8 @@ mod ports;
 mod seq;
 mod staleness;
 pub mod stats;
+#[cfg(feature = "testing")]
+pub mod testing;
 
 pub use cleanup::{
     domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,

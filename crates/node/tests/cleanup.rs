@@ -2,12 +2,10 @@
 //! after a clean shutdown; a killed process's resources go away when the
 //! next node of the domain is created; the sweep removes the rest.
 
-mod common;
-
 use std::time::Duration;
 
-use common::{ChildProcess, TestDomain, CHILD_ENV};
 use sepf_msgs::{CloudHeader, Heartbeat, OperatorCommand, Point, VehicleState, VelocityReference};
+use sepf_node::testing::{ChildProcess, TestDomain, CHILD_ENV};
 use sepf_node::{remove_domain_leftovers, EventLoop, Flow, NodeContext, SHM_DIR};
 
 #[test]

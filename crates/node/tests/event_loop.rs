@@ -2,12 +2,10 @@
 //! intervals, heartbeats, and a clean exit on SIGTERM/SIGINT (in a child
 //! process, so the signal cannot reach the other tests' loops).
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::{ChildProcess, TestDomain, CHILD_ENV};
 use sepf_msgs::{Heartbeat, HeartbeatState, OperatorCommand, TopicId, VehicleState};
+use sepf_node::testing::{ChildProcess, TestDomain, CHILD_ENV};
 use sepf_node::{EventLoop, Flow, LoopExit, NodeContext};
 
 #[test]

@@ -1,12 +1,10 @@
 //! Every file a domain has in `/dev/shm` is owner-only, including the
 //! per-domain node counter iceoryx2 creates world-writable (0666).
 
-mod common;
-
 use std::os::unix::fs::PermissionsExt;
 
-use common::TestDomain;
 use sepf_msgs::{OperatorCommand, VehicleState};
+use sepf_node::testing::TestDomain;
 use sepf_node::{is_global_mgmt_segment, NodeContext, SHM_DIR};
 
 fn shm_files(domain: &str) -> Vec<(std::path::PathBuf, u32)> {

@@ -1,13 +1,11 @@
 //! Real iceoryx2, no mocks: two nodes in one process under a fresh domain.
 
-mod common;
-
-use common::TestDomain;
 use iceoryx2::prelude::ZeroCopySend;
 use sepf_msgs::{
     CloudHeader, Heartbeat, OperatorCommand, Point, VehicleState, VelocityReference,
     COMMAND_FLAG_VALID, NO_SEQ,
 };
+use sepf_node::testing::TestDomain;
 use sepf_node::{Message, NodeContext, SeqEvent, SeqStats};
 
 fn two_nodes(domain: &TestDomain) -> (NodeContext, NodeContext) {

@@ -2,15 +2,13 @@
 //! test plays the filter (publishes references) and the observers (reads
 //! vehicle states and heartbeats).
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::{poll, Service, TestDomain};
 use sepf_msgs::{
     monotonic_ns, Heartbeat, HeartbeatState, TopicId, VehicleState, VelocityReference, NO_SEQ,
     STATE_FLAG_COLLIDED, STATE_FLAG_SIMULATED,
 };
+use sepf_node::testing::{poll, ServiceProcess, TestDomain};
 use sepf_node::{NodeContext, Subscriber};
 
 const BIN: &str = env!("CARGO_BIN_EXE_sepf-dynamics");
@@ -47,7 +45,7 @@ fn follows_forward_references_brakes_when_they_stop_and_exits_cleanly() {
     let domain = TestDomain::new("dyn");
     let dir = tempfile::tempdir().unwrap();
     let traj = dir.path().join("trajectory.csv");
-    let mut service = Service::spawn(
+    let mut service = ServiceProcess::spawn(
         BIN,
         &[
             "--domain",
@@ -254,7 +252,7 @@ fn bad_arguments_exit_with_status_2_and_name_the_culprit() {
         ),
     ];
     for (args, needle) in cases {
-        let mut service = Service::spawn(BIN, args, &[]);
+        let mut service = ServiceProcess::spawn(BIN, args, &[]);
         let status = service.wait(Duration::from_secs(10));
         let log = service.log();
         assert_eq!(status.code(), Some(2), "{args:?}: {log}");

@@ -28,7 +28,7 @@ fn stop(filter: &mut FilterProcess) -> serde_json::Value {
 
 #[test]
 fn brakes_before_a_wall_and_carries_the_cloud_then_exits_0_on_sigterm() {
-    let domain = TestDomain::new("wall");
+    let domain = TestDomain::new("flt_wall");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_a", &[]);
     peer.wait_ready(&mut filter, READY);
@@ -111,7 +111,7 @@ fn brakes_before_a_wall_and_carries_the_cloud_then_exits_0_on_sigterm() {
 
 #[test]
 fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
-    let domain = TestDomain::new("stale");
+    let domain = TestDomain::new("flt_stale");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_b", &["--cloud-timeout-ms", "300"]);
     peer.wait_ready(&mut filter, READY);
@@ -187,7 +187,7 @@ fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
 
 #[test]
 fn a_stopped_or_released_command_is_treated_as_zero() {
-    let domain = TestDomain::new("cmd");
+    let domain = TestDomain::new("flt_cmd");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_c", &["--command-timeout-ms", "300"]);
     peer.wait_ready(&mut filter, READY);
@@ -261,7 +261,7 @@ fn a_stopped_or_released_command_is_treated_as_zero() {
 
 #[test]
 fn nonfinite_points_are_counted_and_long_clouds_truncated() {
-    let domain = TestDomain::new("pts");
+    let domain = TestDomain::new("flt_pts");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_d", &["--max-points", "500"]);
     peer.wait_ready(&mut filter, READY);
@@ -325,7 +325,7 @@ fn nonfinite_points_are_counted_and_long_clouds_truncated() {
 
 #[test]
 fn a_fast_command_is_clamped_to_v_max_and_empty_clouds_are_valid() {
-    let domain = TestDomain::new("clamp");
+    let domain = TestDomain::new("flt_clamp");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_e", &[]);
     peer.wait_ready(&mut filter, READY);
@@ -366,7 +366,7 @@ fn a_fast_command_is_clamped_to_v_max_and_empty_clouds_are_valid() {
 
 #[test]
 fn old_and_future_stamps_are_counted() {
-    let domain = TestDomain::new("stamps");
+    let domain = TestDomain::new("flt_stamps");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_g", &[]);
     peer.wait_ready(&mut filter, READY);
@@ -412,7 +412,7 @@ fn run_bad(args: &[&str]) -> (Option<i32>, String) {
 
 #[test]
 fn bad_params_file_exits_2_naming_file_and_parameter() {
-    let domain = TestDomain::new("bad");
+    let domain = TestDomain::new("flt_bad");
     let dir = tempfile::tempdir().unwrap();
     for (text, param) in [
         ("n = 1.5\n", "`n`"),
@@ -449,7 +449,7 @@ fn large_clouds_at_a_high_rate_are_stepped_in_place() {
     // 102 400 points (above the parallel crossover), one every 10 ms: the
     // filter holds the newest cloud while receiving the next (two borrowed
     // samples at most) and steps each one it gets.
-    let domain = TestDomain::new("big");
+    let domain = TestDomain::new("flt_big");
     let mut peer = Peer::new(&domain);
     let mut filter = FilterProcess::spawn(&domain, "filter_h", &[]);
     peer.wait_ready(&mut filter, READY);

@@ -8,7 +8,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use sepf_msgs::{Heartbeat, HeartbeatState, OperatorCommand};
-use sepf_node::{domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, NodeContext};
+use sepf_node::testing::TestDomain;
+use sepf_node::NodeContext;
 
 const MS: u64 = 1_000_000;
 
@@ -33,27 +34,19 @@ v = [0.0, 0.5, 0.0]
 yaw_rate_dps = 45.0
 "#;
 
-struct Domain(String);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = remove_domain_leftovers(&self.0);
-    }
-}
-
 #[test]
 fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
-    let domain = Domain(format!("sepft_op_{:010x}", rand::random::<u64>() >> 24));
+    let domain = TestDomain::new("op");
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("script.toml");
     std::fs::write(&scenario, SCRIPT).unwrap();
     let stats_dir = dir.path().join("stats");
 
-    let ctx = NodeContext::new(&domain.0, "peer").unwrap();
+    let ctx = NodeContext::new(&domain.name, "peer").unwrap();
     let commands = ctx.subscriber::<OperatorCommand>().unwrap();
     let beats = ctx.subscriber::<Heartbeat>().unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_sepf-operator"))
-        .args(["--domain", &domain.0, "--id", "op_t", "--rate-hz", "100"])
+        .args(["--domain", &domain.name, "--id", "op_t", "--rate-hz", "100"])
         .arg("--scenario")
         .arg(&scenario)
         .env("SEPF_STATS_DIR", &stats_dir)
@@ -152,14 +145,7 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
     assert!(text.contains("deadman released"), "{text}");
 
     drop((commands, beats, ctx));
-    let unexpected: Vec<_> = domain_leftovers(&domain.0)
-        .unwrap()
-        .into_iter()
-        .filter(|p| !is_global_mgmt_segment(p))
-        .collect();
-    assert_eq!(unexpected, Vec::<std::path::PathBuf>::new());
-    remove_domain_leftovers(&domain.0).unwrap();
-    assert!(domain_leftovers(&domain.0).unwrap().is_empty());
+    domain.assert_clean_then_sweep();
 }
 
 #[test]

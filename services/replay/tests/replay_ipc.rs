@@ -10,21 +10,8 @@ use sepf_ingest::pcd::{write_pcd, PcdData};
 use sepf_ingest::ply::{write_ply, PlyFormat};
 use sepf_ingest::Vec3;
 use sepf_msgs::Heartbeat;
-use sepf_node::{domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, NodeContext};
-
-struct Domain(String);
-
-impl Domain {
-    fn new(tag: &str) -> Self {
-        Self(format!("sepft_{tag}_{:012x}", rand::random::<u64>() >> 16))
-    }
-}
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = remove_domain_leftovers(&self.0);
-    }
-}
+use sepf_node::testing::TestDomain;
+use sepf_node::NodeContext;
 
 /// Frame `i` has `i + 1` points, all with x = i: its index and length are
 /// visible in every received cloud.
@@ -79,15 +66,15 @@ fn wait(child: &mut Child, timeout: Duration) -> ExitStatus {
 
 #[test]
 fn publishes_frames_in_order_with_increasing_seq_then_exits_0_on_sigterm() {
-    let domain = Domain::new("replay");
+    let domain = TestDomain::new("replay");
     let dir = tempfile::tempdir().unwrap();
     write_frames(dir.path());
 
-    let ctx = NodeContext::new(&domain.0, "test").unwrap();
+    let ctx = NodeContext::new(&domain.name, "test").unwrap();
     let clouds = ctx.cloud_subscriber().unwrap();
     let health = ctx.subscriber::<Heartbeat>().unwrap();
     let mut child = spawn(
-        &domain.0,
+        &domain.name,
         dir.path(),
         &["--rate-hz", "25", "--heartbeat-ms", "50"],
     );
@@ -147,23 +134,19 @@ fn publishes_frames_in_order_with_increasing_seq_then_exits_0_on_sigterm() {
     let status = wait(&mut child, Duration::from_secs(5));
     assert_eq!(status.code(), Some(0), "SIGTERM is a clean stop");
     drop((clouds, health, ctx));
-    let left: Vec<_> = domain_leftovers(&domain.0)
-        .unwrap()
-        .into_iter()
-        .filter(|p| !is_global_mgmt_segment(p))
-        .collect();
+    let left = domain.unexpected_leftovers();
     assert!(left.is_empty(), "clean shutdown leaves nothing: {left:?}");
 }
 
 #[test]
 fn once_publishes_each_frame_then_exits_0_and_bad_input_exits_2() {
-    let domain = Domain::new("replay1");
+    let domain = TestDomain::new("replay1");
     let dir = tempfile::tempdir().unwrap();
     write_frames(dir.path());
-    let ctx = NodeContext::new(&domain.0, "test").unwrap();
+    let ctx = NodeContext::new(&domain.name, "test").unwrap();
     let clouds = ctx.cloud_subscriber().unwrap();
     // Slow enough that the test sees each one.
-    let mut child = spawn(&domain.0, dir.path(), &["--rate-hz", "10", "--once"]);
+    let mut child = spawn(&domain.name, dir.path(), &["--rate-hz", "10", "--once"]);
     let mut lens = Vec::new();
     let end = Instant::now() + Duration::from_secs(10);
     while Instant::now() < end {
@@ -186,7 +169,7 @@ fn once_publishes_each_frame_then_exits_0_and_bad_input_exits_2() {
     .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_sepf-replay"))
         .arg(dir.path())
-        .args(["--domain", &domain.0])
+        .args(["--domain", &domain.name])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));

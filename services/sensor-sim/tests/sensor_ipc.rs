@@ -2,14 +2,12 @@
 //! test plays the dynamics (publishes vehicle states) and the filter
 //! (receives clouds) and compares every cloud with a direct scan.
 
-mod common;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{poll, Service, TestDomain};
 use glam::{EulerRot, Quat, Vec3};
 use sepf_msgs::{monotonic_ns, VehicleState, FRAME_BODY_FLU};
+use sepf_node::testing::{poll, ServiceProcess, TestDomain};
 use sepf_node::{CloudSample, CloudSubscriber, NodeContext};
 use sepf_sim::{Scenario, Sensor};
 
@@ -85,7 +83,7 @@ fn assert_cloud_matches(cloud: &CloudSample, expect: &[Vec3]) {
 /// Waits for a cloud that satisfies `pred`.
 fn cloud_where(
     clouds: &CloudSubscriber,
-    service: &Service,
+    service: &ServiceProcess,
     pred: impl Fn(&CloudSample) -> bool,
 ) -> CloudSample {
     poll(Duration::from_secs(10), || {
@@ -99,7 +97,7 @@ fn clouds_match_a_direct_scan_of_the_start_pose_then_of_the_published_state() {
     let domain = TestDomain::new("sens");
     let dir = tempfile::tempdir().unwrap();
     let (file, scenario) = write_scenario(dir.path());
-    let mut service = Service::spawn(
+    let mut service = ServiceProcess::spawn(
         BIN,
         &[
             "--domain",
@@ -213,7 +211,7 @@ fn max_points_cuts_clouds_and_bad_arguments_exit_2() {
     let domain = TestDomain::new("senscut");
     let dir = tempfile::tempdir().unwrap();
     let (file, scenario) = write_scenario(dir.path());
-    let mut service = Service::spawn(
+    let mut service = ServiceProcess::spawn(
         BIN,
         &[
             "--domain",
@@ -262,7 +260,7 @@ fn max_points_cuts_clouds_and_bad_arguments_exit_2() {
             "--rate-hz",
         ),
     ] {
-        let mut s = Service::spawn(BIN, &args, &[]);
+        let mut s = ServiceProcess::spawn(BIN, &args, &[]);
         assert_eq!(
             s.wait(Duration::from_secs(10)).code(),
             Some(2),

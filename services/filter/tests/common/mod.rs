@@ -1,6 +1,6 @@
-//! Shared by the filter's IPC tests: a fresh random domain (swept on drop),
-//! the real `sepf-filter` binary as a child process, and a peer that plays
-//! sensor, operator and dynamics from the test thread.
+//! Shared by the filter's IPC tests: the real `sepf-filter` binary as a
+//! child process, and a peer that plays sensor, operator and dynamics from
+//! the test thread (the random domain is `sepf_node::testing::TestDomain`).
 
 #![allow(dead_code)]
 
@@ -13,41 +13,9 @@ use sepf_msgs::{
     monotonic_ns, CloudHeader, Heartbeat, HeartbeatState, OperatorCommand, Point, VehicleState,
     VelocityReference, COMMAND_FLAG_VALID,
 };
-use sepf_node::{
-    domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, CloudPublisher, NodeContext,
-    Publisher, Subscriber,
-};
+use sepf_node::{CloudPublisher, NodeContext, Publisher, Subscriber};
 
-pub struct TestDomain {
-    pub name: String,
-}
-
-impl TestDomain {
-    pub fn new(tag: &str) -> Self {
-        Self {
-            name: format!("sepft_flt_{tag}_{:010x}", rand::random::<u64>() >> 24),
-        }
-    }
-
-    /// Asserts that only iceoryx2's persistent per-domain counter is left
-    /// (what a clean shutdown of every node leaves), then sweeps it.
-    pub fn assert_clean_then_sweep(&self) {
-        let unexpected: Vec<_> = domain_leftovers(&self.name)
-            .unwrap()
-            .into_iter()
-            .filter(|p| !is_global_mgmt_segment(p))
-            .collect();
-        assert_eq!(unexpected, Vec::<std::path::PathBuf>::new());
-        remove_domain_leftovers(&self.name).unwrap();
-        assert!(domain_leftovers(&self.name).unwrap().is_empty());
-    }
-}
-
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = remove_domain_leftovers(&self.name);
-    }
-}
+pub use sepf_node::testing::TestDomain;
 
 /// The `sepf-filter` binary running under a test domain.
 pub struct FilterProcess {

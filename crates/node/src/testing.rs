@@ -1,0 +1,270 @@
+//! Support for the integration tests of this crate and of the services
+//! (feature `testing`, enabled only as a dev-dependency feature): a fresh
+//! random iceoryx2 domain swept on drop, a service binary as a child process
+//! whose stderr is kept, a copy of the running test binary as a child, and
+//! polling with a deadline.
+//!
+//! Kept here, next to the cleanup functions it relies on, so every test
+//! suite shares one definition of "a clean shutdown leaves nothing".
+
+use std::io::BufRead;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::Receiver;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::{domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers};
+
+/// A random domain for one test; its files are removed on drop, so a failed
+/// test leaves nothing for the next run.
+pub struct TestDomain {
+    /// The domain (`sepft_<tag>_<12 hex digits>`).
+    pub name: String,
+}
+
+impl TestDomain {
+    /// A new domain named after `tag` (keep it short: a domain has at most
+    /// `sepf_msgs::DOMAIN_MAX_LEN` bytes).
+    pub fn new(tag: &str) -> Self {
+        Self {
+            name: format!("sepft_{tag}_{:012x}", rand::random::<u64>() >> 16),
+        }
+    }
+
+    /// Every file of the domain.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        domain_leftovers(&self.name).expect("listing leftovers")
+    }
+
+    /// Files of the domain other than iceoryx2's persistent per-domain
+    /// counter: what a clean shutdown must not leave.
+    pub fn unexpected_leftovers(&self) -> Vec<PathBuf> {
+        self.leftovers()
+            .into_iter()
+            .filter(|p| !is_global_mgmt_segment(p))
+            .collect()
+    }
+
+    /// Asserts a clean shutdown left only the counter, sweeps, and asserts
+    /// nothing is left at all.
+    pub fn assert_clean_then_sweep(&self) {
+        assert_eq!(self.unexpected_leftovers(), Vec::<PathBuf>::new());
+        remove_domain_leftovers(&self.name).expect("sweep");
+        assert_eq!(self.leftovers(), Vec::<PathBuf>::new());
+    }
+}
+
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        let _ = remove_domain_leftovers(&self.name);
+    }
+}
+
+/// Sends `signal` to the process `pid` (a child of the test).
+fn kill(pid: u32, signal: i32) {
+    let pid = libc::pid_t::try_from(pid).expect("a pid fits in pid_t");
+    // SAFETY: kill(2) of our own child, by its pid; no memory involved.
+    assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
+}
+
+/// A service binary as a child process; its stderr is collected for
+/// assertions and for the failure message. Killed (SIGKILL) on drop if still
+/// running.
+pub struct ServiceProcess {
+    /// The child while it runs (`None` once [`Self::wait`] saw it exit).
+    pub child: Option<Child>,
+    pid: u32,
+    /// Everything it wrote to stderr so far, line by line.
+    pub stderr: Arc<Mutex<String>>,
+}
+
+impl ServiceProcess {
+    /// Starts `bin` with `args` and `envs`. The stack's variables
+    /// (`SEPF_DOMAIN`, `SEPF_PROCESS_ID`, `SEPF_STATS_DIR`) the test itself
+    /// may have inherited are removed, so only what the test passes counts.
+    pub fn spawn(bin: &str, args: &[&str], envs: &[(&str, &str)]) -> Self {
+        let mut cmd = Command::new(bin);
+        cmd.args(args)
+            .env_remove("SEPF_DOMAIN")
+            .env_remove("SEPF_PROCESS_ID")
+            .env_remove("SEPF_STATS_DIR")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        for (k, v) in envs {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("spawning the service");
+        let pid = child.id();
+        let pipe = child.stderr.take().unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let sink = stderr.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(pipe).lines() {
+                let Ok(line) = line else { break };
+                let mut s = sink.lock().unwrap();
+                s.push_str(&line);
+                s.push('\n');
+            }
+        });
+        Self {
+            child: Some(child),
+            pid,
+            stderr,
+        }
+    }
+
+    /// The OS pid (also after the exit).
+    pub fn pid(&self) -> u32 {
+        self.pid
+    }
+
+    /// Its stderr so far.
+    pub fn log(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGTERM`).
+    pub fn signal(&self, signal: i32) {
+        kill(self.pid(), signal);
+    }
+
+    /// Waits up to `timeout` for the exit; panics (with the log) otherwise.
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut().unwrap();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                self.child = None;
+                // Let the reader thread take the last lines.
+                std::thread::sleep(Duration::from_millis(50));
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "service did not exit; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Waits for a log line containing `needle`.
+    pub fn wait_for_log(&self, needle: &str, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while !self.log().contains(needle) {
+            assert!(
+                Instant::now() < deadline,
+                "no log line with {needle:?}; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for ServiceProcess {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+            eprintln!("service log:\n{}", self.log());
+        }
+    }
+}
+
+/// Polls `f` every millisecond until it returns `Some`, at most `timeout`.
+pub fn poll<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// The environment variable that hands a [`ChildProcess`] its domain.
+pub const CHILD_ENV: &str = "SEPF_NODE_TEST_CHILD_DOMAIN";
+
+/// A copy of the running test binary running one ignored "child body" test
+/// with the domain in [`CHILD_ENV`] (a second process without a second
+/// binary); its stdout lines arrive on `lines`.
+pub struct ChildProcess {
+    /// The child.
+    pub child: Child,
+    /// Its stdout, a line at a time.
+    pub lines: Receiver<String>,
+    /// Everything it printed so far.
+    pub output: Arc<Mutex<String>>,
+}
+
+impl ChildProcess {
+    /// Runs the test `test_name` of this binary (`--exact --ignored`) in a
+    /// child with `domain`.
+    pub fn spawn(test_name: &str, domain: &TestDomain) -> Self {
+        let mut child = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                test_name,
+                "--ignored",
+                "--nocapture",
+                "--test-threads=1",
+            ])
+            .env(CHILD_ENV, &domain.name)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        let output = Arc::new(Mutex::new(String::new()));
+        let out = output.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                out.lock().unwrap().push_str(&line);
+                out.lock().unwrap().push('\n');
+                let _ = tx.send(line);
+            }
+        });
+        Self {
+            child,
+            lines,
+            output,
+        }
+    }
+
+    /// Waits (at most 10 s) for a line containing `needle`.
+    pub fn wait_for_line(&self, needle: &str) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) if line.contains(needle) => return,
+                Ok(_) => {}
+                Err(_) => panic!(
+                    "child never printed {needle:?}; output:\n{}",
+                    self.output.lock().unwrap()
+                ),
+            }
+        }
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGTERM`).
+    pub fn signal(&self, signal: i32) {
+        kill(self.child.id(), signal);
+    }
+
+    /// Waits for the exit; returns the status and everything it printed.
+    pub fn wait(mut self) -> (ExitStatus, String) {
+        let status = self.child.wait().unwrap();
+        // Let the reader thread take the last lines.
+        while self.lines.recv_timeout(Duration::from_millis(200)).is_ok() {}
+        let out = self.output.lock().unwrap().clone();
+        (status, out)
+    }
+}
