@@ -2,8 +2,10 @@
 //! typed ports paired with their twin event services, the `WaitSet` main
 //! loop (notifications, deadlines, intervals, clean exit on SIGINT/SIGTERM),
 //! heartbeats, seq-gap (loss) tracking and the leftover-file cleanup tests
-//! use; and, with the `testing` feature (dev-dependencies only), the
-//! integration tests' support (`testing`).
+//! use; around a service's own logic, the argument checks, exit statuses,
+//! stats file and `main` flow they all share ([`service`]); and, with the
+//! `testing` feature (dev-dependencies only), the integration tests' support
+//! (`testing`).
 //!
 //! Threading: iceoryx2 `ipc::Service` ports are not `Send`, and the types
 //! here hold them, so they stay on the thread that made them (they use `Cell`
@@ -44,6 +46,7 @@ mod event_loop;
 mod heartbeat;
 mod ports;
 mod seq;
+pub mod service;
 mod staleness;
 pub mod stats;
 #[cfg(feature = "testing")]

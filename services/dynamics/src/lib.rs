@@ -42,12 +42,13 @@ use hdrhistogram::Histogram;
 use serde_json::{json, Value};
 
 use sepf_msgs::{monotonic_ns, VehicleState, VelocityReference, NO_SEQ};
-use sepf_node::{exit_code, EventLoop, Flow, LoopExit, NodeContext, NodeContextError};
+use sepf_node::service::{open_node, run_main, stats_dir, write_stats_into, ArgError, Identity};
+use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
 use crate::core::{Dynamics, InputState, ReferenceOutcome, TickEvents};
-use crate::stats::{latency_histogram, record_ns, summary, write_stats, RateMeter};
+use crate::stats::{latency_histogram, record_ns, summary, RateMeter};
 use crate::trajectory::TrajectoryWriter;
 
 /// The service's name: the default process id and the stats file's
@@ -99,17 +100,9 @@ pub struct Args {
 /// flag, file or field.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// Neither `--domain` nor `SEPF_DOMAIN`.
-    #[error("--domain: not given and SEPF_DOMAIN is not set")]
-    NoDomain,
-    /// A flag's value breaks its rule.
-    #[error("{flag}: {rule}")]
-    Invalid {
-        /// The flag (or environment variable).
-        flag: &'static str,
-        /// The rule, with the value.
-        rule: String,
-    },
+    /// A flag's value breaks its rule (or `--domain` is missing).
+    #[error(transparent)]
+    Arg(#[from] ArgError),
     /// The scenario cannot be used (names file, field and rule).
     #[error("--scenario: {0}")]
     Scenario(#[from] sepf_sim::ScenarioError),
@@ -144,117 +137,57 @@ impl Config {
     /// Resolves `args` with the environment read through `env` (so tests can
     /// pass their own): `SEPF_DOMAIN`, `SEPF_PROCESS_ID`, `SEPF_STATS_DIR`.
     pub fn resolve(args: Args, env: impl Fn(&str) -> Option<String>) -> Result<Self, ConfigError> {
-        let domain = args
-            .domain
-            .or_else(|| env("SEPF_DOMAIN"))
-            .filter(|d| !d.is_empty())
-            .ok_or(ConfigError::NoDomain)?;
-        sepf_msgs::validate_domain(&domain).map_err(|e| ConfigError::Invalid {
-            flag: "--domain",
-            rule: format!("{domain:?}: {e}"),
-        })?;
-        let id = args
-            .id
-            .or_else(|| env("SEPF_PROCESS_ID"))
-            .filter(|id| !id.is_empty())
-            .unwrap_or_else(|| SERVICE.to_owned());
-        if id.len() > sepf_msgs::PROCESS_ID_LEN || id.contains(['\0', '/']) {
-            return Err(ConfigError::Invalid {
-                flag: "--id",
-                rule: format!("{id:?}: 1..=32 bytes, no NUL or '/'"),
-            });
-        }
-        if args.heartbeat_ms == 0 {
-            return Err(ConfigError::Invalid {
-                flag: "--heartbeat-ms",
-                rule: "must be > 0".into(),
-            });
-        }
+        let Identity {
+            domain,
+            id,
+            heartbeat,
+        } = Identity::resolve(args.domain, args.id, args.heartbeat_ms, SERVICE, &env)?;
         if !(args.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&args.rate_hz)) {
-            return Err(ConfigError::Invalid {
-                flag: "--rate-hz",
-                rule: format!(
+            return Err(ArgError::invalid(
+                "--rate-hz",
+                format!(
                     "{} is outside [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz",
                     args.rate_hz
                 ),
-            });
+            )
+            .into());
         }
         if args.reference_timeout_ms == 0 {
-            return Err(ConfigError::Invalid {
-                flag: "--reference-timeout-ms",
-                rule: "must be > 0".into(),
-            });
+            return Err(ArgError::invalid("--reference-timeout-ms", "must be > 0").into());
         }
         if !(args.trajectory_hz.is_finite()
             && args.trajectory_hz > 0.0
             && args.trajectory_hz <= args.rate_hz)
         {
-            return Err(ConfigError::Invalid {
-                flag: "--trajectory-hz",
-                rule: format!(
+            return Err(ArgError::invalid(
+                "--trajectory-hz",
+                format!(
                     "{} must be > 0 and at most --rate-hz ({})",
                     args.trajectory_hz, args.rate_hz
                 ),
-            });
+            )
+            .into());
         }
         let scenario = load_scenario_arg(&args.scenario)?;
         Ok(Self {
             domain,
             id,
-            heartbeat: Duration::from_millis(args.heartbeat_ms),
+            heartbeat,
             scenario_arg: args.scenario,
             scenario,
             rate_hz: args.rate_hz,
             reference_timeout: Duration::from_millis(args.reference_timeout_ms),
             trajectory: args.trajectory,
             trajectory_hz: args.trajectory_hz,
-            stats_dir: env("SEPF_STATS_DIR")
-                .filter(|d| !d.is_empty())
-                .map(PathBuf::from),
+            stats_dir: stats_dir(&env),
         })
     }
 }
 
-/// [`run`] failed.
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    /// A file named in the arguments cannot be written (exit 2).
-    #[error("{0}")]
-    Usage(String),
-    /// iceoryx2 setup failed: node, ports, WaitSet (exit 3, see
-    /// `sepf_node::exit_code::SETUP`).
-    #[error("setup: {0}")]
-    Setup(String),
-    /// The main loop failed (exit 1).
-    #[error("runtime: {0}")]
-    Runtime(String),
-}
-
-impl RunError {
-    /// The process exit status for this error.
-    pub const fn exit_code(&self) -> i32 {
-        match self {
-            Self::Usage(_) => exit_code::USAGE,
-            Self::Setup(_) => exit_code::SETUP,
-            Self::Runtime(_) => exit_code::FAILURE,
-        }
-    }
-}
-
 /// What a clean run ended with.
-#[derive(Debug, Clone)]
-pub struct Report {
-    /// Why the loop ended (`None`: a signal arrived during setup).
-    pub exit: Option<LoopExit>,
-    /// The stats (the file's content).
-    pub stats: Value,
-    /// Where the stats file went, if `SEPF_STATS_DIR` was set.
-    pub stats_file: Option<PathBuf>,
-}
-
-fn setup(what: &str, e: impl std::fmt::Display) -> RunError {
-    RunError::Setup(format!("{what}: {e}"))
-}
+pub use sepf_node::service::Report;
+/// [`run`] failed (`Usage`: the trajectory file cannot be written).
+pub use sepf_node::service::RunError;
 
 /// Everything measured outside [`Dynamics`].
 struct Measures {
@@ -270,36 +203,32 @@ struct Measures {
 /// exit. Never blocks outside the `EventLoop`.
 pub fn run(config: &Config) -> Result<Report, RunError> {
     let start_ns = monotonic_ns();
-    let ctx = match NodeContext::new(&config.domain, &config.id) {
-        Ok(ctx) => ctx,
-        Err(NodeContextError::TerminationRequested) => {
-            eprintln!("terminated during setup");
-            return Ok(Report {
-                exit: None,
-                stats: json!({"id": config.id, "pid": std::process::id(), "service": SERVICE}),
-                stats_file: None,
-            });
-        }
-        Err(e) => return Err(RunError::Setup(e.to_string())),
+    let Some(ctx) =
+        open_node(&config.domain, &config.id).map_err(|e| RunError::Setup(e.to_string()))?
+    else {
+        eprintln!("terminated during setup");
+        return Ok(Report::setup_interrupted(
+            json!({"id": config.id, "pid": std::process::id(), "service": SERVICE}),
+        ));
     };
     // The subscriber before the publisher: once a peer sees our first state,
     // our subscription exists and no reference it sends is missed.
     let references = ctx
         .subscriber::<VelocityReference>()
-        .map_err(|e| setup("filter/reference", e))?;
+        .map_err(|e| RunError::setup("filter/reference", e))?;
     let states = ctx
         .publisher::<VehicleState>()
-        .map_err(|e| setup("vehicle/state", e))?;
-    let event_loop =
-        EventLoop::with_heartbeat(&ctx, config.heartbeat).map_err(|e| setup("event loop", e))?;
+        .map_err(|e| RunError::setup("vehicle/state", e))?;
+    let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)
+        .map_err(|e| RunError::setup("event loop", e))?;
     event_loop.track(&references);
     let reference_wake = event_loop
         .attach(&references)
-        .map_err(|e| setup("attach filter/reference", e))?;
+        .map_err(|e| RunError::setup("attach filter/reference", e))?;
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     let tick = event_loop
         .attach_interval(period)
-        .map_err(|e| setup("attach interval", e))?;
+        .map_err(|e| RunError::setup("attach interval", e))?;
 
     let mut trajectory = match &config.trajectory {
         Some(path) => Some(
@@ -444,18 +373,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         stats["end_to_end_us"]["p99"],
         stats["end_to_end_us"]["max"],
     );
-    let stats_file = match &config.stats_dir {
-        Some(dir) => match write_stats(dir, &config.id, std::process::id(), &stats) {
-            Ok(path) => Some(path),
-            Err(e) => {
-                return Err(RunError::Runtime(format!(
-                    "stats file in {}: {e}",
-                    dir.display()
-                )))
-            }
-        },
-        None => None,
-    };
+    let stats_file = write_stats_into(config.stats_dir.as_deref(), &config.id, &stats)?;
     Ok(Report {
         exit: Some(exit),
         stats,
@@ -550,25 +468,17 @@ fn stats_json(
 /// environment, run, and return the exit status (0 clean stop, 2 bad
 /// arguments, 3 IPC setup, 1 runtime failure).
 pub fn main_with(args: Args) -> i32 {
-    let config = match Config::resolve(args, |k| std::env::var(k).ok()) {
-        Ok(config) => config,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return exit_code::USAGE;
-        }
-    };
-    match run(&config) {
-        Ok(report) => {
+    run_main(
+        "error: ",
+        Config::resolve(args, |k| std::env::var(k).ok()),
+        |config| run(&config),
+        |report| {
             if let Some(path) = report.stats_file {
                 eprintln!("stats: {}", path.display());
             }
             exit_code::OK
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            e.exit_code()
-        }
-    }
+        },
+    )
 }
 
 #[cfg(test)]
@@ -589,7 +499,7 @@ mod tests {
     fn domain_comes_from_the_flag_or_the_environment() {
         assert!(matches!(
             Config::resolve(args(&[]), no_env),
-            Err(ConfigError::NoDomain)
+            Err(ConfigError::Arg(ArgError::NoDomain))
         ));
         let env = |k: &str| match k {
             "SEPF_DOMAIN" => Some("env_dom".to_string()),

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use sepf::{Aggregate, Params};
+use sepf_node::service::{check_domain_and_id, IdentityError};
 use serde_json::{json, Value};
 
 use crate::core::Timeouts;
@@ -95,17 +96,9 @@ pub struct FilterConfig {
 /// The configuration is unusable (exit status 2).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ConfigError {
-    /// `--domain` breaks the domain rule.
-    #[error("--domain {domain:?}: {rule}")]
-    Domain {
-        /// The refused domain.
-        domain: String,
-        /// The rule broken.
-        rule: String,
-    },
-    /// `--id` is empty, longer than 32 bytes or contains a NUL.
-    #[error("--id {0:?}: must be 1..=32 bytes without NUL")]
-    Id(String),
+    /// `--domain` or `--id` breaks its rule.
+    #[error(transparent)]
+    Identity(#[from] IdentityError),
     /// The scenario cannot be loaded (names file and field).
     #[error("--scenario {0}")]
     Scenario(String),
@@ -117,13 +110,7 @@ pub enum ConfigError {
 impl Args {
     /// Loads the scenario and parameter files and checks everything.
     pub fn resolve(&self) -> Result<FilterConfig, ConfigError> {
-        sepf_msgs::validate_domain(&self.domain).map_err(|e| ConfigError::Domain {
-            domain: self.domain.clone(),
-            rule: e.to_string(),
-        })?;
-        if sepf_msgs::encode_process_id(&self.id).is_none() || self.id.is_empty() {
-            return Err(ConfigError::Id(self.id.clone()));
-        }
+        check_domain_and_id(&self.domain, &self.id)?;
         let scenario = match &self.scenario {
             Some(s) => Some(
                 sepf_sim::resolve::load_scenario_arg(s)

@@ -32,25 +32,20 @@ pub mod service;
 pub mod stats;
 
 pub use config::{Args, ConfigError, FilterConfig};
-pub use service::{run, RunSummary, ServiceError};
+pub use sepf_node::service::Report;
+pub use service::{run, ServiceError};
 
 /// What `main` does with parsed arguments: resolve, run, exit status. Also
 /// the entry of `sepf __service sepf-filter` (the multi-call binary).
 pub fn main_with(args: Args) -> i32 {
-    let config = match args.resolve() {
-        Ok(config) => config,
-        Err(e) => {
-            eprintln!("sepf-filter: {e}");
-            return sepf_node::exit_code::USAGE;
-        }
-    };
-    match run(&config) {
-        Ok(summary) => summary
-            .exit
-            .map_or(sepf_node::exit_code::OK, |exit| exit.exit_code()),
-        Err(e) => {
-            eprintln!("sepf-filter: {e}");
-            e.exit_code()
-        }
-    }
+    sepf_node::service::run_main(
+        "sepf-filter: ",
+        args.resolve(),
+        |config| run(&config),
+        |report| {
+            report
+                .exit
+                .map_or(sepf_node::exit_code::OK, |exit| exit.exit_code())
+        },
+    )
 }

@@ -19,9 +19,10 @@ use core::time::Duration;
 use sepf_msgs::{
     monotonic_ns, OperatorCommand, ReferenceStatus, VehicleState, VelocityReference, FRAME_BODY_FLU,
 };
+use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit,
-    NodeContext, NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContextError,
+    PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
 };
 use serde_json::{json, Value};
 
@@ -65,13 +66,10 @@ impl ServiceError {
     }
 }
 
-/// How a run ended, with its stats document.
-#[derive(Debug, Clone)]
-pub struct RunSummary {
-    /// Why the loop ended (`None`: a signal arrived during setup).
-    pub exit: Option<LoopExit>,
-    /// The stats document (also written to `$SEPF_STATS_DIR`).
-    pub stats: Value,
+impl ServiceFailure for ServiceError {
+    fn exit_code(&self) -> i32 {
+        ServiceError::exit_code(self)
+    }
 }
 
 /// What the last published reference was about.
@@ -370,23 +368,16 @@ impl Service {
 
 /// Runs the filter service until SIGINT/SIGTERM (or a failure), then writes
 /// the stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
-pub fn run(config: &FilterConfig) -> Result<RunSummary, ServiceError> {
+pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
     let filter = sepf::Filter::new(config.params)?;
     eprintln!(
         "sepf-filter {}: config {}",
         env!("CARGO_PKG_VERSION"),
         config.to_json()
     );
-    let ctx = match NodeContext::new(&config.domain, &config.id) {
-        Ok(ctx) => ctx,
-        Err(NodeContextError::TerminationRequested) => {
-            eprintln!("termination requested during setup");
-            return Ok(RunSummary {
-                exit: None,
-                stats: Value::Null,
-            });
-        }
-        Err(e) => return Err(ServiceError::Node(e)),
+    let Some(ctx) = open_node(&config.domain, &config.id).map_err(ServiceError::Node)? else {
+        eprintln!("termination requested during setup");
+        return Ok(Report::setup_interrupted(Value::Null));
     };
     let clouds = ctx.cloud_subscriber()?;
     let commands = ctx.subscriber::<OperatorCommand>()?;
@@ -460,18 +451,15 @@ pub fn run(config: &FilterConfig) -> Result<RunSummary, ServiceError> {
         compact_statuses(&svc.stats),
         doc["received"]
     );
-    match stats::write_stats_file(&config.id, &doc) {
-        Ok(Some(path)) => eprintln!("stats written to {}", path.display()),
-        Ok(None) => {}
-        Err(e) => eprintln!("cannot write the stats file: {e}"),
-    }
+    let stats_file = write_stats_file_logged(&config.id, &doc);
     if let Some(e) = failure {
         return Err(e);
     }
     let exit = exit?;
-    Ok(RunSummary {
+    Ok(Report {
         exit: Some(exit),
         stats: doc,
+        stats_file,
     })
 }
 

@@ -1,7 +1,7 @@
-//! What the filter counts while it runs, and the stats file written at exit
-//! (`$SEPF_STATS_DIR/<id>.<pid>.json`, merged by the supervisor's report).
-
-use std::path::{Path, PathBuf};
+//! What the filter counts while it runs, and the stats document written at
+//! exit (`$SEPF_STATS_DIR/<id>.<pid>.json` through
+//! `sepf_node::service::write_stats_file_logged`, merged by the supervisor's
+//! report).
 
 use hdrhistogram::Histogram;
 use sepf_msgs::{ReferenceStatus, OPERATOR_COMMAND, SENSOR_POINTS, VEHICLE_STATE};
@@ -166,28 +166,6 @@ pub fn stats_json(id: &str, seq: [SeqStats; 3], stats: &FilterStats, extra: Valu
         doc.extend(extra);
     }
     doc
-}
-
-/// Where the stats file of process `id` goes in `dir`: `<id>.<pid>.json`
-/// (the pid keeps a restarted process from overwriting its predecessor's).
-pub fn stats_path(dir: &Path, id: &str) -> PathBuf {
-    dir.join(format!("{id}.{}.json", std::process::id()))
-}
-
-/// Writes `doc` to `$SEPF_STATS_DIR/<id>.<pid>.json` when the variable is
-/// set (creating the directory); returns the path written.
-pub fn write_stats_file(id: &str, doc: &Value) -> std::io::Result<Option<PathBuf>> {
-    let Some(dir) = std::env::var_os("SEPF_STATS_DIR") else {
-        return Ok(None);
-    };
-    let dir = PathBuf::from(dir);
-    std::fs::create_dir_all(&dir)?;
-    let path = stats_path(&dir, id);
-    // Write then rename, so a reader never sees half a file.
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec_pretty(doc)?)?;
-    std::fs::rename(&tmp, &path)?;
-    Ok(Some(path))
 }
 
 #[cfg(test)]

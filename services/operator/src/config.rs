@@ -3,6 +3,7 @@
 use core::time::Duration;
 
 use clap::Parser;
+use sepf_node::service::{check_domain_and_id, IdentityError};
 use serde_json::{json, Value};
 
 use crate::keyboard::KeyboardOptions;
@@ -84,17 +85,9 @@ fn parse_rate(s: &str) -> Result<f64, String> {
 /// The configuration is unusable (exit status 2).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ConfigError {
-    /// `--domain` breaks the domain rule.
-    #[error("--domain {domain:?}: {rule}")]
-    Domain {
-        /// The refused domain.
-        domain: String,
-        /// The rule broken.
-        rule: String,
-    },
-    /// `--id` is empty, longer than 32 bytes or contains a NUL.
-    #[error("--id {0:?}: must be 1..=32 bytes without NUL")]
-    Id(String),
+    /// `--domain` or `--id` breaks its rule.
+    #[error(transparent)]
+    Identity(#[from] IdentityError),
     /// The source cannot be built (names the file and field).
     #[error(transparent)]
     Source(#[from] SourceError),
@@ -141,13 +134,7 @@ impl core::fmt::Debug for OperatorConfig {
 impl Args {
     /// Checks the arguments and builds the source.
     pub fn resolve(&self) -> Result<OperatorConfig, ConfigError> {
-        sepf_msgs::validate_domain(&self.domain).map_err(|e| ConfigError::Domain {
-            domain: self.domain.clone(),
-            rule: e.to_string(),
-        })?;
-        if self.id.is_empty() || sepf_msgs::encode_process_id(&self.id).is_none() {
-            return Err(ConfigError::Id(self.id.clone()));
-        }
+        check_domain_and_id(&self.domain, &self.id)?;
         let view = match self.source {
             SourceKind::Keyboard => {
                 if !(self.view_range.is_finite() && self.view_range >= 0.5) {

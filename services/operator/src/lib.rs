@@ -16,26 +16,16 @@ pub mod tui;
 pub mod view;
 
 pub use config::{Args, ConfigError, OperatorConfig};
-pub use service::{run, RunSummary, ServiceError};
+pub use sepf_node::service::Report;
+pub use service::{run, ServiceError};
 pub use source::{CommandSource, PilotCommand, ScriptSource, SourceKind};
 
 /// What `main` does with parsed arguments: resolve, run, exit status. Also
 /// the entry of `sepf __service sepf-operator` (the multi-call binary).
 pub fn main_with(args: Args) -> i32 {
-    let config = match args.resolve() {
-        Ok(config) => config,
-        Err(e) => {
-            eprintln!("sepf-operator: {e}");
-            return sepf_node::exit_code::USAGE;
-        }
-    };
-    match run(config) {
-        Ok(summary) => summary
+    sepf_node::service::run_main("sepf-operator: ", args.resolve(), run, |report| {
+        report
             .exit
-            .map_or(sepf_node::exit_code::OK, |exit| exit.exit_code()),
-        Err(e) => {
-            eprintln!("sepf-operator: {e}");
-            e.exit_code()
-        }
-    }
+            .map_or(sepf_node::exit_code::OK, |exit| exit.exit_code())
+    })
 }

@@ -8,12 +8,12 @@ use core::time::Duration;
 use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::io::IsTerminal;
-use std::path::PathBuf;
 
 use sepf_msgs::{
     monotonic_ns, OperatorCommand, VehicleState, VelocityReference, COMMAND_FLAG_VALID,
     OPERATOR_COMMAND,
 };
+use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
     exit_code, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit, NodeContext,
     NodeContextError, PortError, Publisher, Subscriber,
@@ -63,13 +63,10 @@ impl ServiceError {
     }
 }
 
-/// How a run ended, with its stats document.
-#[derive(Debug, Clone)]
-pub struct RunSummary {
-    /// Why the loop ended (`None`: a signal arrived during setup).
-    pub exit: Option<LoopExit>,
-    /// The stats document (also written to `$SEPF_STATS_DIR`).
-    pub stats: Value,
+impl ServiceFailure for ServiceError {
+    fn exit_code(&self) -> i32 {
+        ServiceError::exit_code(self)
+    }
 }
 
 /// The operator's message for `pilot`, taken at `taken_ns` (monotonic).
@@ -232,41 +229,21 @@ impl LiveView {
     }
 }
 
-fn write_stats_file(id: &str, doc: &Value) -> std::io::Result<Option<PathBuf>> {
-    let Some(dir) = std::env::var_os("SEPF_STATS_DIR") else {
-        return Ok(None);
-    };
-    let dir = PathBuf::from(dir);
-    std::fs::create_dir_all(&dir)?;
-    let path = dir.join(format!("{id}.{}.json", std::process::id()));
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec_pretty(doc)?)?;
-    std::fs::rename(&tmp, &path)?;
-    Ok(Some(path))
-}
-
 /// Runs the operator until SIGINT/SIGTERM (or a failure), then writes the
 /// stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
 ///
 /// Stats: `{"id", "pid", "received": {}, "lost": {}, "published":
 /// {"operator/command": n}, "publish_errors", "changes", "elapsed_s",
 /// "loop_count", "config"}`.
-pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
+pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
     eprintln!(
         "sepf-operator {}: config {}",
         env!("CARGO_PKG_VERSION"),
         config.to_json()
     );
-    let ctx = match NodeContext::new(&config.domain, &config.id) {
-        Ok(ctx) => ctx,
-        Err(NodeContextError::TerminationRequested) => {
-            eprintln!("termination requested during setup");
-            return Ok(RunSummary {
-                exit: None,
-                stats: Value::Null,
-            });
-        }
-        Err(e) => return Err(ServiceError::Node(e)),
+    let Some(ctx) = open_node(&config.domain, &config.id).map_err(ServiceError::Node)? else {
+        eprintln!("termination requested during setup");
+        return Ok(Report::setup_interrupted(Value::Null));
     };
     let publisher = ctx.publisher::<OperatorCommand>()?;
     let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)?;
@@ -366,17 +343,14 @@ pub fn run(mut config: OperatorConfig) -> Result<RunSummary, ServiceError> {
         "stopping: {} commands published over {elapsed_s:.1} s",
         poller.published
     );
-    match write_stats_file(&config.id, &doc) {
-        Ok(Some(path)) => eprintln!("stats written to {}", path.display()),
-        Ok(None) => {}
-        Err(e) => eprintln!("cannot write the stats file: {e}"),
-    }
+    let stats_file = write_stats_file_logged(&config.id, &doc);
     if let Some(e) = failure {
         return Err(e);
     }
-    Ok(RunSummary {
+    Ok(Report {
         exit: Some(exit?),
         stats: doc,
+        stats_file,
     })
 }
 

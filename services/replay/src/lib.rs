@@ -44,7 +44,8 @@ use sepf_ingest::timing::{recorded_gaps, TimeUnit};
 use sepf_ingest::transform::{parse_triple, Mount};
 use sepf_ingest::voxel::voxel_downsample;
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, FRAME_BODY_FLU};
-use sepf_node::{exit_code, EventLoop, Flow, LoopExit, NodeContext, NodeContextError};
+use sepf_node::service::{open_node, run_main, ArgError, Identity};
+use sepf_node::{exit_code, EventLoop, Flow, LoopExit};
 
 /// The service's name: the default process id.
 pub const SERVICE: &str = "sepf-replay";
@@ -133,23 +134,15 @@ fn parse_unit(s: &str) -> Result<TimeUnit, String> {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// A flag's value breaks its rule.
-    #[error("{flag}: {rule}")]
-    Invalid {
-        /// The flag.
-        flag: &'static str,
-        /// The rule, with the value.
-        rule: String,
-    },
+    #[error(transparent)]
+    Arg(#[from] ArgError),
     /// A file could not be used (names the file, position and rule).
     #[error(transparent)]
     Input(#[from] sepf_ingest::IngestError),
 }
 
 fn invalid(flag: &'static str, rule: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid {
-        flag,
-        rule: rule.into(),
-    }
+    ArgError::invalid(flag, rule).into()
 }
 
 /// Everything [`run`] needs: the frames ready to send and the schedule.
@@ -181,20 +174,11 @@ pub struct Plan {
 /// Resolves the arguments, loads and transforms every frame, and computes
 /// the schedule. All input errors surface here, before any IPC.
 pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
-    sepf_msgs::validate_domain(&args.domain)
-        .map_err(|e| invalid("--domain", format!("{:?}: {e}", args.domain)))?;
-    if args.id.is_empty()
-        || args.id.len() > sepf_msgs::PROCESS_ID_LEN
-        || args.id.contains(['\0', '/'])
-    {
-        return Err(invalid(
-            "--id",
-            format!("{:?}: 1..=32 bytes, no NUL or '/'", args.id),
-        ));
-    }
-    if args.heartbeat_ms == 0 {
-        return Err(invalid("--heartbeat-ms", "must be > 0"));
-    }
+    let Identity {
+        domain,
+        id,
+        heartbeat,
+    } = Identity::check(args.domain.clone(), args.id.clone(), args.heartbeat_ms)?;
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= MAX_RATE_HZ) {
         return Err(invalid(
             "--rate-hz",
@@ -334,9 +318,9 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
     }
     let max_points = frames.iter().map(Vec::len).max().unwrap_or(0).max(1);
     Ok(Plan {
-        domain: args.domain.clone(),
-        id: args.id.clone(),
-        heartbeat: Duration::from_millis(args.heartbeat_ms),
+        domain,
+        id,
+        heartbeat,
         frames,
         names,
         gaps_ns,
@@ -415,45 +399,26 @@ impl Schedule {
     }
 }
 
-/// [`run`] failed.
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    /// iceoryx2 setup failed (exit 3).
-    #[error("setup: {0}")]
-    Setup(String),
-    /// The main loop failed (exit 1).
-    #[error("runtime: {0}")]
-    Runtime(String),
-}
-
-impl RunError {
-    /// The process exit status for this error.
-    pub const fn exit_code(&self) -> i32 {
-        match self {
-            Self::Setup(_) => exit_code::SETUP,
-            Self::Runtime(_) => exit_code::FAILURE,
-        }
-    }
-}
+/// [`run`] failed (only `Setup` or `Runtime`: the input was all checked by
+/// [`plan`]).
+pub use sepf_node::service::RunError;
 
 /// Publishes the plan until SIGINT/SIGTERM (or, with `--once`, the last
 /// frame). Returns the clouds sent and why it stopped (`None`: a signal
 /// during setup). Never blocks outside the `EventLoop`.
 pub fn run(plan: &Plan) -> Result<(u64, Option<LoopExit>), RunError> {
-    let setup = |what: &str, e: &dyn std::fmt::Display| RunError::Setup(format!("{what}: {e}"));
-    let ctx = match NodeContext::new(&plan.domain, &plan.id) {
-        Ok(ctx) => ctx,
-        Err(NodeContextError::TerminationRequested) => return Ok((0, None)),
-        Err(e) => return Err(setup("node", &e)),
+    let Some(ctx) = open_node(&plan.domain, &plan.id).map_err(|e| RunError::setup("node", e))?
+    else {
+        return Ok((0, None));
     };
     let clouds = ctx
         .cloud_publisher(plan.max_points)
-        .map_err(|e| setup("sensor/points", &e))?;
-    let event_loop =
-        EventLoop::with_heartbeat(&ctx, plan.heartbeat).map_err(|e| setup("event loop", &e))?;
+        .map_err(|e| RunError::setup("sensor/points", e))?;
+    let event_loop = EventLoop::with_heartbeat(&ctx, plan.heartbeat)
+        .map_err(|e| RunError::setup("event loop", e))?;
     let tick = event_loop
         .attach_interval(plan.tick)
-        .map_err(|e| setup("attach interval", &e))?;
+        .map_err(|e| RunError::setup("attach interval", e))?;
     let mut schedule = Schedule::new(plan.gaps_ns.clone(), plan.once, monotonic_ns());
     let mut fatal = None;
     event_loop.set_ready();
@@ -502,23 +467,15 @@ pub fn run(plan: &Plan) -> Result<(u64, Option<LoopExit>), RunError> {
 
 /// The whole program: plan, run, report; returns the exit status.
 pub fn main_with(args: Args) -> i32 {
-    let plan = match plan(&args) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("sepf-replay: {e}");
-            return exit_code::USAGE;
-        }
-    };
-    match run(&plan) {
-        Ok((sent, exit)) => {
+    run_main(
+        "sepf-replay: ",
+        plan(&args),
+        |plan| run(&plan),
+        |(sent, exit)| {
             eprintln!("stopped ({exit:?}): {sent} clouds published");
             exit_code::OK
-        }
-        Err(e) => {
-            eprintln!("sepf-replay: {e}");
-            e.exit_code()
-        }
-    }
+        },
+    )
 }
 
 #[cfg(test)]

@@ -30,15 +30,16 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Parser;
-use serde_json::{json, Value};
+use serde_json::json;
 
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, VehicleState, FRAME_BODY_FLU};
-use sepf_node::{exit_code, EventLoop, Flow, LoopExit, NodeContext, NodeContextError};
+use sepf_node::service::{open_node, run_main, stats_dir, write_stats_into, ArgError, Identity};
+use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
 use crate::core::{PoseSource, SensorSim};
-use crate::stats::{latency_histogram, record_ns, summary, write_stats, RateMeter};
+use crate::stats::{latency_histogram, record_ns, summary, RateMeter};
 
 /// The service's name: the default process id and the stats file's
 /// `service`.
@@ -84,17 +85,9 @@ pub struct Args {
 /// flag, file or field.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// Neither `--domain` nor `SEPF_DOMAIN`.
-    #[error("--domain: not given and SEPF_DOMAIN is not set")]
-    NoDomain,
-    /// A flag's value breaks its rule.
-    #[error("{flag}: {rule}")]
-    Invalid {
-        /// The flag.
-        flag: &'static str,
-        /// The rule, with the value.
-        rule: String,
-    },
+    /// A flag's value breaks its rule (or `--domain` is missing).
+    #[error(transparent)]
+    Arg(#[from] ArgError),
     /// The scenario cannot be used (names file, field and rule).
     #[error("--scenario: {0}")]
     Scenario(#[from] sepf_sim::ScenarioError),
@@ -125,103 +118,47 @@ impl Config {
     /// Resolves `args` with the environment read through `env`:
     /// `SEPF_DOMAIN`, `SEPF_PROCESS_ID`, `SEPF_STATS_DIR`.
     pub fn resolve(args: Args, env: impl Fn(&str) -> Option<String>) -> Result<Self, ConfigError> {
-        let domain = args
-            .domain
-            .or_else(|| env("SEPF_DOMAIN"))
-            .filter(|d| !d.is_empty())
-            .ok_or(ConfigError::NoDomain)?;
-        sepf_msgs::validate_domain(&domain).map_err(|e| ConfigError::Invalid {
-            flag: "--domain",
-            rule: format!("{domain:?}: {e}"),
-        })?;
-        let id = args
-            .id
-            .or_else(|| env("SEPF_PROCESS_ID"))
-            .filter(|id| !id.is_empty())
-            .unwrap_or_else(|| SERVICE.to_owned());
-        if id.len() > sepf_msgs::PROCESS_ID_LEN || id.contains(['\0', '/']) {
-            return Err(ConfigError::Invalid {
-                flag: "--id",
-                rule: format!("{id:?}: 1..=32 bytes, no NUL or '/'"),
-            });
-        }
-        if args.heartbeat_ms == 0 {
-            return Err(ConfigError::Invalid {
-                flag: "--heartbeat-ms",
-                rule: "must be > 0".into(),
-            });
-        }
+        let Identity {
+            domain,
+            id,
+            heartbeat,
+        } = Identity::resolve(args.domain, args.id, args.heartbeat_ms, SERVICE, &env)?;
         let scenario = load_scenario_arg(&args.scenario)?;
         let rate_hz = args.rate_hz.unwrap_or(f64::from(scenario.sensor.rate_hz));
         if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ) {
-            return Err(ConfigError::Invalid {
-                flag: "--rate-hz",
-                rule: format!("{rate_hz} must be > 0 and at most {MAX_RATE_HZ} Hz"),
-            });
+            return Err(ArgError::invalid(
+                "--rate-hz",
+                format!("{rate_hz} must be > 0 and at most {MAX_RATE_HZ} Hz"),
+            )
+            .into());
         }
         // The scenario validated its sensor, so the ray count fits in memory.
         let rays = scenario.sensor.ray_count() as usize;
         let max_points = args.max_points.unwrap_or(rays);
         if max_points == 0 || max_points > u32::MAX as usize {
-            return Err(ConfigError::Invalid {
-                flag: "--max-points",
-                rule: format!("{max_points} must be in 1..={}", u32::MAX),
-            });
+            return Err(ArgError::invalid(
+                "--max-points",
+                format!("{max_points} must be in 1..={}", u32::MAX),
+            )
+            .into());
         }
         Ok(Self {
             domain,
             id,
-            heartbeat: Duration::from_millis(args.heartbeat_ms),
+            heartbeat,
             scenario_arg: args.scenario,
             scenario,
             rate_hz,
             max_points,
-            stats_dir: env("SEPF_STATS_DIR")
-                .filter(|d| !d.is_empty())
-                .map(PathBuf::from),
+            stats_dir: stats_dir(&env),
         })
     }
 }
 
-/// [`run`] failed.
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    /// The scenario's sensor cannot be built (exit 2).
-    #[error("{0}")]
-    Usage(String),
-    /// iceoryx2 setup failed (exit 3, `sepf_node::exit_code::SETUP`).
-    #[error("setup: {0}")]
-    Setup(String),
-    /// The main loop failed (exit 1).
-    #[error("runtime: {0}")]
-    Runtime(String),
-}
-
-impl RunError {
-    /// The process exit status for this error.
-    pub const fn exit_code(&self) -> i32 {
-        match self {
-            Self::Usage(_) => exit_code::USAGE,
-            Self::Setup(_) => exit_code::SETUP,
-            Self::Runtime(_) => exit_code::FAILURE,
-        }
-    }
-}
-
 /// What a clean run ended with.
-#[derive(Debug, Clone)]
-pub struct Report {
-    /// Why the loop ended (`None`: a signal arrived during setup).
-    pub exit: Option<LoopExit>,
-    /// The stats (the file's content).
-    pub stats: Value,
-    /// Where the stats file went, if `SEPF_STATS_DIR` was set.
-    pub stats_file: Option<PathBuf>,
-}
-
-fn setup(what: &str, e: impl std::fmt::Display) -> RunError {
-    RunError::Setup(format!("{what}: {e}"))
-}
+pub use sepf_node::service::Report;
+/// [`run`] failed (`Usage`: the scenario's sensor cannot be built).
+pub use sepf_node::service::RunError;
 
 /// Counters outside [`SensorSim`].
 #[derive(Debug, Default)]
@@ -244,34 +181,30 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     let mut sim = SensorSim::new(scenario, Some(config.max_points))
         .map_err(|e| RunError::Usage(format!("--scenario {}: sensor.{e}", config.scenario_arg)))?;
 
-    let ctx = match NodeContext::new(&config.domain, &config.id) {
-        Ok(ctx) => ctx,
-        Err(NodeContextError::TerminationRequested) => {
-            eprintln!("terminated during setup");
-            return Ok(Report {
-                exit: None,
-                stats: json!({"id": config.id, "pid": std::process::id(), "service": SERVICE}),
-                stats_file: None,
-            });
-        }
-        Err(e) => return Err(RunError::Setup(e.to_string())),
+    let Some(ctx) =
+        open_node(&config.domain, &config.id).map_err(|e| RunError::Setup(e.to_string()))?
+    else {
+        eprintln!("terminated during setup");
+        return Ok(Report::setup_interrupted(
+            json!({"id": config.id, "pid": std::process::id(), "service": SERVICE}),
+        ));
     };
     let states = ctx
         .subscriber::<VehicleState>()
-        .map_err(|e| setup("vehicle/state", e))?;
+        .map_err(|e| RunError::setup("vehicle/state", e))?;
     let clouds = ctx
         .cloud_publisher(config.max_points)
-        .map_err(|e| setup("sensor/points", e))?;
-    let event_loop =
-        EventLoop::with_heartbeat(&ctx, config.heartbeat).map_err(|e| setup("event loop", e))?;
+        .map_err(|e| RunError::setup("sensor/points", e))?;
+    let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)
+        .map_err(|e| RunError::setup("event loop", e))?;
     event_loop.track(&states);
     let state_wake = event_loop
         .attach_deadline(&states, STATE_SILENCE)
-        .map_err(|e| setup("attach vehicle/state", e))?;
+        .map_err(|e| RunError::setup("attach vehicle/state", e))?;
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     let tick = event_loop
         .attach_interval(period)
-        .map_err(|e| setup("attach interval", e))?;
+        .map_err(|e| RunError::setup("attach interval", e))?;
 
     let mut scan_us = latency_histogram();
     let mut publish_us = latency_histogram();
@@ -455,13 +388,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         st.received,
         st.lost,
     );
-    let stats_file = match &config.stats_dir {
-        Some(dir) => Some(
-            write_stats(dir, &config.id, std::process::id(), &stats)
-                .map_err(|e| RunError::Runtime(format!("stats file in {}: {e}", dir.display())))?,
-        ),
-        None => None,
-    };
+    let stats_file = write_stats_into(config.stats_dir.as_deref(), &config.id, &stats)?;
     Ok(Report {
         exit: Some(exit),
         stats,
@@ -473,25 +400,17 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
 /// environment, run, and return the exit status (0 clean stop, 2 bad
 /// arguments, 3 IPC setup, 1 runtime failure).
 pub fn main_with(args: Args) -> i32 {
-    let config = match Config::resolve(args, |k| std::env::var(k).ok()) {
-        Ok(config) => config,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return exit_code::USAGE;
-        }
-    };
-    match run(&config) {
-        Ok(report) => {
+    run_main(
+        "error: ",
+        Config::resolve(args, |k| std::env::var(k).ok()),
+        |config| run(&config),
+        |report| {
             if let Some(path) = report.stats_file {
                 eprintln!("stats: {}", path.display());
             }
             exit_code::OK
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            e.exit_code()
-        }
-    }
+        },
+    )
 }
 
 #[cfg(test)]
@@ -540,6 +459,6 @@ mod tests {
             |_| None,
         )
         .unwrap_err();
-        assert!(matches!(e, ConfigError::NoDomain));
+        assert!(matches!(e, ConfigError::Arg(ArgError::NoDomain)));
     }
 }

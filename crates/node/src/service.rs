@@ -1,0 +1,338 @@
+//! The plumbing every service binary repeats around its own logic: the
+//! identity flags (`--domain`, `--id`, `--heartbeat-ms`) checked by one set
+//! of rules, the setup/runtime error with its exit status, opening the node
+//! when a signal may already have arrived, the stats file at exit, and the
+//! flow of `main` from parsed arguments to the exit status.
+//!
+//! Kept out of each service so the exit statuses and the checks the
+//! supervisor relies on (a usage error is not restarted, a setup error is
+//! reported as such) cannot drift apart between services.
+
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde_json::Value;
+
+use crate::stats::write_stats;
+use crate::{exit_code, LoopExit, NodeContext, NodeContextError};
+
+/// A bad argument (exit status 2), worded `<flag>: <rule>`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ArgError {
+    /// Neither `--domain` nor `SEPF_DOMAIN`.
+    #[error("--domain: not given and SEPF_DOMAIN is not set")]
+    NoDomain,
+    /// A flag's value breaks its rule.
+    #[error("{flag}: {rule}")]
+    Invalid {
+        /// The flag (or environment variable).
+        flag: &'static str,
+        /// The rule, with the value.
+        rule: String,
+    },
+}
+
+impl ArgError {
+    /// `flag` breaks `rule`.
+    pub fn invalid(flag: &'static str, rule: impl Into<String>) -> Self {
+        Self::Invalid {
+            flag,
+            rule: rule.into(),
+        }
+    }
+}
+
+/// Who a service is in the stack: its domain, its process id, how often it
+/// beats.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Identity {
+    /// iceoryx2 domain.
+    pub domain: String,
+    /// Process id (heartbeats, logs, stats file name).
+    pub id: String,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+}
+
+impl Identity {
+    /// `--domain` else `SEPF_DOMAIN`, `--id` else `SEPF_PROCESS_ID` else
+    /// `default_id` (empty values count as not given), read through `env` so
+    /// tests can pass their own; then [`Identity::check`].
+    pub fn resolve(
+        domain: Option<String>,
+        id: Option<String>,
+        heartbeat_ms: u64,
+        default_id: &str,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Self, ArgError> {
+        let domain = domain
+            .or_else(|| env("SEPF_DOMAIN"))
+            .filter(|d| !d.is_empty())
+            .ok_or(ArgError::NoDomain)?;
+        let id = id
+            .or_else(|| env("SEPF_PROCESS_ID"))
+            .filter(|id| !id.is_empty())
+            .unwrap_or_else(|| default_id.to_owned());
+        Self::check(domain, id, heartbeat_ms)
+    }
+
+    /// The domain rule of `sepf_msgs::validate_domain`; an id of 1..=32
+    /// bytes without NUL or '/' (it names the stats file); a heartbeat period
+    /// above 0.
+    pub fn check(domain: String, id: String, heartbeat_ms: u64) -> Result<Self, ArgError> {
+        sepf_msgs::validate_domain(&domain)
+            .map_err(|e| ArgError::invalid("--domain", format!("{domain:?}: {e}")))?;
+        if id.is_empty() || id.len() > sepf_msgs::PROCESS_ID_LEN || id.contains(['\0', '/']) {
+            return Err(ArgError::invalid(
+                "--id",
+                format!("{id:?}: 1..=32 bytes, no NUL or '/'"),
+            ));
+        }
+        if heartbeat_ms == 0 {
+            return Err(ArgError::invalid("--heartbeat-ms", "must be > 0"));
+        }
+        Ok(Self {
+            domain,
+            id,
+            heartbeat: Duration::from_millis(heartbeat_ms),
+        })
+    }
+}
+
+/// `SEPF_STATS_DIR` read through `env`, if set and not empty.
+pub fn stats_dir(env: impl Fn(&str) -> Option<String>) -> Option<PathBuf> {
+    env("SEPF_STATS_DIR")
+        .filter(|d| !d.is_empty())
+        .map(PathBuf::from)
+}
+
+/// `--domain` or `--id` refused, worded `<flag> "<value>": <rule>` (the
+/// filter's and the operator's wording; clap has already required both).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IdentityError {
+    /// `--domain` breaks the domain rule.
+    #[error("--domain {domain:?}: {rule}")]
+    Domain {
+        /// The refused domain.
+        domain: String,
+        /// The rule broken.
+        rule: String,
+    },
+    /// `--id` is empty, longer than 32 bytes or contains a NUL.
+    #[error("--id {0:?}: must be 1..=32 bytes without NUL")]
+    Id(String),
+}
+
+/// Checks `domain` (`sepf_msgs::validate_domain`) and `id` (1..=32 bytes,
+/// no NUL: what a heartbeat can carry).
+pub fn check_domain_and_id(domain: &str, id: &str) -> Result<(), IdentityError> {
+    sepf_msgs::validate_domain(domain).map_err(|e| IdentityError::Domain {
+        domain: domain.to_owned(),
+        rule: e.to_string(),
+    })?;
+    if id.is_empty() || sepf_msgs::encode_process_id(id).is_none() {
+        return Err(IdentityError::Id(id.to_owned()));
+    }
+    Ok(())
+}
+
+/// A service's `run` failed; each kind has its exit status.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// What the arguments name cannot be used once the service starts: a
+    /// file that cannot be written, a sensor that cannot be built (exit 2).
+    #[error("{0}")]
+    Usage(String),
+    /// iceoryx2 setup failed: node, ports, WaitSet (exit 3,
+    /// [`exit_code::SETUP`]).
+    #[error("setup: {0}")]
+    Setup(String),
+    /// The main loop failed (exit 1).
+    #[error("runtime: {0}")]
+    Runtime(String),
+}
+
+impl RunError {
+    /// A setup failure of `what` (a port, the event loop, ...).
+    pub fn setup(what: &str, e: impl Display) -> Self {
+        Self::Setup(format!("{what}: {e}"))
+    }
+
+    /// The process exit status for this error.
+    pub const fn exit_code(&self) -> i32 {
+        match self {
+            Self::Usage(_) => exit_code::USAGE,
+            Self::Setup(_) => exit_code::SETUP,
+            Self::Runtime(_) => exit_code::FAILURE,
+        }
+    }
+}
+
+/// An error that ends a service with its own exit status.
+pub trait ServiceFailure: Display {
+    /// The process exit status.
+    fn exit_code(&self) -> i32;
+}
+
+impl ServiceFailure for RunError {
+    fn exit_code(&self) -> i32 {
+        RunError::exit_code(self)
+    }
+}
+
+/// What a clean run ended with.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// Why the loop ended (`None`: a signal arrived during setup).
+    pub exit: Option<LoopExit>,
+    /// The stats (the file's content).
+    pub stats: Value,
+    /// Where the stats file went, if `SEPF_STATS_DIR` was set.
+    pub stats_file: Option<PathBuf>,
+}
+
+impl Report {
+    /// A signal arrived during setup: nothing ran, no stats file.
+    pub fn setup_interrupted(stats: Value) -> Self {
+        Self {
+            exit: None,
+            stats,
+            stats_file: None,
+        }
+    }
+}
+
+/// The service's node in `domain` as `id`; `Ok(None)` when SIGINT/SIGTERM
+/// arrived during setup, which is a clean stop, not a failure.
+pub fn open_node(domain: &str, id: &str) -> Result<Option<NodeContext>, NodeContextError> {
+    match NodeContext::new(domain, id) {
+        Ok(ctx) => Ok(Some(ctx)),
+        Err(NodeContextError::TerminationRequested) => Ok(None),
+        Err(e) => Err(e),
+    }
+}
+
+/// Writes the stats file into `dir` when there is one; failing to is a
+/// runtime failure (the supervisor reads the file).
+pub fn write_stats_into(
+    dir: Option<&Path>,
+    id: &str,
+    stats: &Value,
+) -> Result<Option<PathBuf>, RunError> {
+    let Some(dir) = dir else {
+        return Ok(None);
+    };
+    write_stats(dir, id, std::process::id(), stats)
+        .map(Some)
+        .map_err(|e| RunError::Runtime(format!("stats file in {}: {e}", dir.display())))
+}
+
+/// Writes the stats file to `$SEPF_STATS_DIR` (created if missing) when
+/// the variable is set, and says where on stderr; a failure is only logged,
+/// since the run itself went well. Returns the path written.
+pub fn write_stats_file_logged(id: &str, stats: &Value) -> Option<PathBuf> {
+    let dir = PathBuf::from(std::env::var_os("SEPF_STATS_DIR")?);
+    let written = std::fs::create_dir_all(&dir)
+        .and_then(|()| write_stats(&dir, id, std::process::id(), stats));
+    match written {
+        Ok(path) => {
+            eprintln!("stats written to {}", path.display());
+            Some(path)
+        }
+        Err(e) => {
+            eprintln!("cannot write the stats file: {e}");
+            None
+        }
+    }
+}
+
+/// What `main` does with parsed arguments, for every service: a bad
+/// configuration is printed and exits with [`exit_code::USAGE`]; otherwise
+/// `run` runs; a failure is printed and exits with its own status, a clean
+/// run goes to `done` for the status. Messages go to stderr after `prefix`.
+pub fn run_main<C, R, F: ServiceFailure>(
+    prefix: &str,
+    config: Result<C, impl Display>,
+    run: impl FnOnce(C) -> Result<R, F>,
+    done: impl FnOnce(R) -> i32,
+) -> i32 {
+    let config = match config {
+        Ok(config) => config,
+        Err(e) => {
+            eprintln!("{prefix}{e}");
+            return exit_code::USAGE;
+        }
+    };
+    match run(config) {
+        Ok(outcome) => done(outcome),
+        Err(e) => {
+            eprintln!("{prefix}{e}");
+            e.exit_code()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn no_env(_: &str) -> Option<String> {
+        None
+    }
+
+    #[test]
+    fn identity_from_flags_then_environment_then_default() {
+        assert_eq!(
+            Identity::resolve(None, None, 100, "svc", no_env),
+            Err(ArgError::NoDomain)
+        );
+        let env = |k: &str| match k {
+            "SEPF_DOMAIN" => Some("env_dom".to_string()),
+            "SEPF_PROCESS_ID" => Some("env_id".to_string()),
+            _ => None,
+        };
+        let i = Identity::resolve(None, None, 100, "svc", env).unwrap();
+        assert_eq!((i.domain.as_str(), i.id.as_str()), ("env_dom", "env_id"));
+        let i = Identity::resolve(Some("d".into()), Some(String::new()), 7, "svc", no_env).unwrap();
+        assert_eq!(i.id, "svc");
+        assert_eq!(i.heartbeat, Duration::from_millis(7));
+    }
+
+    #[test]
+    fn bad_identity_names_its_flag() {
+        let err = |domain: &str, id: &str, hb: u64| {
+            Identity::check(domain.into(), id.into(), hb)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err("a.b", "x", 1).starts_with("--domain: \"a.b\""));
+        assert!(err("d", "", 1).starts_with("--id"));
+        assert!(err("d", "a/b", 1).starts_with("--id"));
+        assert!(err("d", &"x".repeat(33), 1).starts_with("--id"));
+        assert_eq!(err("d", "x", 0), "--heartbeat-ms: must be > 0");
+        assert!(check_domain_and_id("a.b", "x")
+            .unwrap_err()
+            .to_string()
+            .starts_with("--domain \"a.b\""));
+        assert_eq!(
+            check_domain_and_id("d", ""),
+            Err(IdentityError::Id(String::new()))
+        );
+        assert!(check_domain_and_id("d", "filter").is_ok());
+    }
+
+    #[test]
+    fn exit_statuses_by_kind() {
+        let status = |r: Result<(), RunError>| run_main("", Ok::<_, String>(()), |()| r, |()| 0);
+        assert_eq!(status(Ok(())), exit_code::OK);
+        assert_eq!(status(Err(RunError::setup("port", "x"))), exit_code::SETUP);
+        assert_eq!(status(Err(RunError::Usage("x".into()))), exit_code::USAGE);
+        assert_eq!(
+            status(Err(RunError::Runtime("x".into()))),
+            exit_code::FAILURE
+        );
+        let bad = run_main("", Err::<(), _>("bad"), |()| Ok::<_, RunError>(()), |()| 0);
+        assert_eq!(bad, exit_code::USAGE);
+    }
+}
