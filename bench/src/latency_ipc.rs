@@ -1,7 +1,9 @@
 //! What the latency harness's own processes share: raw iceoryx2 ports with
 //! the contract's QoS (the harness needs control the `sepf_node` wrappers do
 //! not give: loan and write a cloud *before* its scheduled time, subscribe
-//! without a listener), precise sleeping, and percentile summaries.
+//! without a listener; the QoS itself comes from the same
+//! `sepf_node::with_pubsub_qos` / `with_event_qos` the wrappers use), precise
+//! sleeping, and percentile summaries.
 
 use anyhow::{anyhow, Result};
 use hdrhistogram::Histogram;
@@ -11,7 +13,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{AllocationStrategy, EventId, ServiceName};
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, Topic, EVENT_ID_SAMPLE};
-use sepf_node::{Ipc, NodeContext};
+use sepf_node::{with_event_qos, with_pubsub_qos, Ipc, NodeContext};
 use serde::Serialize;
 
 /// The cloud publisher port type (slice of points, cloud header).
@@ -30,17 +32,12 @@ fn event_service(
     service: &str,
     topic: &Topic,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
-    let q = topic.event;
-    ctx.node()
-        .service_builder(&name(service)?)
-        .event()
-        .max_notifiers(q.max_notifiers)
-        .max_listeners(q.max_listeners)
-        .max_nodes(q.max_nodes)
-        .event_id_max_value(q.event_id_max_value)
-        .notifier_dead_event(EventId::new(q.notifier_dead_event))
-        .open_or_create()
-        .map_err(|e| anyhow!("event service {service}: {e:?}"))
+    with_event_qos(
+        ctx.node().service_builder(&name(service)?).event(),
+        topic.event,
+    )
+    .open_or_create()
+    .map_err(|e| anyhow!("event service {service}: {e:?}"))
 }
 
 /// A notifier on `service` (event id [`EVENT_ID_SAMPLE`]).
@@ -67,18 +64,12 @@ fn cloud_service(
 ) -> Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [Point], CloudHeader>,
 > {
-    let q = topic.pubsub;
-    ctx.node()
+    let builder = ctx
+        .node()
         .service_builder(&name(service)?)
         .publish_subscribe::<[Point]>()
-        .user_header::<CloudHeader>()
-        .enable_safe_overflow(q.enable_safe_overflow)
-        .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
-        .history_size(q.history_size)
-        .subscriber_max_borrowed_samples(q.subscriber_max_borrowed_samples)
-        .max_publishers(q.max_publishers)
-        .max_subscribers(q.max_subscribers)
-        .max_nodes(q.max_nodes)
+        .user_header::<CloudHeader>();
+    with_pubsub_qos(builder, topic.pubsub)
         .open_or_create()
         .map_err(|e| anyhow!("service {service}: {e:?}"))
 }

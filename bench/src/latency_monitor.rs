@@ -14,7 +14,7 @@ use std::time::Duration;
 use anyhow::{anyhow, Result};
 use iceoryx2::prelude::ServiceName;
 use sepf_msgs::{VelocityReference, FILTER_REFERENCE};
-use sepf_node::NodeContext;
+use sepf_node::{with_pubsub_qos, NodeContext};
 
 /// What the monitor saw.
 #[derive(Debug, Default)]
@@ -49,17 +49,11 @@ impl Monitor {
                     let q = FILTER_REFERENCE.pubsub;
                     let name =
                         ServiceName::new(FILTER_REFERENCE.service).map_err(|e| anyhow!("{e:?}"))?;
-                    let subscriber = ctx
+                    let builder = ctx
                         .node()
                         .service_builder(&name)
-                        .publish_subscribe::<VelocityReference>()
-                        .enable_safe_overflow(q.enable_safe_overflow)
-                        .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
-                        .history_size(q.history_size)
-                        .subscriber_max_borrowed_samples(q.subscriber_max_borrowed_samples)
-                        .max_publishers(q.max_publishers)
-                        .max_subscribers(q.max_subscribers)
-                        .max_nodes(q.max_nodes)
+                        .publish_subscribe::<VelocityReference>();
+                    let subscriber = with_pubsub_qos(builder, q)
                         .open_or_create()
                         .map_err(|e| anyhow!("filter/reference: {e:?}"))?
                         .subscriber_builder()

@@ -59,8 +59,8 @@ pub use context::{NodeContext, NodeContextError};
 pub use event_loop::{Attachment, EventLoop, Flow, LoopError, LoopExit, Wake};
 pub use heartbeat::HeartbeatPublisher;
 pub use ports::{
-    CloudPublisher, CloudSample, CloudSubscriber, HasListener, Message, PortError, PortErrorKind,
-    PublishError, Publisher, Received, Subscriber, TakeError,
+    with_event_qos, with_pubsub_qos, CloudPublisher, CloudSample, CloudSubscriber, HasListener,
+    Message, PortError, PortErrorKind, PublishError, Publisher, Received, Subscriber, TakeError,
 };
 pub use seq::{SeqEvent, SeqStats, SeqTracker};
 pub use staleness::{age_ns, exit_code, is_stale};

@@ -15,14 +15,16 @@ use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyErro
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::{AllocationStrategy, EventId, ServiceName, ZeroCopySend};
+use iceoryx2::prelude::{AllocationStrategy, EventId, IceoryxSend, ServiceName, ZeroCopySend};
 use iceoryx2::sample::Sample;
-use iceoryx2::service::builder::event::EventOpenOrCreateError;
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::builder::event::{Builder as EventBuilder, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    Builder as PubSubBuilder, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use sepf_msgs::{
-    monotonic_ns, CloudHeader, Heartbeat, OperatorCommand, Point, Topic, VehicleState,
-    VelocityReference, EVENT_ID_SAMPLE, SENSOR_POINTS,
+    monotonic_ns, CloudHeader, EventQos, Heartbeat, OperatorCommand, Point, PubSubQos, Topic,
+    VehicleState, VelocityReference, EVENT_ID_SAMPLE, SENSOR_POINTS,
 };
 
 use crate::seq::{SeqEvent, SeqStats, SeqTracker};
@@ -125,37 +127,50 @@ fn service_name(topic: &'static Topic, name: &str) -> Result<ServiceName, PortEr
     })
 }
 
-fn open_event(ctx: &NodeContext, topic: &'static Topic) -> Result<EventFactory<Ipc>, PortError> {
-    let q = topic.event;
-    ctx.node()
-        .service_builder(&service_name(topic, topic.event_service)?)
-        .event()
+/// A topic's event QoS on an event service builder. Every port of the
+/// twin event service must agree on these, so the ports here and the
+/// latency bench's raw iceoryx2 ports both take them from this one place.
+pub fn with_event_qos(builder: EventBuilder<Ipc>, q: EventQos) -> EventBuilder<Ipc> {
+    builder
         .max_notifiers(q.max_notifiers)
         .max_listeners(q.max_listeners)
         .max_nodes(q.max_nodes)
         .event_id_max_value(q.event_id_max_value)
         .notifier_dead_event(EventId::new(q.notifier_dead_event))
+}
+
+/// A topic's publish-subscribe QoS on a service builder, for fixed-size and
+/// slice payloads alike. Every port of the service must agree on these (see
+/// [`with_event_qos`] for why it is public).
+pub fn with_pubsub_qos<P, H>(
+    builder: PubSubBuilder<P, H, Ipc>,
+    q: PubSubQos,
+) -> PubSubBuilder<P, H, Ipc>
+where
+    P: Debug + IceoryxSend + ?Sized,
+    H: Debug + ZeroCopySend,
+{
+    builder
+        .enable_safe_overflow(q.enable_safe_overflow)
+        .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+        .history_size(q.history_size)
+        .subscriber_max_borrowed_samples(q.subscriber_max_borrowed_samples)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+}
+
+fn open_event(ctx: &NodeContext, topic: &'static Topic) -> Result<EventFactory<Ipc>, PortError> {
+    let builder = ctx
+        .node()
+        .service_builder(&service_name(topic, topic.event_service)?)
+        .event();
+    with_event_qos(builder, topic.event)
         .open_or_create()
         .map_err(|e| PortError {
             topic: topic.service,
             kind: PortErrorKind::Event(e),
         })
-}
-
-/// Applies a topic's publish-subscribe QoS to a service builder (a macro
-/// because the builder's bounds differ for slices and fixed-size payloads).
-macro_rules! with_qos {
-    ($builder:expr, $q:expr) => {{
-        let q = $q;
-        $builder
-            .enable_safe_overflow(q.enable_safe_overflow)
-            .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
-            .history_size(q.history_size)
-            .subscriber_max_borrowed_samples(q.subscriber_max_borrowed_samples)
-            .max_publishers(q.max_publishers)
-            .max_subscribers(q.max_subscribers)
-            .max_nodes(q.max_nodes)
-    }};
 }
 
 fn pubsub_error(topic: &'static Topic) -> impl Fn(PublishSubscribeOpenOrCreateError) -> PortError {
@@ -217,11 +232,11 @@ impl<T: Message> Debug for Publisher<T> {
 impl<T: Message> Publisher<T> {
     pub(crate) fn new(ctx: &NodeContext) -> Result<Self, PortError> {
         let topic = T::TOPIC;
-        let service = with_qos!(
+        let service = with_pubsub_qos(
             ctx.node()
                 .service_builder(&service_name(topic, topic.service)?)
                 .publish_subscribe::<T>(),
-            topic.pubsub
+            topic.pubsub,
         )
         .open_or_create()
         .map_err(pubsub_error(topic))?;
@@ -316,11 +331,11 @@ impl<T: Message> Debug for Subscriber<T> {
 impl<T: Message> Subscriber<T> {
     pub(crate) fn new(ctx: &NodeContext) -> Result<Self, PortError> {
         let topic = T::TOPIC;
-        let service = with_qos!(
+        let service = with_pubsub_qos(
             ctx.node()
                 .service_builder(&service_name(topic, topic.service)?)
                 .publish_subscribe::<T>(),
-            topic.pubsub
+            topic.pubsub,
         )
         .open_or_create()
         .map_err(pubsub_error(topic))?;
@@ -403,12 +418,12 @@ type CloudService =
 
 fn open_cloud_service(ctx: &NodeContext) -> Result<CloudService, PortError> {
     let topic = &SENSOR_POINTS;
-    with_qos!(
+    with_pubsub_qos(
         ctx.node()
             .service_builder(&service_name(topic, topic.service)?)
             .publish_subscribe::<[Point]>()
             .user_header::<CloudHeader>(),
-        topic.pubsub
+        topic.pubsub,
     )
     .open_or_create()
     .map_err(pubsub_error(topic))
