@@ -201,6 +201,15 @@ impl Report {
             stats_file: None,
         }
     }
+
+    /// [`Report::setup_interrupted`] with the stats naming the process
+    /// (`id`, `pid`, `service`), said on stderr.
+    pub fn terminated_during_setup(id: &str, service: &str) -> Self {
+        eprintln!("terminated during setup");
+        Self::setup_interrupted(
+            serde_json::json!({"id": id, "pid": std::process::id(), "service": service}),
+        )
+    }
 }
 
 /// The service's node in `domain` as `id`; `Ok(None)` when SIGINT/SIGTERM

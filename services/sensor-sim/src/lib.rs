@@ -184,10 +184,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     let Some(ctx) =
         open_node(&config.domain, &config.id).map_err(|e| RunError::Setup(e.to_string()))?
     else {
-        eprintln!("terminated during setup");
-        return Ok(Report::setup_interrupted(
-            json!({"id": config.id, "pid": std::process::id(), "service": SERVICE}),
-        ));
+        return Ok(Report::terminated_during_setup(&config.id, SERVICE));
     };
     let states = ctx
         .subscriber::<VehicleState>()
