@@ -91,3 +91,31 @@ fn filter_step_finding_f3_large_exponent_is_refused() {
     assert_eq!(err.param, "n", "{err}");
     checks::filter_step(&data);
 }
+
+/// Finding F4 (docs/reliability.md): subnormal inner width and height
+/// (`b_i` 5.9e-39, `c_i` 8.7e-44) passed the `> 0` rule and the fast paths
+/// returned 0 where the reference braked. Now refused, naming `b_i`.
+#[test]
+fn filter_step_finding_f4_subnormal_inner_size_is_refused() {
+    let data = regression("f4_subnormal_inner_size");
+    let (params, ..) = checks::decode_step(&data);
+    let b_i = params.b_i.expect("the finding sets b_i");
+    assert!(b_i != 0.0 && !b_i.is_normal(), "{params:?}");
+    let err = sepf::Filter::new(params).expect_err("a subnormal b_i must be refused");
+    assert_eq!((err.param, err.rule), ("b_i", "must be >= 1e-6"), "{err}");
+    checks::filter_step(&data);
+}
+
+/// Finding F5 (docs/reliability.md): `v_max` = 1.3e-22 m/s passed the
+/// `> 0` rule; the clamped command's length then squared into subnormals
+/// and came out above `v_max`. Now refused: `v_max` must be at least the
+/// 1 mm/s at which a command counts as given.
+#[test]
+fn filter_step_finding_f5_tiny_v_max_is_refused() {
+    let data = regression("f5_tiny_v_max");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(params.v_max > 0.0 && params.v_max < 1e-20, "{params:?}");
+    let err = sepf::Filter::new(params).expect_err("v_max 1e-22 must be refused");
+    assert_eq!((err.param, err.rule), ("v_max", "must be >= 1e-3"), "{err}");
+    checks::filter_step(&data);
+}

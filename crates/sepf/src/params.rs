@@ -205,8 +205,19 @@ impl Params {
         if self.v_max <= 0.0 {
             return err("v_max", "must be > 0", self.v_max);
         }
+        // Extension: below the 1 mm/s at which a command counts as given
+        // (`EPS_SPEED`) no command could ever be flown, and a v_max of
+        // 1e-22 m/s clamped to lengths f32 cannot square (fuzzing, F5).
+        if self.v_max < crate::EPS_SPEED {
+            return err("v_max", "must be >= 1e-3", self.v_max);
+        }
         if self.margin <= 0.0 {
             return err("margin", "must be > 0", self.margin);
+        }
+        // Extension: the margin separates the inner front from the outer
+        // one, and the ramp divides by that gap.
+        if self.margin < MIN_SIZE {
+            return err("margin", "must be >= 1e-6", self.margin);
         }
         if self.t_delay < 0.0 {
             return err("t_delay", "must be >= 0", self.t_delay);
@@ -216,6 +227,14 @@ impl Params {
         }
         if c_i <= 0.0 {
             return err("c_i", "must be > 0", c_i);
+        }
+        // Extension: the inner width and height divide like r_u does; a
+        // subnormal one made the fast paths return 0 where the reference
+        // braked (fuzzing finding F4).
+        for (name, v) in [("b_i", b_i), ("c_i", c_i)] {
+            if v < MIN_SIZE {
+                return err(name, "must be >= 1e-6", v);
+            }
         }
         if b_i >= self.b_o {
             return err("b_i", "must be < b_o", b_i);
@@ -289,7 +308,25 @@ mod tests {
             (Params { r_u: 0.0, ..d }, "r_u", "must be > 0"),
             (Params { r_u: 5.8e-39, ..d }, "r_u", "must be >= 1e-6"),
             (Params { a_max: 1e-9, ..d }, "a_max", "must be >= 1e-6"),
+            (
+                Params {
+                    b_i: Some(5.9e-39),
+                    ..d
+                },
+                "b_i",
+                "must be >= 1e-6",
+            ),
+            (
+                Params {
+                    c_i: Some(8.7e-44),
+                    ..d
+                },
+                "c_i",
+                "must be >= 1e-6",
+            ),
             (Params { n: 17.9, ..d }, "n", "must be <= 12"),
+            (Params { v_max: 1.3e-22, ..d }, "v_max", "must be >= 1e-3"),
+            (Params { margin: 1.3e-22, ..d }, "margin", "must be >= 1e-6"),
             (Params { a_max: 0.0, ..d }, "a_max", "must be > 0"),
             (Params { a_max: -1.0, ..d }, "a_max", "must be > 0"),
             (
