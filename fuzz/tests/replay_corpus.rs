@@ -119,3 +119,16 @@ fn filter_step_finding_f5_tiny_v_max_is_refused() {
     assert_eq!((err.param, err.rule), ("v_max", "must be >= 1e-3"), "{err}");
     checks::filter_step(&data);
 }
+
+/// Finding F6 (docs/reliability.md): the first version of the pinch (the
+/// `axial` amendment) counted "inside and ahead" points by a hard test, and
+/// a point exactly on the command axis (lateral ±1e-8) flipped it between
+/// paths (Batched 0.059 vs reference 0.024). The pinch weight is continuous
+/// now; all paths agree on this input.
+#[test]
+fn filter_step_finding_f6_pinch_on_the_axis_agrees() {
+    let data = regression("f6_pinch_point_on_the_axis");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(sepf::Filter::new(params).is_ok(), "{params:?}");
+    checks::filter_step(&data);
+}

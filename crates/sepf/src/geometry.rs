@@ -7,6 +7,29 @@ use glam::Vec3;
 /// Speeds (m/s) at or below this are "no command" / "not moving".
 pub const EPS_SPEED: f32 = 1e-3;
 
+/// How deep inside the inner surface a point counts fully for a pinch, as
+/// `S_i = (r / R_i)^n`: the weight ramps from 0 on the inner surface
+/// (`S_i = 1`) to 1 at `S_i = 0.5` (`r = 0.84 R_i` for `n = 4`). See
+/// [`pinch_weight`].
+pub const PINCH_DEPTH: f32 = 0.5;
+
+/// The cosine to the SEPF axis below which a point fades out of a pinch
+/// (the weight ramps from 0 beside the vehicle to 1 at this cosine ahead).
+pub const PINCH_AHEAD_COS: f32 = 0.1;
+
+/// How much a point takes part in a pinch (the `axial` amendment,
+/// docs/sepf-amendments.md), from its inner depth `s_i = (r / R_i)^n` and
+/// the cosine of its direction to the SEPF axis: 1 for a point well inside
+/// the inner surface and ahead, 0 for one outside the inner surface or
+/// beside or behind the vehicle, linear between. Continuous, so that every
+/// evaluation path gives the same answer near the edges (a hard "inside and
+/// ahead" test flipped on points on the axis, found by fuzzing).
+pub fn pinch_weight(s_i: f32, ahead_cos: f32) -> f32 {
+    let q = ((1.0 - s_i) * (1.0 / (1.0 - PINCH_DEPTH))).clamp(0.0, 1.0);
+    let h = (ahead_cos * (1.0 / PINCH_AHEAD_COS)).clamp(0.0, 1.0);
+    q * h
+}
+
 /// An orthonormal, right-handed frame `(d, e1, e2)` around an axis `d`:
 /// `e2` is body `z` made orthogonal to `d` (body `x` when `d` is within 1e-6 of
 /// vertical) and `e1 = e2 × d`. Equals body `(x, y, z)` when `d` is body `x`.

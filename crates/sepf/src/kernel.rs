@@ -19,7 +19,7 @@
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
 
-use crate::geometry::Sepf;
+use crate::geometry::{Sepf, PINCH_AHEAD_COS, PINCH_DEPTH};
 use crate::params::Aggregate;
 use crate::reference::{classify, Skip};
 #[cfg(target_arch = "x86_64")]
@@ -49,6 +49,46 @@ pub(crate) struct AxialAcc {
     pub e1_min: f32,
     pub e2_max: f32,
     pub e2_min: f32,
+    /// The lateral extremes of `pinch_weight · w_j |u_j|`: points inside the inner
+    /// surface and ahead, on both sides of an axis, make a pinch (the
+    /// `axial` amendment, `docs/sepf-amendments.md`).
+    pub pinch_e1_max: f32,
+    pub pinch_e1_min: f32,
+    pub pinch_e2_max: f32,
+    pub pinch_e2_min: f32,
+}
+
+impl AxialAcc {
+    /// `V_sepf` in the SEPF's own frame `(d, e1, e2)`, for magnitude `m`.
+    ///
+    /// SEPF.md: `A = along_max`, `L_j = e_j_max + e_j_min`. Amendment: the
+    /// pinch on axis `j`, `P_j = min(pinch_max, -pinch_min)` (how strongly
+    /// inner points ahead squeeze from both sides), adds to the braking,
+    /// `A = min(m, A + max(P_1, P_2))`, and takes away from the lateral
+    /// push, `|L_j| -> max(0, |L_j| - P_j)`, which otherwise follows the
+    /// stronger side rather than the nearer one. With no pinch (`P = 0`)
+    /// this is SEPF.md's rule exactly.
+    pub fn local(&self, m: f32) -> Vec3 {
+        let p1 = self.pinch_e1_max.min(-self.pinch_e1_min).max(0.0);
+        let p2 = self.pinch_e2_max.min(-self.pinch_e2_min).max(0.0);
+        let shrink = |l: f32, p: f32| {
+            if p > 0.0 {
+                l.signum() * (l.abs() - p).max(0.0)
+            } else {
+                l
+            }
+        };
+        let along = if p1 > 0.0 || p2 > 0.0 {
+            (self.along_max + p1.max(p2)).min(m)
+        } else {
+            self.along_max
+        };
+        Vec3::new(
+            along,
+            shrink(self.e1_max + self.e1_min, p1),
+            shrink(self.e2_max + self.e2_min, p2),
+        )
+    }
 }
 
 /// Everything a kernel reduces a cloud to. Slot 0 is the command SEPF, slot 1
@@ -78,6 +118,10 @@ impl Accum {
             a.e1_min = a.e1_min.min(b.e1_min);
             a.e2_max = a.e2_max.max(b.e2_max);
             a.e2_min = a.e2_min.min(b.e2_min);
+            a.pinch_e1_max = a.pinch_e1_max.max(b.pinch_e1_max);
+            a.pinch_e1_min = a.pinch_e1_min.min(b.pinch_e1_min);
+            a.pinch_e2_max = a.pinch_e2_max.max(b.pinch_e2_max);
+            a.pinch_e2_min = a.pinch_e2_min.min(b.pinch_e2_min);
         }
         self.body_max = self.body_max.max(o.body_max);
         self.body_min = self.body_min.min(o.body_min);
@@ -400,8 +444,9 @@ const SUM: u8 = 2; // also mean: same sums, plus the non-zero count
 
 /// Per-lane state of a sequential run (registers, once inlined).
 struct State<L: Lanes, const NS: usize> {
-    /// Per SEPF (in `sepfs` order): along_max, e1_max, e1_min, e2_max, e2_min.
-    ax: [[L; 5]; NS],
+    /// Per SEPF (in `sepfs` order): along_max, e1_max, e1_min, e2_max,
+    /// e2_min, then the same four lateral extremes over inner points ahead.
+    ax: [[L; 9]; NS],
     bmax: [L; 3],
     bmin: [L; 3],
     sum: [L; 3],
@@ -505,6 +550,19 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
                     a[2] = a[2].min_keep(w1);
                     a[3] = a[3].max_keep(w2);
                     a[4] = a[4].min_keep(w2);
+                    // geometry::pinch_weight, per lane.
+                    let depth = one.sub(si).mul(L::splat(1.0 / (1.0 - PINCH_DEPTH)));
+                    let q = L::select(inside_o, one.min_keep(zero.max_keep(depth)), zero);
+                    let ahead = l[0].mul(inv_r).mul(L::splat(1.0 / PINCH_AHEAD_COS));
+                    // Weighted once more by |u·e_j|: a squeeze counts by
+                    // how much it points along that axis.
+                    let g = q.mul(one.min_keep(zero.max_keep(ahead))).mul(inv_r);
+                    let p1 = g.mul(w1).mul(l[1].abs());
+                    let p2 = g.mul(w2).mul(l[2].abs());
+                    a[5] = a[5].max_keep(p1);
+                    a[6] = a[6].min_keep(p1);
+                    a[7] = a[7].max_keep(p2);
+                    a[8] = a[8].min_keep(p2);
                 }
                 EXTREMAL => {
                     for (j, c) in [x, y, z].into_iter().enumerate() {
@@ -565,7 +623,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     let zero = L::splat(0.0);
     let none = L::splat(-1.0);
     let mut st = State::<L, NS> {
-        ax: [[zero; 5]; NS],
+        ax: [[zero; 9]; NS],
         bmax: [zero; 3],
         bmin: [zero; 3],
         sum: [zero; 3],
@@ -620,6 +678,10 @@ fn finish<L: Lanes, const NS: usize>(st: &State<L, NS>, ks: &[SepfK; NS], base: 
             e1_min: hmin(a[2]),
             e2_max: hmax(a[3]),
             e2_min: hmin(a[4]),
+            pinch_e1_max: hmax(a[5]),
+            pinch_e1_min: hmin(a[6]),
+            pinch_e2_max: hmax(a[7]),
+            pinch_e2_min: hmin(a[8]),
         };
         let (lk, lg) = (lanes(st.lim_k[s]), lanes(st.lim_g[s]));
         for l in 0..L::N {

@@ -325,8 +325,22 @@ mod tests {
                 "must be >= 1e-6",
             ),
             (Params { n: 17.9, ..d }, "n", "must be <= 12"),
-            (Params { v_max: 1.3e-22, ..d }, "v_max", "must be >= 1e-3"),
-            (Params { margin: 1.3e-22, ..d }, "margin", "must be >= 1e-6"),
+            (
+                Params {
+                    v_max: 1.3e-22,
+                    ..d
+                },
+                "v_max",
+                "must be >= 1e-3",
+            ),
+            (
+                Params {
+                    margin: 1.3e-22,
+                    ..d
+                },
+                "margin",
+                "must be >= 1e-6",
+            ),
             (Params { a_max: 0.0, ..d }, "a_max", "must be > 0"),
             (Params { a_max: -1.0, ..d }, "a_max", "must be > 0"),
             (

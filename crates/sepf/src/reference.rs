@@ -3,7 +3,7 @@
 //! the tests trust it and hold the fast paths to it. It is also the `naive`
 //! variant of `sepf-bench kernel`: what a direct port of the paper gives.
 
-use crate::geometry::{Sepf, SepfKind};
+use crate::geometry::{pinch_weight, Sepf, SepfKind};
 use crate::params::Aggregate;
 use crate::step::{EvalPath, NearestPoint, StepOutput, StepSetup};
 use crate::{FAR_LIMIT_M, ORIGIN_LIMIT_M};
@@ -48,6 +48,13 @@ pub fn strength(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> f32 {
     }
 }
 
+/// `S_i = (r / R_i)^n` of point `p` (at distance `r`): below 1 inside the
+/// inner surface.
+pub fn inner_depth(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> f32 {
+    let r_i = sepf.inner.radius(n, sepf.frame.to_local(p / r));
+    (r / r_i).powf(n)
+}
+
 /// The vector `w` of point `p` in `sepf` (SEPF.md, "The vector from one point").
 pub fn point_vector(sepf: &Sepf, n: f32, p: Vec3) -> Vec3 {
     match classify(p) {
@@ -63,7 +70,7 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     let mut diag = setup.diagnostics(EvalPath::Reference);
 
     // Every used point gives one vector per existing SEPF.
-    let mut vectors: Vec<(usize, Vec3)> = Vec::new(); // (SEPF index, w)
+    let mut vectors: Vec<(usize, Vec3, f32)> = Vec::new(); // (SEPF index, w, S_i)
     let mut nearest: Option<(f32, usize)> = None;
     let mut limiting: Option<(f32, usize, SepfKind)> = None;
     for (index, &p) in points.iter().enumerate() {
@@ -95,7 +102,7 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
                     limiting = Some((k, index, sepf.kind));
                 }
             }
-            vectors.push((s, sepf.magnitude * k * (p / r)));
+            vectors.push((s, sepf.magnitude * k * (p / r), inner_depth(sepf, n, p, r)));
         }
         if active {
             diag.points_active += 1;
@@ -119,12 +126,12 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     } else {
         match setup.params.aggregate {
             Aggregate::Axial => axial(setup, &sepfs, &vectors),
-            Aggregate::Extremal => extremal(vectors.iter().map(|(_, w)| *w)),
-            Aggregate::Sum => vectors.iter().map(|(_, w)| *w).sum(),
+            Aggregate::Extremal => extremal(vectors.iter().map(|(_, w, _)| *w)),
+            Aggregate::Sum => vectors.iter().map(|(_, w, _)| *w).sum(),
             Aggregate::Mean => {
                 let nonzero: Vec<Vec3> = vectors
                     .iter()
-                    .map(|(_, w)| *w)
+                    .map(|(_, w, _)| *w)
                     .filter(|w| *w != Vec3::ZERO)
                     .collect();
                 if nonzero.is_empty() {
@@ -145,36 +152,79 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     }
 }
 
-/// Per component: the largest positive plus the most negative value (0 when
+/// Per component: the largest positive and the most negative value (0 when
 /// there is none of that sign).
-fn extremal(vectors: impl Iterator<Item = Vec3>) -> Vec3 {
+fn extremes(vectors: impl Iterator<Item = Vec3>) -> (Vec3, Vec3) {
     let mut hi = Vec3::ZERO;
     let mut lo = Vec3::ZERO;
     for w in vectors {
         hi = hi.max(w);
         lo = lo.min(w);
     }
+    (hi, lo)
+}
+
+/// Per component: the largest positive plus the most negative value.
+fn extremal(vectors: impl Iterator<Item = Vec3>) -> Vec3 {
+    let (hi, lo) = extremes(vectors);
     hi + lo
 }
 
 /// The `axial` rule: in each SEPF's own frame, braking along the axis (never
 /// pushing forward) plus the lateral extremes; then the SEPFs combined with
 /// the extremal rule per axis of the command SEPF's frame.
-fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3)]) -> Vec3 {
+///
+/// Amended by the **pinch** (docs/sepf-amendments.md): points inside the
+/// inner surface and ahead that squeeze from both sides of a lateral axis
+/// (weighted by `geometry::pinch_weight`) brake by the squeeze `P` and take
+/// `P` off that axis's lateral push.
+fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3, f32)]) -> Vec3 {
     let Some(frame) = setup.combination_frame() else {
         return Vec3::ZERO;
     };
     let per_sepf = sepfs.iter().enumerate().map(|(s, sepf)| {
         let f = sepf.frame;
+        // (w in the SEPF's frame, pinch weight) of every point.
         let mine = || {
             vectors
                 .iter()
-                .filter(move |(i, _)| *i == s)
-                .map(|(_, w)| *w)
+                .filter(move |(i, _, _)| *i == s)
+                .map(|(_, w, s_i)| {
+                    let local = f.to_local(*w);
+                    let ahead_cos = if *w == Vec3::ZERO {
+                        0.0
+                    } else {
+                        local.x / w.length()
+                    };
+                    (local, pinch_weight(*s_i, ahead_cos))
+                })
         };
-        let along = mine().map(|w| w.dot(f.d)).fold(0.0f32, f32::max);
-        let lateral = extremal(mine().map(|w| Vec3::new(0.0, w.dot(f.e1), w.dot(f.e2))));
-        let v_sepf = along * f.d + lateral.y * f.e1 + lateral.z * f.e2;
+        let along = mine().map(|(w, _)| w.x).fold(0.0f32, f32::max);
+        let lateral = extremal(mine().map(|(w, _)| Vec3::new(0.0, w.y, w.z)));
+        // Each point squeezes along e_j by g w_j |u_j|: by how much it
+        // points along that axis, so a wall beside the vehicle that spans
+        // its height hardly squeezes vertically.
+        let (hi, lo) = extremes(mine().map(|(w, g)| {
+            let u = w.normalize_or_zero();
+            Vec3::new(0.0, g * w.y * u.y.abs(), g * w.z * u.z.abs())
+        }));
+        // The squeeze per lateral axis: the weaker of the two sides.
+        let squeeze = hi.min(-lo);
+        let p = squeeze.y.max(squeeze.z);
+        let along = if p > 0.0 {
+            (along + p).min(sepf.magnitude)
+        } else {
+            along
+        };
+        let ease = |l: f32, p: f32| {
+            if p > 0.0 {
+                (l.abs() - p).max(0.0).copysign(l)
+            } else {
+                l
+            }
+        };
+        let v_sepf =
+            along * f.d + ease(lateral.y, squeeze.y) * f.e1 + ease(lateral.z, squeeze.z) * f.e2;
         frame.to_local(v_sepf)
     });
     frame.to_body(extremal(per_sepf))

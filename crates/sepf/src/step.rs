@@ -247,15 +247,10 @@ impl StepSetup {
                 let mut lo = Vec3::ZERO;
                 for (slot, sepf) in [self.command, self.motion].iter().enumerate() {
                     let Some(sepf) = sepf else { continue };
-                    let a = &acc.axial[slot];
-                    let v_sepf = sepf.frame.to_body(Vec3::new(
-                        a.along_max,
-                        a.e1_max + a.e1_min,
-                        a.e2_max + a.e2_min,
-                    ));
-                    let local = frame.to_local(v_sepf);
-                    hi = hi.max(local);
-                    lo = lo.min(local);
+                    let local = acc.axial[slot].local(sepf.magnitude);
+                    let in_frame = frame.to_local(sepf.frame.to_body(local));
+                    hi = hi.max(in_frame);
+                    lo = lo.min(in_frame);
                 }
                 frame.to_body(hi + lo)
             }

@@ -400,3 +400,77 @@ fn a_finite_velocity_whose_length_overflows_brakes() {
         assert!(out.v_ca.is_finite());
     }
 }
+
+/// A post (a short vertical line of points) at `(x, y)`, from z = -0.4 to 0.4.
+fn post(x: f32, y: f32) -> Vec<Vec3> {
+    (-4..=4).map(|k| Vec3::new(x, y, k as f32 * 0.1)).collect()
+}
+
+#[test]
+fn a_gap_narrower_than_the_inner_width_is_a_pinch_and_holds_the_vehicle() {
+    // Defaults: inner width r_u + d_s = 1 m; at 0.3 m/s the inner front is
+    // 1.05 m. Two posts 0.6 m ahead, 0.7 m either side: both inside the
+    // inner surface, ahead, one on each side. Plain axial would brake only
+    // by cos(49 deg) of the command and let the lateral pushes cancel, so
+    // the vehicle would creep into a 1.4 m gap with 1 m of vehicle.
+    let mut pts = post(0.6, 0.7);
+    pts.extend(post(0.6, -0.75));
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(0.3, 0.0, 0.0);
+    let v_in = Vec3::new(2.0, 0.0, 0.0);
+    for path in PATHS {
+        let out = f.step_with(path, &pts, v, v_in);
+        assert!(
+            close(out.v_ref, Vec3::ZERO, 1e-5),
+            "{path:?}: a pinch holds the vehicle {:?}",
+            out.v_ref
+        );
+    }
+    // The same posts 1.6 m either side (a 3.2 m gap): outside the inner
+    // surface, no pinch, the vehicle goes on.
+    let mut wide = post(0.6, 1.6);
+    wide.extend(post(0.6, -1.6));
+    for path in PATHS {
+        let out = f.step_with(path, &wide, v, v_in);
+        assert!(
+            out.v_ref.x > 0.1,
+            "{path:?}: a wide gap is no pinch {:?}",
+            out.v_ref
+        );
+    }
+}
+
+#[test]
+fn a_pinch_lets_the_vehicle_back_out() {
+    // Held between the posts, the pilot reverses: they are behind the
+    // command SEPF now, no pinch, and the reference follows the command.
+    let mut pts = post(0.6, 0.7);
+    pts.extend(post(0.6, -0.75));
+    let f = filter(Aggregate::Axial);
+    for path in PATHS {
+        let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::new(-1.0, 0.0, 0.0));
+        assert!(
+            out.v_ref.x < -0.9,
+            "{path:?}: backs out of the pinch {:?}",
+            out.v_ref
+        );
+    }
+}
+
+#[test]
+fn one_post_inside_the_inner_surface_is_no_pinch_and_pushes_aside() {
+    // One post ahead to the left, inside the inner surface: it brakes by its
+    // component along the command and pushes right; nothing holds.
+    let pts = post(0.6, 0.7);
+    let f = filter(Aggregate::Axial);
+    for path in PATHS {
+        let out = f.step_with(
+            path,
+            &pts,
+            Vec3::new(0.3, 0.0, 0.0),
+            Vec3::new(2.0, 0.0, 0.0),
+        );
+        assert!(out.v_ref.y < -0.5, "{path:?}: pushed right {:?}", out.v_ref);
+        assert!(out.v_ref.x > 0.1, "{path:?}: not held {:?}", out.v_ref);
+    }
+}
