@@ -32,6 +32,97 @@ pub enum NodeContextError {
     /// SIGINT/SIGTERM arrived before the node was up: the caller should exit.
     #[error("termination requested during setup")]
     TerminationRequested,
+    /// A file of the domain, or a directory iceoryx2 keeps its files in, is
+    /// owned or writable by another user (or is a symbolic link): another
+    /// local user may have prepared it to read or steer the stack, so no
+    /// node is made.
+    #[error(
+        "refusing domain {domain:?}: {} {why}; another local user may have \
+         prepared it to read or steer the stack (remove it, or give the stack a \
+         private iceoryx2 root path, see docs/threat-model.md)",
+        path.display()
+    )]
+    ForeignFile {
+        /// The domain.
+        domain: String,
+        /// The offending file or directory.
+        path: std::path::PathBuf,
+        /// What is wrong with it, e.g. "is owned by uid 1001".
+        why: String,
+    },
+}
+
+/// Checks what another local user could have prepared before this stack
+/// starts (docs/threat-model.md, "files made before the stack"): every
+/// existing entry of the domain in `/dev/shm` and under iceoryx2's
+/// `services/` directory must be a regular file (or directory) owned by
+/// this user, not a symbolic link; the root path and its `services/` and
+/// `nodes/` directories, where they exist, must belong to this user or
+/// root and must not be writable by anyone else. iceoryx2 would otherwise
+/// open such a file as its own (its node counter, for one, it opens if it
+/// exists).
+pub(crate) fn check_domain_files(
+    domain: &str,
+    prefix: &str,
+    root: &std::path::Path,
+) -> Result<(), NodeContextError> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let euid = unsafe { libc::geteuid() };
+    let foreign = |path: &std::path::Path, why: String| NodeContextError::ForeignFile {
+        domain: domain.to_owned(),
+        path: path.to_owned(),
+        why,
+    };
+    let check_dir = |dir: &std::path::Path| -> Result<(), NodeContextError> {
+        let Ok(meta) = std::fs::symlink_metadata(dir) else {
+            return Ok(()); // not there yet: iceoryx2 makes it, as this user
+        };
+        if meta.file_type().is_symlink() {
+            return Err(foreign(dir, "is a symbolic link".into()));
+        }
+        if meta.uid() != euid && meta.uid() != 0 {
+            return Err(foreign(dir, format!("is owned by uid {}", meta.uid())));
+        }
+        if meta.mode() & 0o022 != 0 {
+            return Err(foreign(
+                dir,
+                format!("is writable by others (mode {:o})", meta.mode() & 0o7777),
+            ));
+        }
+        Ok(())
+    };
+    let check_entries = |dir: &std::path::Path| -> Result<(), NodeContextError> {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return Ok(());
+        };
+        for entry in entries.flatten() {
+            if !entry.file_name().to_string_lossy().starts_with(prefix) {
+                continue;
+            }
+            let path = entry.path();
+            let Ok(meta) = std::fs::symlink_metadata(&path) else {
+                continue; // gone meanwhile
+            };
+            let kind = meta.file_type();
+            if kind.is_symlink() {
+                return Err(foreign(&path, "is a symbolic link".into()));
+            }
+            if !(kind.is_file() || kind.is_dir()) {
+                return Err(foreign(&path, "is not a regular file".into()));
+            }
+            if meta.uid() != euid {
+                return Err(foreign(&path, format!("is owned by uid {}", meta.uid())));
+            }
+        }
+        Ok(())
+    };
+    check_entries(std::path::Path::new(crate::SHM_DIR))?;
+    check_dir(root)?;
+    for sub in ["services", "nodes"] {
+        check_dir(&root.join(sub))?;
+    }
+    check_entries(&root.join("services"))
 }
 
 /// iceoryx2 logs a warning at every start when no config file exists (the
@@ -124,6 +215,8 @@ impl NodeContext {
                 source: DomainError::InvalidCharacter('?'),
             })?;
         config.global.node.cleanup_dead_nodes_on_creation = true;
+        let root = std::path::PathBuf::from(config.global.root_path().to_string());
+        check_domain_files(domain, &prefix, &root)?;
 
         let node = NodeBuilder::new()
             .name(&node_name)

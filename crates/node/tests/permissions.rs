@@ -42,3 +42,55 @@ fn shared_memory_of_a_domain_is_owner_only() {
     }
     domain.assert_clean_then_sweep();
 }
+
+/// A node under `domain` must be refused because of `path`, and say so.
+fn assert_refused(domain: &str, path: &std::path::Path, why: &str) {
+    match NodeContext::new(domain, "victim") {
+        Err(e @ sepf_node::NodeContextError::ForeignFile { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains(&path.display().to_string()), "{text}");
+            assert!(text.contains(why), "{text}");
+        }
+        Err(e) => panic!("refused for another reason: {e}"),
+        Ok(_) => panic!("a node was made over {}", path.display()),
+    }
+}
+
+#[test]
+fn a_symbolic_link_planted_in_the_domain_is_refused() {
+    // Another user cannot be simulated without privileges, but a link is
+    // refused whoever made it: iceoryx2 would follow it.
+    let domain = TestDomain::new("plant");
+    let prefix = sepf_msgs::iceoryx2_prefix(&domain.name).unwrap();
+    let link =
+        std::path::Path::new(SHM_DIR).join(format!("{prefix}planted_node.0_10_0.global_mgmt"));
+    std::os::unix::fs::symlink("/nonexistent/sepf-target", &link).unwrap();
+    assert_refused(&domain.name, &link, "is a symbolic link");
+    std::fs::remove_file(&link).unwrap();
+    // With the link gone the domain works.
+    drop(NodeContext::new(&domain.name, "after").unwrap());
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn a_file_another_user_made_in_the_domain_is_refused() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        // Making a file owned by someone else needs root (chown); CI runs
+        // as root. Say so rather than pass silently.
+        eprintln!("SKIPPED: needs root to chown a file to another uid");
+        return;
+    }
+    let domain = TestDomain::new("foreign");
+    let prefix = sepf_msgs::iceoryx2_prefix(&domain.name).unwrap();
+    // What an attacker would make: the domain's node counter, world-writable,
+    // before the stack starts (iceoryx2 opens an existing one).
+    let file = std::path::Path::new(SHM_DIR).join(format!("{prefix}early_node.0_10_0.global_mgmt"));
+    std::fs::write(&file, [0u8; 64]).unwrap();
+    std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o666)).unwrap();
+    std::os::unix::fs::chown(&file, Some(65534), Some(65534)).unwrap();
+    assert_refused(&domain.name, &file, "is owned by uid 65534");
+    std::fs::remove_file(&file).unwrap();
+    drop(NodeContext::new(&domain.name, "after").unwrap());
+    domain.assert_clean_then_sweep();
+}
