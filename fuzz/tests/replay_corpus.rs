@@ -102,7 +102,7 @@ fn filter_step_finding_f4_subnormal_inner_size_is_refused() {
     let b_i = params.b_i.expect("the finding sets b_i");
     assert!(b_i != 0.0 && !b_i.is_normal(), "{params:?}");
     let err = sepf::Filter::new(params).expect_err("a subnormal b_i must be refused");
-    assert_eq!((err.param, err.rule), ("b_i", "must be >= 1e-6"), "{err}");
+    assert_eq!((err.param, err.rule), ("b_i", "must be >= 1e-3"), "{err}");
     checks::filter_step(&data);
 }
 
@@ -115,7 +115,14 @@ fn filter_step_finding_f5_tiny_v_max_is_refused() {
     let data = regression("f5_tiny_v_max");
     let (params, ..) = checks::decode_step(&data);
     assert!(params.v_max > 0.0 && params.v_max < 1e-20, "{params:?}");
-    let err = sepf::Filter::new(params).expect_err("v_max 1e-22 must be refused");
+    assert!(sepf::Filter::new(params).is_err(), "{params:?}");
+    // Its margin (1.3e-22) is refused too since lengths are bounded (F7);
+    // with a sane margin the v_max rule itself speaks.
+    let sane_margin = sepf::Params {
+        margin: 0.25,
+        ..params
+    };
+    let err = sepf::Filter::new(sane_margin).expect_err("v_max 1e-22 must be refused");
     assert_eq!((err.param, err.rule), ("v_max", "must be >= 1e-3"), "{err}");
     checks::filter_step(&data);
 }
@@ -130,5 +137,19 @@ fn filter_step_finding_f6_pinch_on_the_axis_agrees() {
     let data = regression("f6_pinch_point_on_the_axis");
     let (params, ..) = checks::decode_step(&data);
     assert!(sepf::Filter::new(params).is_ok(), "{params:?}");
+    checks::filter_step(&data);
+}
+
+/// Finding F7 (docs/reliability.md): an outer width of 3.7e20 m made
+/// `(u/b_o)^4` underflow, the outer radius infinite and the reference's
+/// ramp `inf/inf` = NaN for a point behind the vehicle. Lengths are now
+/// bounded to [1 mm, 1 km], which keeps every `(1/len)^n` inside f32.
+#[test]
+fn filter_step_finding_f7_huge_outer_width_is_refused() {
+    let data = regression("f7_huge_outer_width");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(params.b_o > 1e20, "{params:?}");
+    let err = sepf::Filter::new(params).expect_err("b_o 3.7e20 must be refused");
+    assert_eq!((err.param, err.rule), ("b_o", "must be <= 1000"), "{err}");
     checks::filter_step(&data);
 }

@@ -119,8 +119,14 @@ impl Default for Params {
 /// Largest accepted tip exponent `n` (see [`Params::validate`]).
 pub const MAX_N: f32 = 12.0;
 
-/// Smallest accepted `r_u` (m) and `a_max` (m/s²).
+/// Smallest accepted `a_max` (m/s²).
 pub const MIN_SIZE: f32 = 1e-6;
+
+/// Smallest accepted length (m): `r_u`, `b_i`, `c_i`, `margin`.
+pub const MIN_LENGTH: f32 = 1e-3;
+
+/// Largest accepted length (m): `r_s`, `b_o`, `c_o` (and so every other).
+pub const MAX_LENGTH: f32 = 1e3;
 
 /// A parameter set refused by [`Params::validate`]: which parameter, which rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -191,11 +197,27 @@ impl Params {
         if self.a_max <= 0.0 {
             return err("a_max", "must be > 0", self.a_max);
         }
-        // Extension: sizes below a micrometre are no vehicle; subnormal
-        // ones broke the fast paths' reciprocals (found by fuzzing).
-        for (name, v) in [("r_u", self.r_u), ("a_max", self.a_max)] {
-            if v < MIN_SIZE {
-                return err(name, "must be >= 1e-6", v);
+        // Extensions: lengths between 1 mm and 1 km. With n up to 12 the
+        // powers (1/len)^n then stay inside f32 (1e-36..1e36); outside it,
+        // subnormal sizes broke the fast paths' reciprocals (F1, F4) and a
+        // 3.7e20 m outer width made the outer radius infinite and the
+        // reference's ramp inf/inf (F7). Found by fuzzing.
+        if self.a_max < MIN_SIZE {
+            return err("a_max", "must be >= 1e-6", self.a_max);
+        }
+        for (name, v) in [
+            ("r_u", self.r_u),
+            ("b_i", b_i),
+            ("c_i", c_i),
+            ("margin", self.margin),
+        ] {
+            if v > 0.0 && v < MIN_LENGTH {
+                return err(name, "must be >= 1e-3", v);
+            }
+        }
+        for (name, v) in [("r_s", self.r_s), ("b_o", self.b_o), ("c_o", self.c_o)] {
+            if v > MAX_LENGTH {
+                return err(name, "must be <= 1000", v);
             }
         }
         // Extensions: signs the formulas rely on.
@@ -214,11 +236,6 @@ impl Params {
         if self.margin <= 0.0 {
             return err("margin", "must be > 0", self.margin);
         }
-        // Extension: the margin separates the inner front from the outer
-        // one, and the ramp divides by that gap.
-        if self.margin < MIN_SIZE {
-            return err("margin", "must be >= 1e-6", self.margin);
-        }
         if self.t_delay < 0.0 {
             return err("t_delay", "must be >= 0", self.t_delay);
         }
@@ -227,14 +244,6 @@ impl Params {
         }
         if c_i <= 0.0 {
             return err("c_i", "must be > 0", c_i);
-        }
-        // Extension: the inner width and height divide like r_u does; a
-        // subnormal one made the fast paths return 0 where the reference
-        // braked (fuzzing finding F4).
-        for (name, v) in [("b_i", b_i), ("c_i", c_i)] {
-            if v < MIN_SIZE {
-                return err(name, "must be >= 1e-6", v);
-            }
         }
         if b_i >= self.b_o {
             return err("b_i", "must be < b_o", b_i);
@@ -306,15 +315,19 @@ mod tests {
             ),
             (Params { n: 1.9, ..d }, "n", "must be >= 2"),
             (Params { r_u: 0.0, ..d }, "r_u", "must be > 0"),
-            (Params { r_u: 5.8e-39, ..d }, "r_u", "must be >= 1e-6"),
+            (Params { r_u: 5.8e-39, ..d }, "r_u", "must be >= 1e-3"),
             (Params { a_max: 1e-9, ..d }, "a_max", "must be >= 1e-6"),
+            (Params { r_u: 5e-4, ..d }, "r_u", "must be >= 1e-3"),
+            (Params { b_o: 3.7e20, ..d }, "b_o", "must be <= 1000"),
+            (Params { c_o: 1001.0, ..d }, "c_o", "must be <= 1000"),
+            (Params { r_s: 2000.0, ..d }, "r_s", "must be <= 1000"),
             (
                 Params {
                     b_i: Some(5.9e-39),
                     ..d
                 },
                 "b_i",
-                "must be >= 1e-6",
+                "must be >= 1e-3",
             ),
             (
                 Params {
@@ -322,7 +335,7 @@ mod tests {
                     ..d
                 },
                 "c_i",
-                "must be >= 1e-6",
+                "must be >= 1e-3",
             ),
             (Params { n: 17.9, ..d }, "n", "must be <= 12"),
             (
@@ -339,7 +352,7 @@ mod tests {
                     ..d
                 },
                 "margin",
-                "must be >= 1e-6",
+                "must be >= 1e-3",
             ),
             (Params { a_max: 0.0, ..d }, "a_max", "must be > 0"),
             (Params { a_max: -1.0, ..d }, "a_max", "must be > 0"),
@@ -407,6 +420,27 @@ mod tests {
         .validate()
         .unwrap();
         Params { r_s: 1.2501, ..d }.validate().unwrap();
+        Params {
+            r_s: 1000.0,
+            b_o: 1000.0,
+            c_o: 1000.0,
+            ..d
+        }
+        .validate()
+        .unwrap();
+        Params {
+            r_u: 1e-3,
+            d_s: 0.0,
+            b_i: Some(1e-3),
+            c_i: Some(1e-3),
+            margin: 1e-3,
+            b_o: 1.0,
+            c_o: 1.0,
+            r_s: 1.0,
+            ..d
+        }
+        .validate()
+        .unwrap();
     }
 
     #[test]
