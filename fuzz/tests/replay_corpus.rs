@@ -153,3 +153,18 @@ fn filter_step_finding_f7_huge_outer_width_is_refused() {
     assert_eq!((err.param, err.rule), ("b_o", "must be <= 1000"), "{err}");
     checks::filter_step(&data);
 }
+
+/// Finding F8 (docs/reliability.md): the reference took a point's
+/// direction from its vector in the SEPF frame, the kernels from the body
+/// point; next to the vertical (motion straight down, 1e-4 rad off) the f32
+/// frame was 4e-4 from orthonormal, and the pinch weighted by those
+/// directions differed by 5e-5 relative. The frame is built in f64 now and
+/// both take the direction from the body point.
+#[test]
+fn filter_step_finding_f8_near_vertical_pinch_agrees() {
+    let data = regression("f8_near_vertical_pinch");
+    let (params, v, ..) = checks::decode_step(&data);
+    assert!(sepf::Filter::new(params).is_ok(), "{params:?}");
+    assert!(v.z < -1.0 && v.x.abs() < 1e-3 && v.y.abs() < 1e-3, "{v:?}");
+    checks::filter_step(&data);
+}

@@ -42,14 +42,25 @@ pub struct Frame {
 
 impl Frame {
     /// The frame of axis `d` (must be a unit vector).
+    ///
+    /// In f64, from `d` normalised again: near the vertical `z - (z·d) d`
+    /// is tiny, and `d`'s own f32 rounding (`|d|² = 1 ± 1e-7`) then left
+    /// `e2` far from orthogonal to `d` (4e-4 at 2e-3 rad from vertical, 0.1
+    /// at 1e-6), so local coordinates were no rotation of body ones (found
+    /// while chasing fuzz finding F8).
     pub fn from_axis(d: Vec3) -> Frame {
-        let mut e2 = Vec3::Z - d * d.z;
+        let d64 = d.as_dvec3().normalize();
+        let mut e2 = glam::DVec3::Z - d64 * d64.z;
         if e2.length() < 1e-6 {
-            e2 = Vec3::X - d * d.x;
+            e2 = glam::DVec3::X - d64 * d64.x;
         }
         let e2 = e2.normalize();
-        let e1 = e2.cross(d);
-        Frame { d, e1, e2 }
+        let e1 = e2.cross(d64);
+        Frame {
+            d,
+            e1: e1.as_vec3(),
+            e2: e2.as_vec3(),
+        }
     }
 
     /// Components of a body vector in this frame.

@@ -184,30 +184,25 @@ fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3, f32)]) -> 
     };
     let per_sepf = sepfs.iter().enumerate().map(|(s, sepf)| {
         let f = sepf.frame;
-        // (w in the SEPF's frame, pinch weight) of every point.
+        // (w, the point's direction u, both in the SEPF's frame, and its
+        // pinch weight) of every point.
         let mine = || {
             vectors
                 .iter()
                 .filter(move |(i, _, _)| *i == s)
                 .map(|(_, w, s_i)| {
-                    let local = f.to_local(*w);
-                    let ahead_cos = if *w == Vec3::ZERO {
-                        0.0
-                    } else {
-                        local.x / w.length()
-                    };
-                    (local, pinch_weight(*s_i, ahead_cos))
+                    let u = f.to_local(w.normalize_or_zero());
+                    (f.to_local(*w), u, pinch_weight(*s_i, u.x))
                 })
         };
-        let along = mine().map(|(w, _)| w.x).fold(0.0f32, f32::max);
-        let lateral = extremal(mine().map(|(w, _)| Vec3::new(0.0, w.y, w.z)));
+        let along = mine().map(|(w, _, _)| w.x).fold(0.0f32, f32::max);
+        let lateral = extremal(mine().map(|(w, _, _)| Vec3::new(0.0, w.y, w.z)));
         // Each point squeezes along e_j by g w_j |u_j|: by how much it
         // points along that axis, so a wall beside the vehicle that spans
         // its height hardly squeezes vertically.
-        let (hi, lo) = extremes(mine().map(|(w, g)| {
-            let u = w.normalize_or_zero();
-            Vec3::new(0.0, g * w.y * u.y.abs(), g * w.z * u.z.abs())
-        }));
+        let (hi, lo) = extremes(
+            mine().map(|(w, u, g)| Vec3::new(0.0, g * w.y * u.y.abs(), g * w.z * u.z.abs())),
+        );
         // The squeeze per lateral axis: the weaker of the two sides.
         let squeeze = hi.min(-lo);
         let p = squeeze.y.max(squeeze.z);

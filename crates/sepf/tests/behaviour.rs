@@ -353,6 +353,26 @@ fn frames_are_right_handed_and_match_body_axes_along_x() {
 }
 
 #[test]
+fn frames_stay_orthonormal_next_to_the_vertical() {
+    // Axes from 1e-6 to 2e-3 rad off straight down and up: e2 comes from a
+    // tiny horizontal remainder there, and f32 rounding of d once left it
+    // 4e-4 (and at 1e-6 rad 0.1) from orthogonal.
+    for i in 1..=2000 {
+        let t = i as f32 * 1e-6;
+        for d in [Vec3::new(-t, -0.7 * t, -1.0), Vec3::new(0.3 * t, t, 1.0)] {
+            let d = d.normalize();
+            let f = Frame::from_axis(d);
+            let worst = [f.d.dot(f.e1), f.d.dot(f.e2), f.e1.dot(f.e2)]
+                .map(f32::abs)
+                .into_iter()
+                .fold(0.0, f32::max);
+            assert!(worst < 1e-6, "d {d:?}: {f:?} off orthogonal by {worst}");
+            assert!((f.e1.length() - 1.0).abs() < 1e-6 && (f.e2.length() - 1.0).abs() < 1e-6);
+        }
+    }
+}
+
+#[test]
 fn super_ellipsoid_radius_along_axes_and_as_a_sphere() {
     let se = SuperEllipsoid {
         a_front: 10.0,
