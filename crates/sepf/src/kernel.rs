@@ -550,19 +550,23 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
                     a[2] = a[2].min_keep(w1);
                     a[3] = a[3].max_keep(w2);
                     a[4] = a[4].min_keep(w2);
-                    // geometry::pinch_weight, per lane.
-                    let depth = one.sub(si).mul(L::splat(1.0 / (1.0 - PINCH_DEPTH)));
-                    let q = L::select(inside_o, one.min_keep(zero.max_keep(depth)), zero);
-                    let ahead = l[0].mul(inv_r).mul(L::splat(1.0 / PINCH_AHEAD_COS));
-                    // Weighted once more by |u·e_j|: a squeeze counts by
-                    // how much it points along that axis.
-                    let g = q.mul(one.min_keep(zero.max_keep(ahead))).mul(inv_r);
-                    let p1 = g.mul(w1).mul(l[1].abs());
-                    let p2 = g.mul(w2).mul(l[2].abs());
-                    a[5] = a[5].max_keep(p1);
-                    a[6] = a[6].min_keep(p1);
-                    a[7] = a[7].max_keep(p2);
-                    a[8] = a[8].min_keep(p2);
+                    // geometry::pinch_weight, per lane; 0 unless inside the
+                    // inner surface, so a group with no lane there (most
+                    // of them) skips it exactly.
+                    if L::bits(L::and(inside_o, inside_i)) != 0 {
+                        let depth = one.sub(si).mul(L::splat(1.0 / (1.0 - PINCH_DEPTH)));
+                        let q = L::select(inside_o, one.min_keep(zero.max_keep(depth)), zero);
+                        let ahead = l[0].mul(inv_r).mul(L::splat(1.0 / PINCH_AHEAD_COS));
+                        // Weighted once more by |u·e_j|: a squeeze counts by
+                        // how much it points along that axis.
+                        let g = q.mul(one.min_keep(zero.max_keep(ahead))).mul(inv_r);
+                        let p1 = g.mul(w1).mul(l[1].abs());
+                        let p2 = g.mul(w2).mul(l[2].abs());
+                        a[5] = a[5].max_keep(p1);
+                        a[6] = a[6].min_keep(p1);
+                        a[7] = a[7].max_keep(p2);
+                        a[8] = a[8].min_keep(p2);
+                    }
                 }
                 EXTREMAL => {
                     for (j, c) in [x, y, z].into_iter().enumerate() {
