@@ -312,7 +312,18 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
         .trim_end_matches(')')
         .split(", ")
         .collect();
-    assert!(names.len() >= 4, "{listed}");
+    for required in [
+        "sepf-filter",
+        "sepf-dynamics",
+        "sepf-sensor-sim",
+        "sepf-operator",
+        "sepf-replay",
+    ] {
+        assert!(
+            names.contains(&required),
+            "{required} not carried: {listed}"
+        );
+    }
     for name in names {
         let out = sepf().args(["__service", name, "--help"]).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);

@@ -1,5 +1,6 @@
 //! The service binaries behind one executable. `sepf` carries the four
-//! services: for `bin = "sepf-filter"` (and the others) `sepf up` runs
+//! services, the recorded-cloud publisher `sepf-replay` and the fault
+//! fixture: for `bin = "sepf-filter"` (and the others) `sepf up` runs
 //! `sepf __service sepf-filter ARGS...`, which calls the very same library
 //! entry the service's own `main` calls; each is still its own process. So
 //! the supervisor always runs services of its own build (never a stale copy
@@ -14,11 +15,12 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 5] = [
+pub const SERVICES: [&str; 6] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
+    "sepf-replay",
     "sepf-fault-fixture",
 ];
 
@@ -50,6 +52,7 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
         "sepf-operator" => {
             sepf_operator_service::main_with(sepf_operator_service::Args::parse_from(argv))
         }
+        "sepf-replay" => sepf_replay::main_with(sepf_replay::Args::parse_from(argv)),
         "sepf-fault-fixture" => {
             sepf_fault_fixture::main_with(sepf_fault_fixture::Args::parse_from(argv))
         }
