@@ -11,10 +11,11 @@
 //!   and the ramp in a form without cancellation (see [`Four`]). Real `n`:
 //!   vectorised `exp2(n log2 |t|)`, the group test `sum (t^2)^k` with
 //!   `2k >= n`, which is a lower bound of `S_o` wherever it matters.
-//! * Points in lane groups (structure of arrays, [`Lanes`]): AVX2 + FMA
-//!   `__m256` chosen at run time (with the AVX-512VL encoding where present:
-//!   32 registers), portable `[f32; 8]` elsewhere, `f32` for the scalar
-//!   path. A group is skipped when no lane passes the test of any SEPF
+//! * Points in lane groups (structure of arrays, [`Lanes`]), the impl chosen
+//!   at run time ([`LaneImpl`]): AVX-512F `__m512` (16 lanes) where present,
+//!   else AVX2 + FMA `__m256` (8 lanes; with the AVX-512VL encoding where
+//!   present: 32 registers), portable `[f32; 8]` elsewhere, `f32` for the
+//!   scalar path. A group is skipped when no lane passes the test of any SEPF
 //!   (no root, no log), and an SEPF's phase 2 when no lane passes its test.
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
@@ -23,22 +24,25 @@ use crate::geometry::{Sepf, PINCH_AHEAD_COS, PINCH_DEPTH};
 use crate::params::Aggregate;
 use crate::reference::{classify, Skip};
 #[cfg(target_arch = "x86_64")]
-use crate::simd::Avx2;
+use crate::simd::{Avx2, Avx512};
 use crate::simd::{Lanes, Portable};
 use crate::step::StepSetup;
 use glam::Vec3;
 use rayon::prelude::*;
+use serde::Serialize;
 
-/// Points per lane group of the batched kernel (one AVX2 register of f32).
-pub const LANES: usize = 8;
-const _: () = assert!(<Portable as Lanes>::N == LANES);
+/// The widest lane group of any [`Lanes`] impl (AVX-512: 16 f32): the size
+/// of the tail's NaN padding and of the horizontal reductions' buffers.
+const MAX_LANES: usize = 16;
 
 /// Points per rayon block: big enough to amortise a task, small enough to
-/// balance two to a few dozen cores.
+/// balance two to a few dozen cores; a multiple of every lane count, so only
+/// the last block has a tail.
 pub const PARALLEL_BLOCK: usize = 8_192;
+const _: () = assert!(PARALLEL_BLOCK.is_multiple_of(MAX_LANES));
 
-/// Sequential kernels track group numbers in f32 (exact below 2^24);
-/// longer slices go in blocks.
+/// Sequential kernels track group numbers in f32 (exact below 2^24, and a
+/// block has at most 2^24 / N groups of N lanes); longer slices go in blocks.
 const MAX_SEQUENTIAL_BLOCK: usize = 1 << 24;
 
 /// The axial reduction of one SEPF, in its own frame.
@@ -451,7 +455,8 @@ struct State<L: Lanes, const NS: usize> {
     bmin: [L; 3],
     sum: [L; 3],
     near_r2: L,
-    /// Group number (exact in f32 below 2^24) of the nearest point; -1: none.
+    /// Group number (exact in f32 below 2^24, see [`MAX_SEQUENTIAL_BLOCK`])
+    /// of the nearest point; -1: none.
     near_g: L,
     lim_k: [L; NS],
     lim_g: [L; NS],
@@ -619,6 +624,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     points: &[Vec3],
     base: usize,
 ) -> Accum {
+    const { assert!(L::N <= MAX_LANES) };
     debug_assert!(points.len() <= MAX_SEQUENTIAL_BLOCK);
     let mut kc = [SepfC::<L>::new(&SepfK::placeholder()); NS];
     for s in 0..NS {
@@ -648,7 +654,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     let rest = chunks.remainder();
     if !rest.is_empty() {
         // NaN padding: invalid, not counted (lanes past `count`).
-        let mut buf = [Vec3::NAN; 16];
+        let mut buf = [Vec3::NAN; MAX_LANES];
         buf[..rest.len()].copy_from_slice(rest);
         group::<L, E, NS, RULE>(&e, &kc, &buf[..L::N], rest.len(), g, &mut st);
     }
@@ -658,7 +664,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
 /// Horizontal reduction of the lanes into an [`Accum`].
 fn finish<L: Lanes, const NS: usize>(st: &State<L, NS>, ks: &[SepfK; NS], base: usize) -> Accum {
     let lanes = |v: L| {
-        let mut a = [0.0f32; 16];
+        let mut a = [0.0f32; MAX_LANES];
         v.store(&mut a);
         a
     };
@@ -833,10 +839,24 @@ unsafe fn run_avx512vl<E: Exponent, const NS: usize, const RULE: u8>(
     run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
 }
 
+/// The kernel on `__m512` lanes (16 points a group), compiled for AVX-512F.
+///
+/// # Safety
+/// The CPU must have AVX-512F ([`LaneImpl::Avx512`]`.is_available()`).
 #[cfg(target_arch = "x86_64")]
-fn has_avx512vl() -> bool {
-    std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl")
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512<E: Exponent, const NS: usize, const RULE: u8>(
+    e: E,
+    sepfs: &[SepfK; NS],
+    points: &[Vec3],
+    base: usize,
+) -> Accum {
+    run::<Avx512, E, NS, RULE>(e, sepfs, points, base)
 }
+
+// The `*_checked` wrappers are the only callers of the `unsafe fn`s above:
+// each asserts the features its callee needs (a cached flag load, never
+// failing: `batched_block` only picks an available impl).
 
 #[cfg(target_arch = "x86_64")]
 fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
@@ -845,14 +865,33 @@ fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    assert!(has_avx2_fma());
-    if has_avx512vl() {
-        // SAFETY: AVX2 and FMA are present (asserted), AVX-512F/VL detected.
-        return unsafe { run_avx512vl::<E, NS, RULE>(e, sepfs, points, base) };
-    }
-    // SAFETY: AVX2 and FMA are present (asserted; callers check first, so
-    // the assertion is a cached flag load that never fails).
+    assert!(LaneImpl::Avx2.is_available());
+    // SAFETY: AVX2 and FMA are present (asserted).
     unsafe { run_avx2::<E, NS, RULE>(e, sepfs, points, base) }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn run_avx512vl_checked<E: Exponent, const NS: usize, const RULE: u8>(
+    e: E,
+    sepfs: &[SepfK; NS],
+    points: &[Vec3],
+    base: usize,
+) -> Accum {
+    assert!(LaneImpl::Avx2Vl.is_available());
+    // SAFETY: AVX2, FMA, AVX-512F and AVX-512VL are present (asserted).
+    unsafe { run_avx512vl::<E, NS, RULE>(e, sepfs, points, base) }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn run_avx512_checked<E: Exponent, const NS: usize, const RULE: u8>(
+    e: E,
+    sepfs: &[SepfK; NS],
+    points: &[Vec3],
+    base: usize,
+) -> Accum {
+    assert!(LaneImpl::Avx512.is_available());
+    // SAFETY: AVX-512F is present (asserted).
+    unsafe { run_avx512::<E, NS, RULE>(e, sepfs, points, base) }
 }
 
 /// Whether this CPU runs the AVX2 + FMA build of the kernel.
@@ -867,14 +906,118 @@ pub fn has_avx2_fma() -> bool {
     }
 }
 
-fn batched_block(plan: &Plan, points: &[Vec3], base: usize) -> Accum {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if has_avx2_fma() {
-            return dispatch!(plan, points, base, run_avx2_checked);
+/// Which [`Lanes`] impl the batched and parallel paths run
+/// ([`crate::Filter::with_lanes`]). All give the same results to rounding
+/// (the agreement tests run each one this CPU has).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LaneImpl {
+    /// The first available of `Avx512`, `Avx2Vl`, `Avx2`, `Portable`.
+    #[default]
+    Auto,
+    /// 16 lanes, `__m512` with AVX-512F (x86-64).
+    Avx512,
+    /// 8 lanes, `__m256` with AVX2 + FMA, compiled with AVX-512VL enabled
+    /// (the EVEX encoding: 32 registers, mask registers) (x86-64).
+    Avx2Vl,
+    /// 8 lanes, `__m256` with AVX2 + FMA, VEX encoding only (x86-64).
+    Avx2,
+    /// 8 lanes, `[f32; 8]` with plain loops: every target.
+    Portable,
+}
+
+impl LaneImpl {
+    /// Every impl, `Auto` first, then widest first.
+    pub const ALL: [LaneImpl; 5] = [
+        LaneImpl::Auto,
+        LaneImpl::Avx512,
+        LaneImpl::Avx2Vl,
+        LaneImpl::Avx2,
+        LaneImpl::Portable,
+    ];
+
+    /// Whether this CPU can run it (`Auto` and `Portable` always).
+    pub fn is_available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        let avx512f = || std::is_x86_feature_detected!("avx512f");
+        match self {
+            LaneImpl::Auto | LaneImpl::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            LaneImpl::Avx512 => avx512f(),
+            #[cfg(target_arch = "x86_64")]
+            LaneImpl::Avx2Vl => {
+                has_avx2_fma() && avx512f() && std::is_x86_feature_detected!("avx512vl")
+            }
+            #[cfg(target_arch = "x86_64")]
+            LaneImpl::Avx2 => has_avx2_fma(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
         }
     }
-    dispatch!(plan, points, base, run_portable)
+
+    /// The impl that runs: `self` if available and not `Auto`, else the
+    /// first available of `Avx512`, `Avx2Vl`, `Avx2`, `Portable`.
+    pub fn resolve(self) -> LaneImpl {
+        if self != LaneImpl::Auto && self.is_available() {
+            return self;
+        }
+        LaneImpl::ALL[1..]
+            .iter()
+            .copied()
+            .find(|l| l.is_available())
+            .unwrap_or(LaneImpl::Portable)
+    }
+
+    /// Points per lane group (`Auto`: of what it resolves to).
+    pub fn lanes(self) -> usize {
+        match self.resolve() {
+            LaneImpl::Avx512 => 16,
+            _ => 8,
+        }
+    }
+
+    /// The name `FromStr` takes (`auto`, `avx512`, `avx2-vl`, `avx2`, `portable`).
+    pub fn name(self) -> &'static str {
+        match self {
+            LaneImpl::Auto => "auto",
+            LaneImpl::Avx512 => "avx512",
+            LaneImpl::Avx2Vl => "avx2-vl",
+            LaneImpl::Avx2 => "avx2",
+            LaneImpl::Portable => "portable",
+        }
+    }
+}
+
+impl std::fmt::Display for LaneImpl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for LaneImpl {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        LaneImpl::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| {
+                format!(
+                    "unknown lane impl `{s}` (expected auto, avx512, avx2-vl, avx2 or portable)"
+                )
+            })
+    }
+}
+
+fn batched_block(plan: &Plan, points: &[Vec3], base: usize, lanes: LaneImpl) -> Accum {
+    match lanes.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        LaneImpl::Avx512 => dispatch!(plan, points, base, run_avx512_checked),
+        #[cfg(target_arch = "x86_64")]
+        LaneImpl::Avx2Vl => dispatch!(plan, points, base, run_avx512vl_checked),
+        #[cfg(target_arch = "x86_64")]
+        LaneImpl::Avx2 => dispatch!(plan, points, base, run_avx2_checked),
+        _ => dispatch!(plan, points, base, run_portable),
+    }
 }
 
 fn in_blocks(points: &[Vec3], f: impl Fn(&[Vec3], usize) -> Accum) -> Accum {
@@ -891,28 +1034,20 @@ pub(crate) fn scalar(setup: &StepSetup, points: &[Vec3]) -> Accum {
     in_blocks(points, |c, base| dispatch!(&plan, c, base, run_scalar))
 }
 
-/// Lane groups of [`LANES`] points, AVX2 + FMA when available.
-pub(crate) fn batched(setup: &StepSetup, points: &[Vec3]) -> Accum {
+/// Lane groups of the points, on `lanes` ([`LaneImpl::resolve`]).
+pub(crate) fn batched(setup: &StepSetup, points: &[Vec3], lanes: LaneImpl) -> Accum {
     let plan = Plan::new(setup);
-    in_blocks(points, |c, base| batched_block(&plan, c, base))
-}
-
-/// The portable 8-lane kernel whatever the CPU (what SSE2-only x86-64 and
-/// aarch64 run); for tests.
-#[cfg(test)]
-pub(crate) fn batched_portable(setup: &StepSetup, points: &[Vec3]) -> Accum {
-    let plan = Plan::new(setup);
-    in_blocks(points, |c, base| dispatch!(&plan, c, base, run_portable))
+    in_blocks(points, |c, base| batched_block(&plan, c, base, lanes))
 }
 
 /// The batched kernel over rayon blocks of [`PARALLEL_BLOCK`] points.
-pub(crate) fn parallel(setup: &StepSetup, points: &[Vec3]) -> Accum {
+pub(crate) fn parallel(setup: &StepSetup, points: &[Vec3], lanes: LaneImpl) -> Accum {
     let plan = Plan::new(setup);
     points
         .par_chunks(PARALLEL_BLOCK)
         .enumerate()
         .fold(Accum::default, |acc, (i, c)| {
-            acc.merge(batched_block(&plan, c, i * PARALLEL_BLOCK))
+            acc.merge(batched_block(&plan, c, i * PARALLEL_BLOCK, lanes))
         })
         .reduce(Accum::default, Accum::merge)
 }
@@ -945,10 +1080,38 @@ mod tests {
             .collect()
     }
 
-    /// The portable lanes (not run by the integration tests on an AVX2
-    /// machine) agree with the reference like the other paths.
+    /// Every lane impl this CPU has (`Auto` resolves to one of them).
+    fn impls() -> Vec<LaneImpl> {
+        LaneImpl::ALL[1..]
+            .iter()
+            .copied()
+            .filter(|l| l.is_available())
+            .collect()
+    }
+
     #[test]
-    fn portable_lanes_agree_with_the_reference() {
+    fn lane_impls_resolve_and_parse() {
+        assert!(LaneImpl::Portable.is_available());
+        let best = LaneImpl::Auto.resolve();
+        assert_eq!(best, impls()[0]);
+        for l in LaneImpl::ALL {
+            assert_eq!(l.name().parse::<LaneImpl>(), Ok(l));
+            assert!(l.resolve().is_available());
+            assert_ne!(l.resolve(), LaneImpl::Auto);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            assert_eq!(best, LaneImpl::Avx512);
+            assert_eq!(LaneImpl::Auto.lanes(), 16);
+        }
+        assert_eq!(LaneImpl::Portable.lanes(), 8);
+    }
+
+    /// Every lane impl this CPU has (the portable one too, which the
+    /// integration tests reach only through `Filter::with_lanes`) agrees
+    /// with the reference like the other paths.
+    #[test]
+    fn every_lane_impl_agrees_with_the_reference() {
         let setups = [
             (Vec3::new(1.2, 0.4, -0.1), Vec3::new(1.5, -0.5, 0.2)),
             (Vec3::new(2.9, 0.0, 0.0), Vec3::ZERO),
@@ -966,11 +1129,11 @@ mod tests {
                     let setup = StepSetup::new(&params, v, v_in);
                     let pts = cloud(2_000 + i, 0x1234_5678 + i as u64);
                     let want = reference::step(&setup, &pts);
-                    for (name, acc) in [
-                        ("portable", batched_portable(&setup, &pts)),
-                        ("batched", batched(&setup, &pts)),
-                        ("scalar", scalar(&setup, &pts)),
-                    ] {
+                    let mut runs = vec![("scalar".to_string(), scalar(&setup, &pts))];
+                    for l in impls() {
+                        runs.push((l.to_string(), batched(&setup, &pts, l)));
+                    }
+                    for (name, acc) in runs {
                         let got = setup.finish(&pts, &acc, crate::EvalPath::Batched);
                         let m = v.length().max(v_in.length()).max(1e-3);
                         let tol = 1e-5
@@ -1017,18 +1180,16 @@ mod tests {
     fn tails_and_indices() {
         let params = Params::default();
         let setup = StepSetup::new(&params, Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
-        for len in 0..40 {
+        for len in 0..80 {
             let mut pts: Vec<Vec3> = (0..len)
                 .map(|i| Vec3::new(20.0 + i as f32, 0.0, 0.0))
                 .collect();
             if len > 0 {
                 pts[len - 1] = Vec3::new(1.5, 0.1, 0.0);
             }
-            for acc in [
-                batched(&setup, &pts),
-                batched_portable(&setup, &pts),
-                scalar(&setup, &pts),
-            ] {
+            let mut accs = vec![scalar(&setup, &pts)];
+            accs.extend(impls().into_iter().map(|l| batched(&setup, &pts, l)));
+            for acc in accs {
                 assert_eq!(
                     acc.skipped_nonfinite + acc.skipped_origin + acc.skipped_far,
                     0

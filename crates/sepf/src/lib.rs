@@ -31,7 +31,7 @@ mod step;
 
 pub use geometry::{Frame, Sepf, SepfKind, SuperEllipsoid, EPS_SPEED};
 pub use glam::Vec3;
-pub use kernel::has_avx2_fma;
+pub use kernel::{has_avx2_fma, LaneImpl};
 pub use params::{Aggregate, ParamError, Params};
 pub use step::{Diagnostics, EvalPath, Filter, NearestPoint, StepOutput, StepSetup};
 

@@ -8,12 +8,17 @@
 //!   may only run inside a function compiled with
 //!   `#[target_feature(enable = "avx2,fma")]` that is reached after
 //!   [`crate::has_avx2_fma`] returned true; the kernel's entry guarantees it.
+//! * [`Avx512`] (x86-64 only): sixteen lanes in a `__m512` with AVX-512F
+//!   intrinsics and `__mmask16` masks, under the same rule for
+//!   `#[target_feature(enable = "avx512f")]` after detecting `avx512f`.
 //!
 //! Every method is `#[inline(always)]` so that the whole kernel becomes one
 //! function with its accumulators in registers.
 //!
-//! `log2`/`exp2` follow `fastmath.rs`'s algorithm (the AVX2 ones with FMA
-//! and a Newton-refined reciprocal instead of the division).
+//! `log2`/`exp2` follow `fastmath.rs`'s algorithm (the AVX2 and AVX-512 ones
+//! with FMA and a Newton-refined reciprocal instead of the division). The
+//! AVX-512 estimates (`rsqrt14`, `rcp14`) start from 14 bits, not 12, so its
+//! lanes are not bit-identical to the AVX2 ones, only as close to exact.
 
 use glam::Vec3;
 
@@ -583,51 +588,322 @@ mod avx2 {
     }
 }
 
+// ---------------------------------------------------------------- AVX-512F
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) use avx512::Avx512;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Lanes;
+    use core::arch::x86_64::*;
+    use glam::Vec3;
+
+    /// Sixteen lanes in one ZMM register, `__mmask16` masks. Only
+    /// constructed and used inside functions compiled with `avx512f` after
+    /// runtime detection ([`crate::kernel`]'s entry checks
+    /// `is_x86_feature_detected!("avx512f")`); every `unsafe` below relies on
+    /// that alone. Only AVX-512F instructions are used (no DQ/VL/BW).
+    #[derive(Clone, Copy, Debug)]
+    pub(crate) struct Avx512(pub(super) __m512);
+
+    const SQRT_2: f32 = std::f32::consts::SQRT_2;
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN_2: f32 = std::f32::consts::LN_2;
+
+    macro_rules! avx512 {
+        ($e:expr) => {
+            // SAFETY: the CPU has AVX-512F: `Avx512` values exist only in
+            // code reached after detecting it (type docs).
+            unsafe { $e }
+        };
+    }
+
+    /// `vpermt2ps` indices gathering coordinate `c` of 16 interleaved points
+    /// (f32 `3 j + c`, `j < 16`, of 48): `first` takes those among f32
+    /// 0..32 from the first two registers into lanes `0..k`; `second` keeps
+    /// lanes `0..k` of that and takes the rest from the third register.
+    const fn gather_idx(c: usize) -> ([i32; 16], [i32; 16]) {
+        let mut first = [0i32; 16];
+        let mut second = [0i32; 16];
+        let mut j = 0;
+        while j < 16 {
+            let f = 3 * j + c;
+            if f < 32 {
+                first[j] = f as i32; // 0..16 the first register, 16..32 the second
+                second[j] = j as i32; // keep
+            } else {
+                second[j] = 16 + (f - 32) as i32; // from the third register
+            }
+            j += 1;
+        }
+        (first, second)
+    }
+    const IDX: [([i32; 16], [i32; 16]); 3] = [gather_idx(0), gather_idx(1), gather_idx(2)];
+
+    impl Avx512 {
+        #[inline(always)]
+        fn c(v: f32) -> Avx512 {
+            Avx512(avx512!(_mm512_set1_ps(v)))
+        }
+    }
+
+    #[inline(always)]
+    fn epi32(v: [i32; 16]) -> __m512i {
+        // SAFETY: AVX-512F is present (type docs); 16 i32 are read.
+        unsafe { _mm512_loadu_epi32(v.as_ptr()) }
+    }
+
+    impl Lanes for Avx512 {
+        const N: usize = 16;
+        type M = __mmask16;
+        #[inline(always)]
+        fn splat(v: f32) -> Self {
+            Avx512::c(v)
+        }
+        #[inline(always)]
+        fn load_xyz(p: &[Vec3]) -> [Self; 3] {
+            assert!(p.len() == 16);
+            let f = p.as_ptr() as *const f32;
+            // SAFETY: 16 `Vec3` are 48 contiguous f32 (glam's Vec3 is three
+            // f32, size 12, align 4); the three loads read exactly those.
+            // AVX-512F is present (type docs).
+            unsafe {
+                let v0 = _mm512_loadu_ps(f);
+                let v1 = _mm512_loadu_ps(f.add(16));
+                let v2 = _mm512_loadu_ps(f.add(32));
+                // No closure: it would not inherit the caller's features.
+                let x = _mm512_permutex2var_ps(v0, epi32(IDX[0].0), v1);
+                let y = _mm512_permutex2var_ps(v0, epi32(IDX[1].0), v1);
+                let z = _mm512_permutex2var_ps(v0, epi32(IDX[2].0), v1);
+                [
+                    Avx512(_mm512_permutex2var_ps(x, epi32(IDX[0].1), v2)),
+                    Avx512(_mm512_permutex2var_ps(y, epi32(IDX[1].1), v2)),
+                    Avx512(_mm512_permutex2var_ps(z, epi32(IDX[2].1), v2)),
+                ]
+            }
+        }
+        #[inline(always)]
+        fn store(self, out: &mut [f32]) {
+            assert!(out.len() >= 16);
+            // SAFETY: `out` holds at least 16 f32 (checked); AVX-512F present.
+            unsafe { _mm512_storeu_ps(out.as_mut_ptr(), self.0) }
+        }
+        #[inline(always)]
+        fn add(self, o: Self) -> Self {
+            Avx512(avx512!(_mm512_add_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn sub(self, o: Self) -> Self {
+            Avx512(avx512!(_mm512_sub_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn mul(self, o: Self) -> Self {
+            Avx512(avx512!(_mm512_mul_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn div(self, o: Self) -> Self {
+            Avx512(avx512!(_mm512_div_ps(self.0, o.0)))
+        }
+        #[inline(always)]
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            Avx512(avx512!(_mm512_fmadd_ps(self.0, b.0, c.0)))
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            Avx512(avx512!(_mm512_abs_ps(self.0)))
+        }
+        #[inline(always)]
+        fn sqrt(self) -> Self {
+            Avx512(avx512!(_mm512_sqrt_ps(self.0)))
+        }
+        #[inline(always)]
+        fn rsqrt(self) -> Self {
+            // 14-bit estimate and one Newton step: y (3 - x y²) / 2.
+            Avx512(avx512!({
+                let y = _mm512_rsqrt14_ps(self.0);
+                let xy = _mm512_mul_ps(self.0, y);
+                let t = _mm512_fnmadd_ps(xy, y, _mm512_set1_ps(3.0));
+                _mm512_mul_ps(_mm512_mul_ps(y, _mm512_set1_ps(0.5)), t)
+            }))
+        }
+        #[inline(always)]
+        fn recip(self) -> Self {
+            // 14-bit estimate and one Newton step: y (2 - x y).
+            Avx512(avx512!({
+                let y = _mm512_rcp14_ps(self.0);
+                let t = _mm512_fnmadd_ps(self.0, y, _mm512_set1_ps(2.0));
+                _mm512_mul_ps(y, t)
+            }))
+        }
+        #[inline(always)]
+        fn max_keep(self, w: Self) -> Self {
+            // vmaxps returns its second operand when either is NaN.
+            Avx512(avx512!(_mm512_max_ps(w.0, self.0)))
+        }
+        #[inline(always)]
+        fn min_keep(self, w: Self) -> Self {
+            Avx512(avx512!(_mm512_min_ps(w.0, self.0)))
+        }
+        #[inline(always)]
+        fn lt(self, o: Self) -> __mmask16 {
+            avx512!(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn le(self, o: Self) -> __mmask16 {
+            avx512!(_mm512_cmp_ps_mask::<_CMP_LE_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn ge(self, o: Self) -> __mmask16 {
+            avx512!(_mm512_cmp_ps_mask::<_CMP_GE_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn gt(self, o: Self) -> __mmask16 {
+            avx512!(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(self.0, o.0))
+        }
+        #[inline(always)]
+        fn select(m: __mmask16, a: Self, b: Self) -> Self {
+            // mask_blend takes its second operand where the mask is set.
+            Avx512(avx512!(_mm512_mask_blend_ps(m, b.0, a.0)))
+        }
+        #[inline(always)]
+        fn and(a: __mmask16, b: __mmask16) -> __mmask16 {
+            a & b
+        }
+        #[inline(always)]
+        fn bits(m: __mmask16) -> u32 {
+            u32::from(m)
+        }
+        #[inline(always)]
+        fn from_bits(b: u32) -> __mmask16 {
+            b as __mmask16
+        }
+        #[inline(always)]
+        fn log2(self) -> Self {
+            // fastmath::log2's algorithm as in the AVX2 impl (reciprocal
+            // with a Newton step, FMA Horner form), AVX-512F only: the
+            // float `and` is DQ, so masks and masked adds instead.
+            Avx512(avx512!({
+                let x = self.0;
+                let bits = _mm512_castps_si512(x);
+                let e = _mm512_sub_epi32(
+                    _mm512_srli_epi32::<23>(_mm512_and_si512(bits, _mm512_set1_epi32(0x7f80_0000))),
+                    _mm512_set1_epi32(127),
+                );
+                let m = _mm512_castsi512_ps(_mm512_or_si512(
+                    _mm512_and_si512(bits, _mm512_set1_epi32(0x007f_ffff)),
+                    _mm512_set1_epi32(0x3f80_0000),
+                ));
+                let one = _mm512_set1_ps(1.0);
+                let big = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(m, _mm512_set1_ps(SQRT_2));
+                let m = _mm512_mask_mul_ps(m, big, m, _mm512_set1_ps(0.5));
+                let e = _mm512_cvtepi32_ps(e);
+                let e = _mm512_mask_add_ps(e, big, e, one);
+                let s = _mm512_mul_ps(
+                    _mm512_sub_ps(m, one),
+                    Avx512(_mm512_add_ps(m, one)).recip().0,
+                );
+                let s2 = _mm512_mul_ps(s, s);
+                let mut p = _mm512_set1_ps(1.0 / 9.0);
+                for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
+                    p = _mm512_fmadd_ps(p, s2, _mm512_set1_ps(c));
+                }
+                let r = _mm512_fmadd_ps(_mm512_mul_ps(_mm512_set1_ps(2.0 * LOG2_E), s), p, e);
+                let tiny = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(1e-37));
+                _mm512_mask_blend_ps(tiny, r, _mm512_set1_ps(-1000.0))
+            }))
+        }
+        #[inline(always)]
+        fn exp2(self) -> Self {
+            // fastmath::exp2's algorithm, the polynomial in FMA Horner form;
+            // NaN gives 0 here as in the AVX2 impl (the clamp's max turns it
+            // into -127; the kernel never passes one).
+            Avx512(avx512!({
+                let y = _mm512_min_ps(
+                    _mm512_max_ps(self.0, _mm512_set1_ps(-127.0)),
+                    _mm512_set1_ps(127.0),
+                );
+                let magic = _mm512_set1_ps(12_582_912.0);
+                let i = _mm512_sub_ps(_mm512_add_ps(y, magic), magic);
+                let f = _mm512_sub_ps(y, i);
+                let x = _mm512_mul_ps(f, _mm512_set1_ps(LN_2));
+                let mut p = _mm512_set1_ps(1.0 / 5040.0);
+                for c in [
+                    1.0 / 720.0,
+                    1.0 / 120.0,
+                    1.0 / 24.0,
+                    1.0 / 6.0,
+                    0.5,
+                    1.0,
+                    1.0,
+                ] {
+                    p = _mm512_fmadd_ps(p, x, _mm512_set1_ps(c));
+                }
+                let ii = _mm512_cvtps_epi32(i);
+                let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
+                    ii,
+                    _mm512_set1_epi32(127),
+                )));
+                let r = _mm512_mul_ps(p, scale);
+                // Zero below -126, as the AVX2 impl's andnot.
+                let keep = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, _mm512_set1_ps(-126.0));
+                _mm512_maskz_mov_ps(keep, r)
+            }))
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn cloud() -> Vec<Vec3> {
-        (0..8)
-            .map(|i| Vec3::new(i as f32, 10.0 + i as f32, 20.0 + i as f32))
+        (0..16)
+            .map(|i| Vec3::new(i as f32, 100.0 + i as f32, 200.0 + i as f32))
             .collect()
     }
 
     fn check<L: Lanes>(lanes: [L; 3]) {
-        let mut out = [[0.0f32; 8]; 3];
+        let mut out = [[0.0f32; 16]; 3];
         for (o, l) in out.iter_mut().zip(lanes) {
             l.store(o);
         }
         for (j, o) in out.iter().enumerate() {
             for (l, v) in o.iter().take(L::N).enumerate() {
-                assert_eq!(*v, 10.0 * j as f32 + l as f32);
+                assert_eq!(*v, 100.0 * j as f32 + l as f32);
             }
         }
     }
 
-    #[test]
-    fn deinterleave_keeps_lane_order() {
-        let pts = cloud();
-        check(Portable::load_xyz(&pts));
-        check(<f32 as Lanes>::load_xyz(&pts[..1]));
-        #[cfg(target_arch = "x86_64")]
-        if crate::has_avx2_fma() {
-            // SAFETY: AVX2 and FMA were detected just above.
-            unsafe { avx2_checks(&pts) }
-        }
+    /// The lanes of `L` holding `v` (first `L::N` of them), by way of
+    /// `load_xyz`.
+    #[inline(always)]
+    fn lanes<L: Lanes>(v: &[f32; 16]) -> L {
+        let p = v.map(|x| Vec3::new(x, 0.0, 0.0));
+        L::load_xyz(&p[..L::N])[0]
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    fn avx2_checks(pts: &[Vec3]) {
-        check(Avx2::load_xyz(pts));
-        // log2/exp2/rsqrt/recip against the scalar versions.
+    #[inline(always)]
+    fn out<L: Lanes>(v: L) -> [f32; 16] {
+        let mut o = [0.0; 16];
+        v.store(&mut o);
+        o
+    }
+
+    /// log2/exp2/rsqrt/recip against the scalar versions; masks, selects
+    /// and the NaN rules of `max_keep`/`min_keep` and the comparisons.
+    #[inline(always)]
+    fn lane_checks<L: Lanes>() {
+        let n = L::N;
         let mut x = 1e-30f32;
         while x < 1e30 {
-            let xs = [x, x * 1.1, x * 1.3, x * 1.5, x * 1.7, x * 1.9, 0.0, 1.0];
-            let mut v = [0.0; 8];
-            Avx2(unsafe_load(&xs)).log2().store(&mut v);
-            for l in 0..8 {
+            let xs: [f32; 16] = std::array::from_fn(|l| match l % 8 {
+                6 => 0.0,
+                7 => 1.0,
+                k => x * (1.0 + 0.2 * k as f32 + 0.01 * (l / 8) as f32),
+            });
+            let v = out(lanes::<L>(&xs).log2());
+            for l in 0..n {
                 let want = crate::fastmath::log2(xs[l]);
                 assert!(
                     (v[l] - want).abs() <= 4e-7 * want.abs().max(1.0),
@@ -635,8 +911,8 @@ mod tests {
                     xs[l]
                 );
             }
-            Avx2(unsafe_load(&xs)).rsqrt().store(&mut v);
-            for l in 0..6 {
+            let v = out(lanes::<L>(&xs).rsqrt());
+            for l in (0..n).filter(|l| l % 8 < 6) {
                 let want = 1.0 / (xs[l] as f64).sqrt();
                 assert!(
                     ((v[l] as f64 - want) / want).abs() < 4e-7,
@@ -644,8 +920,8 @@ mod tests {
                     xs[l]
                 );
             }
-            Avx2(unsafe_load(&xs)).recip().store(&mut v);
-            for l in 0..6 {
+            let v = out(lanes::<L>(&xs).recip());
+            for l in (0..n).filter(|l| l % 8 < 6) {
                 if xs[l] < 1e37 && xs[l] > 1e-37 {
                     let want = 1.0 / xs[l] as f64;
                     assert!(
@@ -659,30 +935,82 @@ mod tests {
         }
         let mut y = -200.0f32;
         while y < 200.0 {
-            let ys = [
-                y,
-                y + 0.1,
-                y + 0.2,
-                y + 0.3,
-                y + 0.4,
-                y + 0.5,
-                y + 0.6,
-                y + 0.7,
-            ];
-            let mut v = [0.0; 8];
-            Avx2(unsafe_load(&ys)).exp2().store(&mut v);
-            for l in 0..8 {
+            let ys: [f32; 16] = std::array::from_fn(|l| y + 0.1 * l as f32);
+            let v = out(lanes::<L>(&ys).exp2());
+            for l in 0..n {
                 let want = crate::fastmath::exp2(ys[l]);
                 assert!((v[l] - want).abs() <= 1e-6 * want, "exp2 {}", ys[l]);
             }
             y += 0.77;
         }
+        let nan = f32::NAN;
+        let a: [f32; 16] = std::array::from_fn(|l| l as f32);
+        let w: [f32; 16] = std::array::from_fn(|l| match l % 4 {
+            0 => nan,
+            1 => 100.0,
+            2 => -100.0,
+            _ => l as f32,
+        });
+        let (va, vw) = (lanes::<L>(&a), lanes::<L>(&w));
+        let (mx, mn) = (out(va.max_keep(vw)), out(va.min_keep(vw)));
+        let lt = L::bits(va.lt(vw));
+        let ge = L::bits(va.ge(vw));
+        let sel = out(L::select(L::from_bits(0b1010_0101_1100_0011), va, vw));
+        for l in 0..n {
+            let (a, w) = (a[l], w[l]);
+            assert_eq!(mx[l], if w > a { w } else { a }, "max_keep {l}");
+            assert_eq!(mn[l], if w < a { w } else { a }, "min_keep {l}");
+            assert_eq!(lt >> l & 1 == 1, a < w, "lt {l}");
+            assert_eq!(ge >> l & 1 == 1, a >= w, "ge {l}");
+            let want = if 0b1010_0101_1100_0011u32 >> l & 1 == 1 {
+                a
+            } else {
+                w
+            };
+            assert!(sel[l] == want || (sel[l].is_nan() && want.is_nan()), "{l}");
+        }
+        assert_eq!(L::bits(L::from_bits(u32::MAX)), L::FULL);
+        assert_eq!(
+            L::bits(L::and(L::from_bits(0b0110), L::from_bits(0b1100))),
+            0b0100 & L::FULL
+        );
+    }
+
+    #[test]
+    fn deinterleave_keeps_lane_order() {
+        let pts = cloud();
+        check(Portable::load_xyz(&pts[..8]));
+        check(<f32 as Lanes>::load_xyz(&pts[..1]));
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::has_avx2_fma() {
+                // SAFETY: AVX2 and FMA were detected just above.
+                unsafe { avx2_checks(&pts[..8]) }
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: AVX-512F was detected just above.
+                unsafe { avx512_checks(&pts) }
+            }
+        }
+    }
+
+    #[test]
+    fn portable_and_scalar_lane_ops() {
+        lane_checks::<Portable>();
+        lane_checks::<f32>();
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn unsafe_load(v: &[f32; 8]) -> core::arch::x86_64::__m256 {
-        // SAFETY: 8 f32; AVX present (caller's target feature).
-        unsafe { core::arch::x86_64::_mm256_loadu_ps(v.as_ptr()) }
+    fn avx2_checks(pts: &[Vec3]) {
+        check(Avx2::load_xyz(pts));
+        lane_checks::<Avx2>();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn avx512_checks(pts: &[Vec3]) {
+        check(Avx512::load_xyz(pts));
+        lane_checks::<Avx512>();
     }
 }

@@ -2,7 +2,7 @@
 //! combining the reductions into `v_ca` and `v_ref`.
 
 use crate::geometry::{Frame, Sepf, SepfKind, SuperEllipsoid, EPS_SPEED};
-use crate::kernel::{self, Accum};
+use crate::kernel::{self, Accum, LaneImpl};
 use crate::params::{Aggregate, ParamError, Params};
 use crate::{clamp_norm, reference, PARALLEL_CROSSOVER_POINTS};
 use glam::Vec3;
@@ -17,8 +17,9 @@ pub enum EvalPath {
     Reference,
     /// The fast formulas one point at a time (no batching).
     Scalar,
-    /// Lanes of 8 points in structure-of-arrays form, AVX2/FMA when the CPU
-    /// has them (runtime detection), group skipping.
+    /// Lanes of 16 (AVX-512F) or 8 (AVX2 + FMA, portable) points in
+    /// structure-of-arrays form, chosen by runtime detection unless
+    /// [`Filter::with_lanes`] says otherwise; group skipping.
     Batched,
     /// The batched kernel over rayon blocks.
     Parallel,
@@ -314,6 +315,7 @@ impl StepSetup {
 pub struct Filter {
     params: Params,
     parallel_min_points: usize,
+    lanes: LaneImpl,
 }
 
 impl Filter {
@@ -323,7 +325,23 @@ impl Filter {
         Ok(Filter {
             params,
             parallel_min_points: PARALLEL_CROSSOVER_POINTS,
+            lanes: LaneImpl::Auto,
         })
+    }
+
+    /// Runs the batched and parallel paths on `lanes` instead of the widest
+    /// impl this CPU has (for tests and benchmarks); `None` when this CPU
+    /// cannot run it ([`LaneImpl::is_available`]).
+    pub fn with_lanes(mut self, lanes: LaneImpl) -> Option<Filter> {
+        lanes.is_available().then(|| {
+            self.lanes = lanes;
+            self
+        })
+    }
+
+    /// The lane impl the batched and parallel paths run (never `Auto`).
+    pub fn lanes(&self) -> LaneImpl {
+        self.lanes.resolve()
     }
 
     /// Overrides the size at which `EvalPath::Auto` goes parallel.
@@ -352,10 +370,12 @@ impl Filter {
         match path {
             EvalPath::Reference => reference::step(&setup, points),
             EvalPath::Scalar => setup.finish(points, &kernel::scalar(&setup, points), path),
-            EvalPath::Batched => setup.finish(points, &kernel::batched(&setup, points), path),
+            EvalPath::Batched => {
+                setup.finish(points, &kernel::batched(&setup, points, self.lanes), path)
+            }
             EvalPath::Parallel | EvalPath::Auto => setup.finish(
                 points,
-                &kernel::parallel(&setup, points),
+                &kernel::parallel(&setup, points, self.lanes),
                 EvalPath::Parallel,
             ),
         }

@@ -3,7 +3,23 @@
 //! the `axial` rule is yaw-equivariant.
 
 use proptest::prelude::*;
-use sepf::{Aggregate, EvalPath, Filter, Params, StepOutput, Vec3};
+use sepf::{Aggregate, EvalPath, Filter, LaneImpl, Params, StepOutput, Vec3};
+
+/// Every lane impl this CPU has, `Auto` (the widest) first.
+fn lane_impls() -> Vec<LaneImpl> {
+    LaneImpl::ALL
+        .into_iter()
+        .filter(|l| l.is_available())
+        .collect()
+}
+
+/// `f` on every lane impl this CPU has.
+fn on_every_impl(f: &Filter) -> Vec<Filter> {
+    lane_impls()
+        .into_iter()
+        .map(|l| f.clone().with_lanes(l).unwrap())
+        .collect()
+}
 
 fn coord() -> impl Strategy<Value = f32> {
     prop_oneof![
@@ -127,10 +143,28 @@ proptest! {
     ) {
         let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
         let reference = f.step_with(EvalPath::Reference, &points, v, v_in);
-        for path in [EvalPath::Scalar, EvalPath::Batched, EvalPath::Parallel] {
-            let out = f.step_with(path, &points, v, v_in);
-            assert_agree(&reference, &out, v, rule);
+        assert_agree(&reference, &f.step_with(EvalPath::Scalar, &points, v, v_in), v, rule);
+        for f in on_every_impl(&f) {
+            for path in [EvalPath::Batched, EvalPath::Parallel] {
+                let out = f.step_with(path, &points, v, v_in);
+                assert_agree(&reference, &out, v, rule);
+            }
         }
+    }
+
+    /// The 16-lane AVX-512 path and the 8-lane ones give the same outputs
+    /// (to the rounding of their reciprocal estimates), tails that are not
+    /// a multiple of 16 and NaN/inf points included.
+    #[test]
+    fn sixteen_and_eight_lanes_agree(
+        points in prop::collection::vec(point(), 0..200),
+        v in velocity(),
+        v_in in velocity(),
+        n in exponent(),
+        rule in rule(),
+    ) {
+        let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
+        assert_lanes_agree(&f, &points, v, v_in, rule);
     }
 
     #[test]
@@ -192,10 +226,122 @@ fn parallel_merge_agrees_on_large_clouds() {
             let v = Vec3::new(1.2, 0.4, -0.1);
             let v_in = Vec3::new(1.5, -0.5, 0.2);
             let reference = f.step_with(EvalPath::Reference, &points, v, v_in);
-            for path in [EvalPath::Batched, EvalPath::Parallel] {
-                assert_agree(&reference, &f.step_with(path, &points, v, v_in), v, rule);
+            for f in on_every_impl(&f) {
+                for path in [EvalPath::Batched, EvalPath::Parallel] {
+                    assert_agree(&reference, &f.step_with(path, &points, v, v_in), v, rule);
+                }
             }
             assert_eq!(reference.diagnostics.skipped_nonfinite, 71);
+        }
+    }
+}
+
+/// The widest lane impl against every other one on the same input: the
+/// same counts, nearest point and flags, `v_ca`/`v_ref` within 2e-6 of the
+/// scale (the impls differ only in their 12- vs 14-bit reciprocal
+/// estimates, refined by Newton steps, and in fused vs unfused products).
+fn assert_lanes_agree(f: &Filter, points: &[Vec3], v: Vec3, v_in: Vec3, rule: Aggregate) {
+    let wide = f.clone().with_lanes(LaneImpl::Auto).unwrap();
+    let want = wide.step_with(EvalPath::Batched, points, v, v_in);
+    for other in lane_impls() {
+        let g = f.clone().with_lanes(other).unwrap();
+        for path in [EvalPath::Batched, EvalPath::Parallel] {
+            let got = g.step_with(path, points, v, v_in);
+            let tol = 2e-6 * scale(&want, v, rule);
+            let d = (want.v_ca - got.v_ca)
+                .abs()
+                .max_element()
+                .max((want.v_ref - got.v_ref).abs().max_element());
+            let what = format!(
+                "{} vs {other} {path:?}, {} points",
+                wide.lanes(),
+                points.len()
+            );
+            assert!(
+                d <= tol,
+                "{what}: {:?} vs {:?} (diff {d}, tol {tol})",
+                want.v_ca,
+                got.v_ca
+            );
+            let (a, b) = (&want.diagnostics, &got.diagnostics);
+            assert_eq!(
+                (
+                    a.points_used,
+                    a.skipped_nonfinite,
+                    a.skipped_origin,
+                    a.skipped_far
+                ),
+                (
+                    b.points_used,
+                    b.skipped_nonfinite,
+                    b.skipped_origin,
+                    b.skipped_far
+                ),
+                "{what}"
+            );
+            assert!(
+                a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 1000,
+                "{what}"
+            );
+            assert_eq!(
+                (a.clamped, a.command_active, a.motion_active),
+                (b.clamped, b.command_active, b.motion_active),
+                "{what}"
+            );
+            match (a.nearest, b.nearest) {
+                (Some(x), Some(y)) => {
+                    assert!(
+                        (x.distance - y.distance).abs() <= 1e-6 * x.distance,
+                        "{what}"
+                    )
+                }
+                (x, y) => assert_eq!(x.is_none(), y.is_none(), "{what}"),
+            }
+            assert!(
+                (a.limiting_strength - b.limiting_strength).abs() <= 2e-6,
+                "{what}"
+            );
+        }
+    }
+}
+
+/// Every length from 0 to 100 (every tail of a 16-lane and an 8-lane
+/// group, several groups), NaN/inf/far/origin points at varying lanes.
+#[test]
+fn sixteen_and_eight_lanes_agree_on_every_tail() {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let cloud: Vec<Vec3> = (0..100)
+        .map(|i| match i % 23 {
+            5 => Vec3::new(f32::NAN, 1.0, 0.0),
+            11 => Vec3::new(0.5, f32::INFINITY, 0.0),
+            17 => Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+            19 => Vec3::ZERO,
+            21 => Vec3::new(3e30, 1.0, 1.0),
+            _ => Vec3::new(next() * 8.0 - 2.0, next() * 8.0 - 4.0, next() * 4.0 - 2.0),
+        })
+        .collect();
+    let v = Vec3::new(1.2, 0.4, -0.1);
+    let v_in = Vec3::new(1.5, -0.5, 0.2);
+    for rule in Aggregate::ALL {
+        for n in [4.0, 3.3, 6.0] {
+            let f = Filter::new(Params {
+                n,
+                aggregate: rule,
+                ..Params::default()
+            })
+            .unwrap();
+            for len in 0..=cloud.len() {
+                // Both the start and the end of the cloud, so the bad
+                // points fall in different lanes.
+                assert_lanes_agree(&f, &cloud[..len], v, v_in, rule);
+                assert_lanes_agree(&f, &cloud[cloud.len() - len..], v, v_in, rule);
+            }
         }
     }
 }

@@ -1,14 +1,49 @@
 //! One filter step at a time: each behaviour of SEPF.md that a single step
 //! shows, on every evaluation path.
 
-use sepf::{Aggregate, EvalPath, Filter, Frame, Params, SuperEllipsoid, Vec3};
+use sepf::{
+    Aggregate, EvalPath, Filter, Frame, LaneImpl, Params, StepOutput, SuperEllipsoid, Vec3,
+};
 
-const PATHS: [EvalPath; 4] = [
-    EvalPath::Reference,
-    EvalPath::Scalar,
-    EvalPath::Batched,
-    EvalPath::Parallel,
-];
+/// An evaluation path, and for the batched and parallel ones the lane impl.
+#[derive(Clone, Copy)]
+struct Path {
+    eval: EvalPath,
+    lanes: LaneImpl,
+}
+
+impl std::fmt::Debug for Path {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}/{}", self.eval, self.lanes)
+    }
+}
+
+impl Path {
+    fn step(self, f: &Filter, points: &[Vec3], v: Vec3, v_in: Vec3) -> StepOutput {
+        let f = f.clone().with_lanes(self.lanes).expect("available");
+        f.step_with(self.eval, points, v, v_in)
+    }
+}
+
+/// Every path; the batched and parallel ones on every lane impl this CPU has.
+fn paths() -> Vec<Path> {
+    let mut out = vec![
+        Path {
+            eval: EvalPath::Reference,
+            lanes: LaneImpl::Auto,
+        },
+        Path {
+            eval: EvalPath::Scalar,
+            lanes: LaneImpl::Auto,
+        },
+    ];
+    for eval in [EvalPath::Batched, EvalPath::Parallel] {
+        for lanes in LaneImpl::ALL.into_iter().filter(|l| l.is_available()) {
+            out.push(Path { eval, lanes });
+        }
+    }
+    out
+}
 
 fn filter(aggregate: Aggregate) -> Filter {
     Filter::new(Params {
@@ -43,13 +78,8 @@ fn symmetric_wall_ahead_cancels_laterally_exactly() {
         Aggregate::Mean,
     ] {
         let f = filter(rule);
-        for path in PATHS {
-            let out = f.step_with(
-                path,
-                &pts,
-                Vec3::new(1.0, 0.0, 0.0),
-                Vec3::new(2.0, 0.0, 0.0),
-            );
+        for path in paths() {
+            let out = path.step(&f, &pts, Vec3::new(1.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0));
             assert!(out.v_ca.x > 0.0, "{rule} {path:?}: brakes {:?}", out.v_ca);
             if matches!(rule, Aggregate::Axial | Aggregate::Extremal) {
                 assert_eq!(out.v_ca.y, 0.0, "{rule} {path:?}");
@@ -71,8 +101,8 @@ fn no_command_and_no_motion_gives_zero_however_close_the_obstacle() {
     pts.extend(wall_ahead(-0.6, 10));
     for rule in Aggregate::ALL {
         let f = filter(rule);
-        for path in PATHS {
-            let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::ZERO);
+        for path in paths() {
+            let out = path.step(&f, &pts, Vec3::ZERO, Vec3::ZERO);
             assert_eq!(out.v_ca, Vec3::ZERO, "{rule} {path:?}");
             assert_eq!(out.v_ref, Vec3::ZERO, "{rule} {path:?}");
             assert!(!out.diagnostics.command_active && !out.diagnostics.motion_active);
@@ -89,8 +119,8 @@ fn command_away_from_the_obstacle_passes_unchanged() {
     let f = filter(Aggregate::Axial);
     let v_in = Vec3::new(1.5, 0.0, 0.0);
     for v in [Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0)] {
-        for path in PATHS {
-            let out = f.step_with(path, &pts, v, v_in);
+        for path in paths() {
+            let out = path.step(&f, &pts, v, v_in);
             assert!(out.diagnostics.points_active > 0, "the wall is seen");
             assert_eq!(out.v_ca, Vec3::ZERO, "{path:?}");
             assert_eq!(out.v_ref, v_in, "{path:?}");
@@ -120,8 +150,8 @@ fn linear_ramp_between_inner_and_outer_surfaces() {
     // r_u + d_s = 1. A point on the axis at 5.5 m is half way: w = 0.5 m/s.
     let f = filter(Aggregate::Axial);
     let v_in = Vec3::new(1.0, 0.0, 0.0);
-    for path in PATHS {
-        let half = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], Vec3::ZERO, v_in);
+    for path in paths() {
+        let half = path.step(&f, &[Vec3::new(5.5, 0.0, 0.0)], Vec3::ZERO, v_in);
         assert!(
             close(half.v_ca, Vec3::new(0.5, 0.0, 0.0), 1e-5),
             "{path:?} {:?}",
@@ -129,13 +159,13 @@ fn linear_ramp_between_inner_and_outer_surfaces() {
         );
         assert!(close(half.v_ref, Vec3::new(0.5, 0.0, 0.0), 1e-5));
         assert!((half.diagnostics.limiting_strength - 0.5).abs() < 1e-5);
-        let inside = f.step_with(path, &[Vec3::new(0.9, 0.0, 0.0)], Vec3::ZERO, v_in);
+        let inside = path.step(&f, &[Vec3::new(0.9, 0.0, 0.0)], Vec3::ZERO, v_in);
         assert!(
             close(inside.v_ca, v_in, 1e-6),
             "{path:?} full strength inside the inner SEPF"
         );
         assert!(close(inside.v_ref, Vec3::ZERO, 1e-6));
-        let outside = f.step_with(path, &[Vec3::new(10.01, 0.0, 0.0)], Vec3::ZERO, v_in);
+        let outside = path.step(&f, &[Vec3::new(10.01, 0.0, 0.0)], Vec3::ZERO, v_in);
         assert_eq!(outside.v_ca, Vec3::ZERO, "{path:?}");
         assert_eq!(outside.diagnostics.points_active, 0);
     }
@@ -147,8 +177,8 @@ fn braking_distance_grows_the_inner_surface() {
     // the axis is inside it; at rest it would be on the ramp.
     let f = filter(Aggregate::Axial);
     let v = Vec3::new(2.0, 0.0, 0.0);
-    for path in PATHS {
-        let out = f.step_with(path, &[Vec3::new(2.9, 0.0, 0.0)], v, v);
+    for path in paths() {
+        let out = path.step(&f, &[Vec3::new(2.9, 0.0, 0.0)], v, v);
         assert!(
             close(out.v_ref, Vec3::ZERO, 1e-5),
             "{path:?} {:?}",
@@ -163,17 +193,17 @@ fn motion_sepf_shrinks_to_the_width_when_the_pilot_lets_go() {
     // Moving at 1 m/s with no command: motion SEPF front = b_o = 5 m.
     let f = filter(Aggregate::Axial);
     let v = Vec3::new(1.0, 0.0, 0.0);
-    for path in PATHS {
-        let near = f.step_with(path, &[Vec3::new(4.0, 0.0, 0.0)], v, Vec3::ZERO);
+    for path in paths() {
+        let near = path.step(&f, &[Vec3::new(4.0, 0.0, 0.0)], v, Vec3::ZERO);
         assert!(
             near.v_ca.x > 0.0 && near.v_ref.x < 0.0,
             "{path:?}: decelerates"
         );
         assert!(near.diagnostics.motion_active && !near.diagnostics.command_active);
-        let far = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], v, Vec3::ZERO);
+        let far = path.step(&f, &[Vec3::new(5.5, 0.0, 0.0)], v, Vec3::ZERO);
         assert_eq!(far.v_ca, Vec3::ZERO, "{path:?}: beyond b_o");
         // With a command the same point is inside (front = r_s).
-        let cmd = f.step_with(path, &[Vec3::new(5.5, 0.0, 0.0)], v, v);
+        let cmd = path.step(&f, &[Vec3::new(5.5, 0.0, 0.0)], v, v);
         assert!(cmd.v_ca.x > 0.0);
     }
 }
@@ -187,9 +217,9 @@ fn oblique_wall_pushes_away_from_the_wall_and_keeps_the_tangential_part() {
         .flat_map(|i| (-5..=5).map(move |k| Vec3::new(-5.0 + i as f32 * 0.1, -1.8, k as f32 * 0.2)))
         .collect();
     let f = filter(Aggregate::Axial);
-    for path in PATHS {
-        let out = f.step_with(
-            path,
+    for path in paths() {
+        let out = path.step(
+            &f,
             &pts,
             Vec3::new(1.0, 0.0, 0.0),
             Vec3::new(1.0, -0.5, 0.0),
@@ -247,8 +277,8 @@ fn bad_points_are_skipped_counted_and_harmless() {
     for rule in Aggregate::ALL {
         let f = filter(rule);
         let clean = f.step_with(EvalPath::Reference, &[good], Vec3::ZERO, Vec3::X);
-        for path in PATHS {
-            let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::X);
+        for path in paths() {
+            let out = path.step(&f, &pts, Vec3::ZERO, Vec3::X);
             let d = out.diagnostics;
             assert_eq!(
                 (
@@ -275,8 +305,8 @@ fn non_finite_velocity_or_command_brakes() {
         (Vec3::new(f32::NAN, 0.0, 0.0), Vec3::X),
         (Vec3::X, Vec3::new(0.0, f32::INFINITY, 0.0)),
     ] {
-        for path in PATHS {
-            let out = f.step_with(path, &wall_ahead(3.0, 3), v, v_in);
+        for path in paths() {
+            let out = path.step(&f, &wall_ahead(3.0, 3), v, v_in);
             assert!(out.diagnostics.invalid_input);
             assert_eq!(out.v_ref, Vec3::ZERO);
         }
@@ -291,14 +321,14 @@ fn mean_and_sum_rules() {
         Vec3::new(0.8, 0.0, 0.0),
         Vec3::new(20.0, 0.0, 0.0),
     ];
-    for path in PATHS {
-        let sum = filter(Aggregate::Sum).step_with(path, &pts, Vec3::ZERO, Vec3::X);
+    for path in paths() {
+        let sum = path.step(&filter(Aggregate::Sum), &pts, Vec3::ZERO, Vec3::X);
         assert!(
             close(sum.v_ca, Vec3::new(1.5, 0.0, 0.0), 1e-5),
             "{path:?} {:?}",
             sum.v_ca
         );
-        let mean = filter(Aggregate::Mean).step_with(path, &pts, Vec3::ZERO, Vec3::X);
+        let mean = path.step(&filter(Aggregate::Mean), &pts, Vec3::ZERO, Vec3::X);
         assert!(
             close(mean.v_ca, Vec3::new(0.75, 0.0, 0.0), 1e-5),
             "{path:?} {:?}",
@@ -315,8 +345,8 @@ fn nearest_point_and_limiting_direction_are_reported() {
         Vec3::new(1.5, 0.0, 0.0),
     ];
     let f = filter(Aggregate::Axial);
-    for path in PATHS {
-        let d = f.step_with(path, &pts, Vec3::ZERO, Vec3::X).diagnostics;
+    for path in paths() {
+        let d = path.step(&f, &pts, Vec3::ZERO, Vec3::X).diagnostics;
         let n = d.nearest.unwrap();
         assert_eq!(n.index, 2, "{path:?}");
         assert!((n.distance - 1.5).abs() < 1e-6 && (n.clearance - 1.0).abs() < 1e-6);
@@ -412,9 +442,9 @@ fn auto_path_goes_parallel_only_above_the_crossover() {
 fn a_finite_velocity_whose_length_overflows_brakes() {
     // Found by fuzzing: |v| overflowed to infinity and the reference gave NaN.
     let f = filter(Aggregate::Axial);
-    for path in PATHS {
+    for path in paths() {
         let v = Vec3::new(-1.3e36, -3.3e34, 0.0);
-        let out = f.step_with(path, &wall_ahead(3.0, 3), v, Vec3::X);
+        let out = path.step(&f, &wall_ahead(3.0, 3), v, Vec3::X);
         assert!(out.diagnostics.invalid_input, "{path:?}");
         assert_eq!(out.v_ref, Vec3::ZERO);
         assert!(out.v_ca.is_finite());
@@ -438,8 +468,8 @@ fn a_gap_narrower_than_the_inner_width_is_a_pinch_and_holds_the_vehicle() {
     let f = filter(Aggregate::Axial);
     let v = Vec3::new(0.3, 0.0, 0.0);
     let v_in = Vec3::new(2.0, 0.0, 0.0);
-    for path in PATHS {
-        let out = f.step_with(path, &pts, v, v_in);
+    for path in paths() {
+        let out = path.step(&f, &pts, v, v_in);
         assert!(
             close(out.v_ref, Vec3::ZERO, 1e-5),
             "{path:?}: a pinch holds the vehicle {:?}",
@@ -450,8 +480,8 @@ fn a_gap_narrower_than_the_inner_width_is_a_pinch_and_holds_the_vehicle() {
     // surface, no pinch, the vehicle goes on.
     let mut wide = post(0.6, 1.6);
     wide.extend(post(0.6, -1.6));
-    for path in PATHS {
-        let out = f.step_with(path, &wide, v, v_in);
+    for path in paths() {
+        let out = path.step(&f, &wide, v, v_in);
         assert!(
             out.v_ref.x > 0.1,
             "{path:?}: a wide gap is no pinch {:?}",
@@ -467,8 +497,8 @@ fn a_pinch_lets_the_vehicle_back_out() {
     let mut pts = post(0.6, 0.7);
     pts.extend(post(0.6, -0.75));
     let f = filter(Aggregate::Axial);
-    for path in PATHS {
-        let out = f.step_with(path, &pts, Vec3::ZERO, Vec3::new(-1.0, 0.0, 0.0));
+    for path in paths() {
+        let out = path.step(&f, &pts, Vec3::ZERO, Vec3::new(-1.0, 0.0, 0.0));
         assert!(
             out.v_ref.x < -0.9,
             "{path:?}: backs out of the pinch {:?}",
@@ -483,13 +513,8 @@ fn one_post_inside_the_inner_surface_is_no_pinch_and_pushes_aside() {
     // component along the command and pushes right; nothing holds.
     let pts = post(0.6, 0.7);
     let f = filter(Aggregate::Axial);
-    for path in PATHS {
-        let out = f.step_with(
-            path,
-            &pts,
-            Vec3::new(0.3, 0.0, 0.0),
-            Vec3::new(2.0, 0.0, 0.0),
-        );
+    for path in paths() {
+        let out = path.step(&f, &pts, Vec3::new(0.3, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0));
         assert!(out.v_ref.y < -0.5, "{path:?}: pushed right {:?}", out.v_ref);
         assert!(out.v_ref.x > 0.1, "{path:?}: not held {:?}", out.v_ref);
     }
