@@ -1,10 +1,16 @@
 //! `sepf-bench kernel`: filter throughput of every evaluation path beside a
 //! plain read of the same bytes, in one run, on one cloud.
+//!
+//! `batched` and `parallel` run the widest lane impl the CPU has;
+//! `batched@IMPL` / `parallel@IMPL` force one (`avx512`, `avx2-vl`, `avx2`,
+//! `portable`: [`sepf::LaneImpl`]), so impls compare within one run.
+//! `--rounds R` interleaves the variants R times (each `seconds / R` per
+//! round) so that a change in the machine's load hits all of them alike.
 
 use crate::cloud::room_scan;
 use anyhow::{Context, Result};
 use glam::Vec3;
-use sepf::{Aggregate, EvalPath, Filter, Params};
+use sepf::{Aggregate, EvalPath, Filter, LaneImpl, Params};
 use serde::Serialize;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -23,9 +29,14 @@ pub struct KernelArgs {
     /// Time spent per variant (the median of as many runs as fit is reported).
     #[arg(long, default_value_t = 1.0)]
     pub seconds: f64,
-    /// Variants to run (default: all).
+    /// Variants to run (default: all); `batched@IMPL` and `parallel@IMPL`
+    /// force a lane impl (auto, avx512, avx2-vl, avx2, portable).
     #[arg(long, value_delimiter = ',')]
     pub variants: Option<Vec<String>>,
+    /// Interleaved rounds over the variants (the median is over all runs of
+    /// all rounds); `seconds` is split between them.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: usize,
     /// Write the results as JSON here.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
@@ -46,6 +57,7 @@ pub struct VariantResult {
 #[derive(Debug, Clone, Serialize)]
 pub struct KernelReport {
     pub points: usize,
+    pub rounds: usize,
     pub n: f32,
     pub aggregate: Aggregate,
     pub results: Vec<VariantResult>,
@@ -57,6 +69,9 @@ pub struct Machine {
     pub cpu: String,
     pub threads: usize,
     pub avx2_fma: bool,
+    pub avx512f: bool,
+    /// The lane impl `batched`/`parallel` run without `@IMPL`.
+    pub lanes: String,
 }
 
 pub fn machine() -> Machine {
@@ -73,6 +88,8 @@ pub fn machine() -> Machine {
         cpu,
         threads: rayon::current_num_threads(),
         avx2_fma: sepf::has_avx2_fma(),
+        avx512f: LaneImpl::Avx512.is_available(),
+        lanes: LaneImpl::Auto.resolve().to_string(),
     }
 }
 
@@ -101,18 +118,44 @@ fn median(mut v: Vec<Duration>) -> Duration {
     v[v.len() / 2]
 }
 
-/// Runs `f` repeatedly for about `budget`, at least 3 times (after one warm-up).
-fn measure(budget: f64, mut f: impl FnMut()) -> (Duration, usize) {
+/// Runs `f` repeatedly for about `budget`, at least 3 times (after one
+/// warm-up), appending the times to `times`.
+fn measure(budget: f64, times: &mut Vec<Duration>, mut f: impl FnMut()) {
     f();
-    let mut times = Vec::new();
     let start = Instant::now();
-    while times.len() < 3 || (start.elapsed().as_secs_f64() < budget && times.len() < 10_000) {
+    let mut k = 0;
+    while k < 3 || (start.elapsed().as_secs_f64() < budget && k < 10_000) {
         let t = Instant::now();
         f();
         times.push(t.elapsed());
+        k += 1;
     }
-    let runs = times.len();
-    (median(times), runs)
+}
+
+/// A variant name: `stream`, or an evaluation path with an optional
+/// `@IMPL` lane impl.
+fn parse_variant(name: &str) -> Result<Option<(EvalPath, LaneImpl)>> {
+    if name == "stream" {
+        return Ok(None);
+    }
+    let (path, lanes) = match name.split_once('@') {
+        Some((p, l)) => (p, l.parse::<LaneImpl>().map_err(anyhow::Error::msg)?),
+        None => (name, LaneImpl::Auto),
+    };
+    let path = match path {
+        "naive" => EvalPath::Reference,
+        "scalar" => EvalPath::Scalar,
+        "batched" => EvalPath::Batched,
+        "parallel" => EvalPath::Parallel,
+        _ => anyhow::bail!(
+            "unknown variant `{name}` (expected one of {}, batched@IMPL or parallel@IMPL)",
+            ALL_VARIANTS.join(", ")
+        ),
+    };
+    if lanes != LaneImpl::Auto && !matches!(path, EvalPath::Batched | EvalPath::Parallel) {
+        anyhow::bail!("`{name}`: only batched and parallel take a lane impl");
+    }
+    Ok(Some((path, lanes)))
 }
 
 pub const ALL_VARIANTS: [&str; 5] = ["naive", "scalar", "batched", "parallel", "stream"];
@@ -132,31 +175,48 @@ pub fn run(args: &KernelArgs) -> Result<KernelReport> {
         Some(v) => v.clone(),
         None => ALL_VARIANTS.iter().map(|s| s.to_string()).collect(),
     };
-    let mut timed: Vec<(String, Duration, usize)> = Vec::new();
-    for name in &variants {
-        eprintln!("kernel: {name} on {} points ...", args.points);
-        let (t, runs) = match name.as_str() {
-            "stream" => measure(args.seconds, || {
-                black_box(stream(black_box(&points)));
-            }),
-            other => {
-                let path = match other {
-                    "naive" => EvalPath::Reference,
-                    "scalar" => EvalPath::Scalar,
-                    "batched" => EvalPath::Batched,
-                    "parallel" => EvalPath::Parallel,
-                    _ => anyhow::bail!(
-                        "unknown variant `{other}` (expected one of {})",
-                        ALL_VARIANTS.join(", ")
-                    ),
-                };
-                measure(args.seconds, || {
-                    black_box(filter.step_with(path, black_box(&points), v, v_in));
-                })
+    let parsed = variants
+        .iter()
+        .map(|name| {
+            let p = parse_variant(name)?;
+            let f = match p {
+                Some((_, lanes)) => Some(
+                    filter
+                        .clone()
+                        .with_lanes(lanes)
+                        .with_context(|| format!("`{name}`: this CPU cannot run that lane impl"))?,
+                ),
+                None => None,
+            };
+            Ok((name.clone(), p.map(|p| p.0), f))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let rounds = args.rounds.max(1);
+    let budget = args.seconds / rounds as f64;
+    let mut times: Vec<Vec<Duration>> = vec![Vec::new(); parsed.len()];
+    for round in 0..rounds {
+        for ((name, path, f), times) in parsed.iter().zip(&mut times) {
+            eprintln!(
+                "kernel: {name} on {} points (round {}/{rounds}) ...",
+                args.points,
+                round + 1
+            );
+            match (path, f) {
+                (Some(path), Some(f)) => measure(budget, times, || {
+                    black_box(f.step_with(*path, black_box(&points), v, v_in));
+                }),
+                _ => measure(budget, times, || {
+                    black_box(stream(black_box(&points)));
+                }),
             }
-        };
-        timed.push((name.clone(), t, runs));
+        }
     }
+    let timed: Vec<(String, Duration, usize)> = parsed
+        .iter()
+        .zip(times)
+        .map(|((name, _, _), t)| (name.clone(), t.len(), median(t)))
+        .map(|(name, runs, t)| (name, t, runs))
+        .collect();
     let find = |n: &str| {
         timed
             .iter()
@@ -181,6 +241,7 @@ pub fn run(args: &KernelArgs) -> Result<KernelReport> {
         .collect();
     Ok(KernelReport {
         points: args.points,
+        rounds,
         n: args.n,
         aggregate: args.aggregate,
         results,
@@ -190,17 +251,25 @@ pub fn run(args: &KernelArgs) -> Result<KernelReport> {
 
 pub fn print_table(r: &KernelReport) {
     println!(
-        "kernel: {} points, n = {}, {} — {} ({} threads, AVX2+FMA: {})",
-        r.points, r.n, r.aggregate, r.machine.cpu, r.machine.threads, r.machine.avx2_fma
+        "kernel: {} points, n = {}, {} — {} ({} threads, AVX2+FMA: {}, AVX-512F: {}, lanes: {}), {} round(s)",
+        r.points,
+        r.n,
+        r.aggregate,
+        r.machine.cpu,
+        r.machine.threads,
+        r.machine.avx2_fma,
+        r.machine.avx512f,
+        r.machine.lanes,
+        r.rounds
     );
     println!(
-        "{:<10} {:>12} {:>12} {:>8} {:>10} {:>10}",
+        "{:<18} {:>12} {:>12} {:>8} {:>10} {:>10}",
         "variant", "ns/point", "Mpoints/s", "runs", "vs naive", "vs stream"
     );
     for v in &r.results {
         let f = |x: Option<f64>| x.map(|x| format!("{x:.2}x")).unwrap_or_else(|| "-".into());
         println!(
-            "{:<10} {:>12.3} {:>12.1} {:>8} {:>10} {:>10}",
+            "{:<18} {:>12.3} {:>12.1} {:>8} {:>10} {:>10}",
             v.variant,
             v.ns_per_point,
             v.mpoints_per_s,
