@@ -43,9 +43,18 @@ pub const FAR_LIMIT_M: f32 = 1.0e6;
 /// skipped and counted as `skipped_origin`.
 pub const ORIGIN_LIMIT_M: f32 = 1.0e-6;
 
-/// Below this many points the parallel path costs more than it saves
-/// (measured with `sepf-bench kernel`, see the README); `EvalPath::Auto` uses
-/// the batched kernel below and the parallel one at or above it.
+/// `EvalPath::Auto` uses the batched kernel below this many points and the
+/// parallel one at or above it.
+///
+/// Not a measured optimum. `sepf-bench kernel --variants batched,parallel`
+/// (bench/README.md, "PARALLEL_CROSSOVER_POINTS") on the 2-vCPU dev VM with
+/// the 16-lane kernel found parallel 1.10-1.16x *slower* than batched at
+/// every size from 16k to 150k points at n = 4 while another process held
+/// the second vCPU (never quiet in that session), and 0.53-0.67x at five of
+/// seven sizes from 16k to 150k points at n = 3.3 in the one stretch where
+/// that vCPU was mostly free. Below
+/// one rayon block (8192 points) parallel runs a single task, so it is never
+/// faster. Kept at 32768 until a quiet re-measure at n = 4 says otherwise.
 pub const PARALLEL_CROSSOVER_POINTS: usize = 32_768;
 
 /// `v` scaled down to length `max` when longer; unchanged otherwise.
