@@ -203,7 +203,7 @@ pub fn filter_step(data: &[u8]) {
             } else {
                 Vec3::ZERO
             };
-            assert_agree(&reference, &out, v_used, params.aggregate);
+            assert_agree(&params, &reference, &out, v_used, params.aggregate);
         }
     }
 }
@@ -228,19 +228,52 @@ fn check_output(p: &Params, out: &StepOutput, points: &[Vec3]) {
     );
 }
 
-/// The relative tolerance of `crates/sepf/tests/agreement.rs`.
-fn assert_agree(reference: &StepOutput, other: &StepOutput, v: Vec3, rule: Aggregate) {
+/// How ill-conditioned the linear ramp is: the largest ratio of an outer
+/// half-length to its gap to the inner one, over the SEPFs the step has.
+/// The ramp `(R_o - r) / (R_o - R_i)` divides by that gap, so an error of a
+/// few ulps in either radius (f32 `powf` in the reference, `log2`/`exp2` in
+/// the fast paths) becomes `kappa` times as large (finding F9: r_s 18.4 m
+/// with a 0.0625 m margin at full braking distance, kappa = 295).
+fn ramp_condition(p: &Params, out: &StepOutput) -> f32 {
+    let d = &out.diagnostics;
+    let inner_front = |a_fo: f32| (p.r_u + p.d_s + d.d_min).min(a_fo - p.margin);
+    let mut fronts = Vec::new();
+    if d.command_active {
+        fronts.push(p.r_s);
+    }
+    if d.motion_active {
+        fronts.push(if d.command_active { p.r_s } else { p.b_o });
+    }
+    let front = fronts
+        .into_iter()
+        .map(|a_fo| a_fo / (a_fo - inner_front(a_fo)))
+        .fold(1.0f32, f32::max);
+    let width = p.b_o / (p.b_o - p.inner_width());
+    let height = p.c_o / (p.c_o - p.inner_height());
+    front.max(width).max(height)
+}
+
+/// The relative tolerance of `crates/sepf/tests/agreement.rs` (1e-5), or
+/// 4 kappa f32 ulps where the ramp is ill-conditioned ([`ramp_condition`]).
+fn assert_agree(
+    params: &Params,
+    reference: &StepOutput,
+    other: &StepOutput,
+    v: Vec3,
+    rule: Aggregate,
+) {
     let m = reference.v_in.length().max(v.length()).max(1e-3);
     let scale = match rule {
         Aggregate::Sum => m * (2 * reference.diagnostics.points_active).max(1) as f32,
         _ => m,
     };
-    let tol = 1e-5 * scale;
+    let kappa = ramp_condition(params, reference);
+    let tol = (1e-5f32).max(4.0 * kappa * f32::EPSILON) * scale;
     let path = other.diagnostics.path;
     let d = (reference.v_ca - other.v_ca).abs().max_element();
     assert!(
         d <= tol,
-        "{path:?} v_ca {:?} vs reference {:?} (diff {d}, tol {tol})",
+        "{path:?} v_ca {:?} vs reference {:?} (diff {d}, tol {tol}, kappa {kappa})",
         other.v_ca,
         reference.v_ca
     );

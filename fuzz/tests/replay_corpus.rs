@@ -168,3 +168,18 @@ fn filter_step_finding_f8_near_vertical_pinch_agrees() {
     assert!(v.z < -1.0 && v.x.abs() < 1e-3 && v.y.abs() < 1e-3, "{v:?}");
     checks::filter_step(&data);
 }
+
+/// Finding F9 (docs/reliability.md): r_s 18.4 m, margin 0.0625 m, n =
+/// 2.06, |v| 6.2 m/s (full braking distance, so the inner front sits one
+/// margin inside the outer one): the paths differed by 1.5e-5 relative.
+/// Not a bug but f32's limit: the ramp divides by a gap 295 times smaller
+/// than the radii, so a few ulps of either radius grow 295-fold in every
+/// path, the reference's included. The check allows 4 kappa ulps there
+/// (and 1e-5 everywhere else); this input passes it.
+#[test]
+fn filter_step_finding_f9_ill_conditioned_ramp_agrees_within_its_condition() {
+    let data = regression("f9_ill_conditioned_ramp");
+    let (params, ..) = checks::decode_step(&data);
+    assert!(params.margin < 0.1 && params.r_s > 18.0, "{params:?}");
+    checks::filter_step(&data);
+}
