@@ -46,15 +46,23 @@ pub const ORIGIN_LIMIT_M: f32 = 1.0e-6;
 /// `EvalPath::Auto` uses the batched kernel below this many points and the
 /// parallel one at or above it.
 ///
-/// Not a measured optimum. `sepf-bench kernel --variants batched,parallel`
-/// (bench/README.md, "PARALLEL_CROSSOVER_POINTS") on the 2-vCPU dev VM with
-/// the 16-lane kernel found parallel 1.10-1.16x *slower* than batched at
-/// every size from 16k to 150k points at n = 4 while another process held
-/// the second vCPU (never quiet in that session), and 0.53-0.67x at five of
-/// seven sizes from 16k to 150k points at n = 3.3 in the one stretch where
-/// that vCPU was mostly free. Below
-/// one rayon block (8192 points) parallel runs a single task, so it is never
-/// faster. Kept at 32768 until a quiet re-measure at n = 4 says otherwise.
+/// Measured on the 2-vCPU dev VM with both vCPUs free (load average 1.4,
+/// 16-lane kernel): `sepf-bench kernel --points P --n N --seconds 2
+/// --rounds 5 --variants batched,parallel`, three invocations per size,
+/// median of the per-invocation ratios parallel / batched:
+///
+/// | points | n = 4 | n = 3.3 |
+/// |---|---|---|
+/// | 8192 (one rayon block) | 1.00 | 1.00 |
+/// | 16384 | 1.27 | 0.87 |
+/// | 32768 | 0.70 | 0.74 |
+/// | 65536 | 0.75 | 0.64 |
+/// | 131072 | 0.68 | 0.58 |
+/// | 300000 | 0.65 | 0.56 |
+///
+/// From 32768 points the second core pays at both exponents; at 16384 it
+/// depends on `n` (and under load, when the second vCPU is busy, parallel
+/// is up to 1.16x slower at any size: bench/README.md).
 pub const PARALLEL_CROSSOVER_POINTS: usize = 32_768;
 
 /// `v` scaled down to length `max` when longer; unchanged otherwise.
