@@ -906,7 +906,7 @@ pub fn has_avx2_fma() -> bool {
     }
 }
 
-/// Which [`Lanes`] impl the batched and parallel paths run
+/// Which lane implementation (the crate-private `Lanes` trait) the batched and parallel paths run
 /// ([`crate::Filter::with_lanes`]). All give the same results to rounding
 /// (the agreement tests run each one this CPU has).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
