@@ -6,43 +6,16 @@
 //! capability (securebits `noroot`, RLIMIT_RTPRIO 0), where the kernel
 //! really says EPERM.
 
-use sepf_stack::{
-    machine_cpus, parse_stack, run, Event, NoHeartbeats, Options, SchedPolicy, StopReason,
-};
-use std::io::Write;
+mod common;
+
+use common::{opts, Sink};
+use sepf_stack::{machine_cpus, parse_stack, run, Event, NoHeartbeats, SchedPolicy, StopReason};
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::Command;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
-
-#[derive(Clone, Default)]
-struct Sink(Arc<Mutex<Vec<u8>>>);
-impl Write for Sink {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-impl Sink {
-    fn text(&self) -> String {
-        String::from_utf8_lossy(&self.0.lock().unwrap()).into_owned()
-    }
-}
 
 fn text(body: &str) -> String {
     format!("name = \"t\"\ndomain = \"t_sched\"\n{body}")
-}
-
-fn opts(sink: &Sink, duration_ms: u64) -> Options {
-    Options {
-        duration: Some(Duration::from_millis(duration_ms)),
-        log: Arc::new(Mutex::new(sink.clone())),
-        ..Options::default()
-    }
 }
 
 /// Field `n` (1-based, as proc(5) counts) of `/proc/<pid>/stat`.

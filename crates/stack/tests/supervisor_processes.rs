@@ -2,31 +2,12 @@
 //! policies and limits, clean stop with grace and SIGKILL, log prefixes, no
 //! process left behind.
 
-use sepf_stack::{parse_stack, run, Event, NoHeartbeats, Options, StopReason};
-use std::io::Write;
+mod common;
+
+use common::{opts, Sink};
+use sepf_stack::{parse_stack, run, Event, NoHeartbeats, StopReason};
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
-
-#[derive(Clone, Default)]
-struct Sink(Arc<Mutex<Vec<u8>>>);
-impl Write for Sink {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-fn opts(sink: &Sink, duration_ms: u64) -> Options {
-    Options {
-        duration: Some(Duration::from_millis(duration_ms)),
-        log: Arc::new(Mutex::new(sink.clone())),
-        ..Options::default()
-    }
-}
 
 fn alive(pid: u32) -> bool {
     // SAFETY: signal 0 only checks for existence.
@@ -80,7 +61,7 @@ restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = [10, 40]
     assert!(events
         .iter()
         .any(|e| matches!(e, Event::GaveUp { critical: true, .. })));
-    let log = String::from_utf8(sink.0.lock().unwrap().clone()).unwrap();
+    let log = sink.text();
     assert_eq!(log.matches("[crasher] starting").count(), 4, "{log}");
 }
 

@@ -3,23 +3,12 @@
 //! exit stops the stack). The terminal hand-off itself is exercised through
 //! a pseudo-terminal by the operator's `teleop_pty` test.
 
-use sepf_stack::{parse_stack, run, NoHeartbeats, Options, StopReason};
-use std::io::Write;
-use std::path::Path;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
+mod common;
 
-#[derive(Clone, Default)]
-struct Sink(Arc<Mutex<Vec<u8>>>);
-impl Write for Sink {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
+use common::{opts, Sink};
+use sepf_stack::{parse_stack, run, NoHeartbeats, StopReason};
+use std::path::Path;
+use std::time::Duration;
 
 fn text(body: &str) -> String {
     format!("name = \"t\"\ndomain = \"t_tty\"\n{body}")
@@ -106,16 +95,11 @@ after = ["worker"]
     )
     .unwrap();
     let sink = Sink::default();
-    let opts = Options {
-        duration: Some(Duration::from_secs(20)),
-        log: Arc::new(Mutex::new(sink.clone())),
-        ..Options::default()
-    };
-    let report = run(&s, &mut NoHeartbeats::new(), &opts, |_| {}).unwrap();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |_| {}).unwrap();
     assert_eq!(report.reason, StopReason::TtyExited("ui".into()));
     assert!(report.reason.is_clean());
     assert!(report.elapsed < Duration::from_secs(10), "{report:?}");
-    let log = String::from_utf8(sink.0.lock().unwrap().clone()).unwrap();
+    let log = sink.text();
     assert!(log.contains("[worker] worker-out"), "{log}");
     assert!(log.contains("[ui] ui-err"), "{log}");
     // Its stdout went to ours, not into the log.
@@ -144,12 +128,13 @@ restart = { policy = "on-failure", max = 2, window_s = 60, backoff_ms = [10, 20]
         Path::new("/tmp"),
     )
     .unwrap();
-    let opts = Options {
-        duration: Some(Duration::from_secs(20)),
-        log: Arc::new(Mutex::new(Sink::default())),
-        ..Options::default()
-    };
-    let report = run(&s, &mut NoHeartbeats::new(), &opts, |_| {}).unwrap();
+    let report = run(
+        &s,
+        &mut NoHeartbeats::new(),
+        &opts(&Sink::default(), 20_000),
+        |_| {},
+    )
+    .unwrap();
     assert_eq!(report.restarts["ui"], 2);
     assert_eq!(report.reason, StopReason::AllExited);
 }
