@@ -237,15 +237,16 @@ fn check_output(p: &Params, out: &StepOutput, points: &[Vec3]) {
 fn ramp_condition(p: &Params, out: &StepOutput) -> f32 {
     let d = &out.diagnostics;
     let inner_front = |a_fo: f32| (p.r_u + p.d_s + d.d_min).min(a_fo - p.margin);
-    let mut fronts = Vec::new();
-    if d.command_active {
-        fronts.push(p.r_s);
-    }
-    if d.motion_active {
-        fronts.push(if d.command_active { p.r_s } else { p.b_o });
-    }
+    // Outer front lengths: the command SEPF's, and the motion SEPF's (b_o
+    // when no command is given).
+    let motion_front = if d.command_active { p.r_s } else { p.b_o };
+    let fronts = [
+        d.command_active.then_some(p.r_s),
+        d.motion_active.then_some(motion_front),
+    ];
     let front = fronts
         .into_iter()
+        .flatten()
         .map(|a_fo| a_fo / (a_fo - inner_front(a_fo)))
         .fold(1.0f32, f32::max);
     let width = p.b_o / (p.b_o - p.inner_width());
@@ -286,18 +287,8 @@ fn assert_agree(
     );
     let (a, b) = (&reference.diagnostics, &other.diagnostics);
     assert_eq!(
-        (
-            a.points_used,
-            a.skipped_nonfinite,
-            a.skipped_origin,
-            a.skipped_far
-        ),
-        (
-            b.points_used,
-            b.skipped_nonfinite,
-            b.skipped_origin,
-            b.skipped_far
-        ),
+        a.point_accounting(),
+        b.point_accounting(),
         "{path:?}: point accounting"
     );
 }

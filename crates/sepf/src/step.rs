@@ -102,6 +102,20 @@ pub struct Diagnostics {
     pub path: EvalPath,
 }
 
+impl Diagnostics {
+    /// How the cloud's points were accounted: `(used, skipped non-finite,
+    /// skipped at the origin, skipped far)`. Exact on every path, so paths
+    /// compare on it.
+    pub fn point_accounting(&self) -> (u64, u64, u64, u64) {
+        (
+            self.points_used,
+            self.skipped_nonfinite,
+            self.skipped_origin,
+            self.skipped_far,
+        )
+    }
+}
+
 /// The result of one step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StepOutput {

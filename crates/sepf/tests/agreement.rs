@@ -103,20 +103,7 @@ fn assert_agree(reference: &StepOutput, other: &StepOutput, v: Vec3, rule: Aggre
         reference.v_ref
     );
     let (a, b) = (&reference.diagnostics, &other.diagnostics);
-    assert_eq!(
-        (
-            a.points_used,
-            a.skipped_nonfinite,
-            a.skipped_origin,
-            a.skipped_far
-        ),
-        (
-            b.points_used,
-            b.skipped_nonfinite,
-            b.skipped_origin,
-            b.skipped_far
-        )
-    );
+    assert_eq!(a.point_accounting(), b.point_accounting());
     // Points within rounding of an outer surface may count on one path only.
     assert!(a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 100);
     assert_eq!(
@@ -264,21 +251,7 @@ fn assert_lanes_agree(f: &Filter, points: &[Vec3], v: Vec3, v_in: Vec3, rule: Ag
                 got.v_ca
             );
             let (a, b) = (&want.diagnostics, &got.diagnostics);
-            assert_eq!(
-                (
-                    a.points_used,
-                    a.skipped_nonfinite,
-                    a.skipped_origin,
-                    a.skipped_far
-                ),
-                (
-                    b.points_used,
-                    b.skipped_nonfinite,
-                    b.skipped_origin,
-                    b.skipped_far
-                ),
-                "{what}"
-            );
+            assert_eq!(a.point_accounting(), b.point_accounting(), "{what}");
             assert!(
                 a.points_active.abs_diff(b.points_active) <= 1 + a.points_active / 1000,
                 "{what}"
