@@ -35,24 +35,24 @@ pub fn classify(p: Vec3) -> Result<f32, Skip> {
 /// The strength in [0, 1] of point `p` (at distance `r`) in `sepf`:
 /// 0 outside the outer surface, 1 inside the inner one, linear between.
 pub fn strength(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> f32 {
+    strength_and_inner_radius(sepf, n, p, r).0
+}
+
+/// The strength (see [`strength`]) and the inner radius `R_i` along `p`,
+/// which the step needs again for the inner depth `(r / R_i)^n`.
+fn strength_and_inner_radius(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> (f32, f32) {
     let u = p / r;
     let local = sepf.frame.to_local(u);
     let r_o = sepf.outer.radius(n, local);
     let r_i = sepf.inner.radius(n, local);
-    if r >= r_o {
+    let k = if r >= r_o {
         0.0
     } else if r <= r_i {
         1.0
     } else {
         (r_o - r) / (r_o - r_i)
-    }
-}
-
-/// `S_i = (r / R_i)^n` of point `p` (at distance `r`): below 1 inside the
-/// inner surface.
-pub fn inner_depth(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> f32 {
-    let r_i = sepf.inner.radius(n, sepf.frame.to_local(p / r));
-    (r / r_i).powf(n)
+    };
+    (k, r_i)
 }
 
 /// The vector `w` of point `p` in `sepf` (SEPF.md, "The vector from one point").
@@ -95,14 +95,18 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
         }
         let mut active = false;
         for (s, sepf) in sepfs.iter().enumerate() {
-            let k = strength(sepf, n, p, r);
+            let (k, r_i) = strength_and_inner_radius(sepf, n, p, r);
+            // The inner depth S_i = (r / R_i)^n, below 1 inside the inner
+            // surface: what the pinch weight reads. Outside it the weight is
+            // 0 for any S_i >= 1, so the power is taken only inside.
+            let s_i = if r < r_i { (r / r_i).powf(n) } else { 1.0 };
             if k > 0.0 {
                 active = true;
                 if limiting.is_none_or(|(best, _, _)| k > best) {
                     limiting = Some((k, index, sepf.kind));
                 }
             }
-            vectors.push((s, sepf.magnitude * k * (p / r), inner_depth(sepf, n, p, r)));
+            vectors.push((s, sepf.magnitude * k * (p / r), s_i));
         }
         if active {
             diag.points_active += 1;
@@ -185,23 +189,23 @@ fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3, f32)]) -> 
     let per_sepf = sepfs.iter().enumerate().map(|(s, sepf)| {
         let f = sepf.frame;
         // (w, the point's direction u, both in the SEPF's frame, and its
-        // pinch weight) of every point.
-        let mine = || {
-            vectors
-                .iter()
-                .filter(move |(i, _, _)| *i == s)
-                .map(|(_, w, s_i)| {
-                    let u = f.to_local(w.normalize_or_zero());
-                    (f.to_local(*w), u, pinch_weight(*s_i, u.x))
-                })
-        };
-        let along = mine().map(|(w, _, _)| w.x).fold(0.0f32, f32::max);
-        let lateral = extremal(mine().map(|(w, _, _)| Vec3::new(0.0, w.y, w.z)));
+        // pinch weight) of every point, worked out once.
+        let mine: Vec<(Vec3, Vec3, f32)> = vectors
+            .iter()
+            .filter(|(i, _, _)| *i == s)
+            .map(|(_, w, s_i)| {
+                let u = f.to_local(w.normalize_or_zero());
+                (f.to_local(*w), u, pinch_weight(*s_i, u.x))
+            })
+            .collect();
+        let along = mine.iter().map(|(w, _, _)| w.x).fold(0.0f32, f32::max);
+        let lateral = extremal(mine.iter().map(|(w, _, _)| Vec3::new(0.0, w.y, w.z)));
         // Each point squeezes along e_j by g w_j |u_j|: by how much it
         // points along that axis, so a wall beside the vehicle that spans
         // its height hardly squeezes vertically.
         let (hi, lo) = extremes(
-            mine().map(|(w, u, g)| Vec3::new(0.0, g * w.y * u.y.abs(), g * w.z * u.z.abs())),
+            mine.iter()
+                .map(|(w, u, g)| Vec3::new(0.0, g * w.y * u.y.abs(), g * w.z * u.z.abs())),
         );
         // The squeeze per lateral axis: the weaker of the two sides.
         let squeeze = hi.min(-lo);
