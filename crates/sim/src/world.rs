@@ -25,7 +25,7 @@ use std::collections::HashMap;
 use std::f32::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
-use glam::{Quat, Vec3};
+use glam::{DVec3, Quat, Vec3};
 use parry3d::bounding_volume::Aabb;
 use parry3d::partitioning::{Bvh, BvhBuildStrategy, BvhNode};
 use parry3d::query::Ray;
@@ -338,6 +338,60 @@ pub fn cylinder_pose(obstacle_pose: Pose) -> Pose {
     )
 }
 
+/// Exact ray cast against a finite solid cylinder in its own frame (parry's
+/// convention: axis along local y, `|y| <= half_height`, `x² + z² <= radius²`;
+/// metres). `dir` need not be unit: the result is in units of `|dir|`, i.e.
+/// the parameter `t` of `origin + t·dir`. Returns the smallest
+/// `t ∈ [0, max_toi]` at which the ray is on the surface (side or cap), so a
+/// ray from outside gets its entry point and a ray from inside its exit
+/// point; `None` if there is none. Computed in f64: the caller's f32 inputs
+/// come out exact to f32 rounding even for rays grazing the rim.
+pub fn cylinder_ray_toi(
+    origin: DVec3,
+    dir: DVec3,
+    half_height: f64,
+    radius: f64,
+    max_toi: f64,
+) -> Option<f64> {
+    let mut best: Option<f64> = None;
+    let mut offer = |t: f64| {
+        if (0.0..=max_toi).contains(&t) && best.is_none_or(|b| t < b) {
+            best = Some(t);
+        }
+    };
+    // Side: (ox + t dx)² + (oz + t dz)² = r², with |y(t)| <= h.
+    let a = dir.x * dir.x + dir.z * dir.z;
+    if a > 0.0 {
+        let b = origin.x * dir.x + origin.z * dir.z;
+        let c = origin.x * origin.x + origin.z * origin.z - radius * radius;
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            // The cancellation-free pair of roots: q / a and c / q.
+            let q = -(b + disc.sqrt().copysign(b));
+            let mut side = |t: f64| {
+                if (origin.y + t * dir.y).abs() <= half_height {
+                    offer(t);
+                }
+            };
+            side(q / a);
+            if q != 0.0 {
+                side(c / q);
+            }
+        }
+    }
+    // Caps: y(t) = ±h, with x² + z² <= r² there.
+    if dir.y != 0.0 {
+        for cap in [-half_height, half_height] {
+            let t = (cap - origin.y) / dir.y;
+            let (x, z) = (origin.x + t * dir.x, origin.z + t * dir.z);
+            if x * x + z * z <= radius * radius {
+                offer(t);
+            }
+        }
+    }
+    best
+}
+
 /// Builds a parry triangle mesh from an OBJ mesh with `scale` applied per
 /// local axis. Exactly coincident vertices are merged and degenerate
 /// triangles dropped. Returns the shape and whether it is a *closed*,
@@ -418,6 +472,28 @@ struct Obstacle {
 }
 
 impl Obstacle {
+    /// Distance along the unit ray `ray` (world) to this obstacle's surface,
+    /// within `max_toi`; from inside a solid, to the inner surface.
+    fn cast_ray(&self, ray: &Ray, max_toi: f32) -> Option<f32> {
+        // parry casts cylinder rays with GJK, whose stopping tolerance left
+        // hits next to the rim up to mm off the surface (a proptest found a
+        // lidar point 2.4 mm above a cap); the cylinder has an exact answer.
+        if let Some(c) = self.shape.as_cylinder() {
+            let inv = self.pose.rotation.inverse();
+            let origin = inv * (ray.origin - self.pose.translation);
+            let dir = inv * ray.dir;
+            return cylinder_ray_toi(
+                origin.as_dvec3(),
+                dir.as_dvec3(),
+                f64::from(c.half_height),
+                f64::from(c.radius),
+                f64::from(max_toi),
+            )
+            .map(|t| t as f32);
+        }
+        self.shape.cast_ray(&self.pose, ray, max_toi, false)
+    }
+
     /// Distance from `p` to the surface, negative inside a solid, m.
     fn signed_distance(&self, p: Vec3) -> f32 {
         let proj = self.shape.project_point(&self.pose, p, false);
@@ -594,7 +670,7 @@ impl World {
         self.bvh
             .cast_ray(ray, max_toi, |leaf, best| {
                 let o = self.obstacles.get(leaf as usize)?;
-                o.shape.cast_ray(&o.pose, ray, best, false)
+                o.cast_ray(ray, best)
             })
             .map(|(leaf, t)| (leaf as usize, t))
     }
@@ -603,6 +679,44 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cylinder of the exact ray cast: axis y, h = 2, r = 0.5.
+    fn toi(o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {
+        cylinder_ray_toi(DVec3::from_array(o), DVec3::from_array(d), 2.0, 0.5, max)
+    }
+
+    #[test]
+    fn cylinder_ray_hits_side_caps_and_inner_surface() {
+        // Side, head on; and with a non-unit direction (t in units of |dir|).
+        assert_eq!(toi([-3.0, 0.0, 0.0], [1.0, 0.0, 0.0], 10.0), Some(2.5));
+        assert_eq!(toi([-3.0, 0.0, 0.0], [2.0, 0.0, 0.0], 10.0), Some(1.25));
+        // Caps, along the axis from either end.
+        assert_eq!(toi([0.1, 5.0, 0.0], [0.0, -1.0, 0.0], 10.0), Some(3.0));
+        assert_eq!(toi([0.1, -5.0, 0.2], [0.0, 1.0, 0.0], 10.0), Some(3.0));
+        // From inside: the exit, through the side or through a cap.
+        assert_eq!(toi([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], 10.0), Some(0.5));
+        assert_eq!(toi([0.0, 1.0, 0.0], [0.0, 1.0, 0.0], 10.0), Some(1.0));
+        // Above the cap's height the side is not there: a miss.
+        assert_eq!(toi([-3.0, 2.1, 0.0], [1.0, 0.0, 0.0], 10.0), None);
+        // Parallel to the axis but outside the radius: a miss.
+        assert_eq!(toi([0.6, 5.0, 0.0], [0.0, -1.0, 0.0], 10.0), None);
+        // Pointing away, or out of range: a miss.
+        assert_eq!(toi([-3.0, 0.0, 0.0], [-1.0, 0.0, 0.0], 10.0), None);
+        assert_eq!(toi([-3.0, 0.0, 0.0], [1.0, 0.0, 0.0], 2.4), None);
+    }
+
+    /// A ray grazing the rim, where the GJK cast parry uses for cylinders
+    /// stopped mm short: the exact cast lands on the rim circle.
+    #[test]
+    fn cylinder_ray_through_the_rim_lands_on_it() {
+        let rim = DVec3::new(0.5 * 0.6, 2.0, 0.5 * 0.8);
+        let origin = DVec3::new(-4.0, 2.0 + 1e-9, 3.0);
+        let dir = (rim - origin).normalize();
+        let t = cylinder_ray_toi(origin, dir, 2.0, 0.5, 20.0).unwrap();
+        let p = origin + dir * t;
+        assert!((p.y - 2.0).abs() < 1e-9, "{p}");
+        assert!(((p.x * p.x + p.z * p.z).sqrt() - 0.5).abs() < 1e-9, "{p}");
+    }
 
     fn spec(toml_text: &str) -> ObstacleSpec {
         toml::from_str(toml_text).unwrap()

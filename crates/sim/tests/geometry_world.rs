@@ -86,6 +86,49 @@ proptest! {
         prop_assert_eq!(w.cast_ray(origin, -dir, 100.0), None);
     }
 
+    /// A ray at a cylinder, from any pose and any direction near it: a hit
+    /// lies on the surface, and no point of the ray before the hit (or of the
+    /// whole ray, on a miss) is inside the cylinder. The oracle is the point
+    /// projection, an independent query. Rays are aimed at points around the
+    /// rim on purpose: that is where parry's GJK ray cast was mm off.
+    #[test]
+    fn ray_cast_on_cylinder_agrees_with_point_projection(
+        center in v3(), rpy in (-180.0f32..180.0, -89.0f32..89.0, -180.0f32..180.0),
+        radius in 0.05f32..2.0, half_height in 0.05f32..3.0,
+        from in unit(), from_dist in 0.5f32..8.0,
+        aim in (-1.2f32..1.2, -1.2f32..1.2, -1.2f32..1.2),
+    ) {
+        let rpy = [rpy.0, rpy.1, rpy.2];
+        let spec = ObstacleSpec {
+            shape: ShapeKind::Cylinder,
+            half_extents: None,
+            radius: Some(radius),
+            half_height: Some(half_height),
+            ..boxed(center.to_array(), [1.0; 3], rpy)
+        };
+        let w = world_of(&[spec]);
+        let r = rotation_from_rpy_deg(rpy);
+        // Target near the surface, in the obstacle frame (axis local z).
+        let target = center + r * Vec3::new(aim.0 * radius, aim.1 * radius, aim.2 * half_height);
+        let scale = radius.max(half_height);
+        let origin = target + from * (from_dist * scale);
+        let dir = (target - origin).normalize();
+        let reach = 3.0 * from_dist * scale;
+        let tol = 2e-5 * (1.0 + center.length() + reach);
+        let hit = w.cast_ray(origin, dir, reach);
+        let clear_to = hit.unwrap_or(reach);
+        if w.clearance(origin, 0.0) > tol {
+            for k in 0..200 {
+                let p = origin + dir * (clear_to * k as f32 / 200.0);
+                prop_assert!(w.clearance(p, 0.0) > -tol, "inside at {p} before t {clear_to}");
+            }
+        }
+        if let Some(t) = hit {
+            let p = origin + dir * t;
+            prop_assert!(w.clearance(p, 0.0).abs() < tol, "hit {p} is {} off", w.clearance(p, 0.0));
+        }
+    }
+
     /// The BVH queries give what a plain loop over all obstacles gives.
     #[test]
     fn bvh_queries_equal_brute_force(
