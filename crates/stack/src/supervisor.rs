@@ -159,8 +159,13 @@ pub enum StopReason {
     Duration,
     /// Every process ended and none will be restarted.
     AllExited,
-    /// A critical process exceeded its restart limit (or could not start).
+    /// A critical process exceeded its restart limit, or failed and its
+    /// policy does not restart it.
     CriticalGaveUp(String),
+    /// A critical process could not be started for a reason a retry does not
+    /// change (its `sched` or `cpus` refused, its program or interpreter
+    /// missing or not executable): `why` says which, as the log did.
+    CriticalCannotStart { id: String, why: String },
     /// The process that had the terminal (`tty = true`) exited 0: the user
     /// quit it.
     TtyExited(String),
@@ -187,6 +192,9 @@ impl std::fmt::Display for StopReason {
             StopReason::AllExited => write!(f, "all processes exited"),
             StopReason::CriticalGaveUp(id) => {
                 write!(f, "critical process `{id}` exceeded its restart limit")
+            }
+            StopReason::CriticalCannotStart { id, why } => {
+                write!(f, "critical process `{id}` cannot start: {why}")
             }
             StopReason::TtyExited(id) => write!(f, "`{id}` (it had the terminal) exited"),
         }
@@ -248,6 +256,21 @@ struct Managed {
     failed_at: Option<Instant>,
     /// It was given the terminal (`tty = true`), to take back at its end.
     has_terminal: bool,
+    /// Why it cannot be started at all, once a start failed for good.
+    start_error: Option<String>,
+}
+
+impl Managed {
+    /// Why the stack stops now that this critical process gave up.
+    fn gave_up(&self) -> StopReason {
+        match &self.start_error {
+            Some(why) => StopReason::CriticalCannotStart {
+                id: self.spec.id.clone(),
+                why: why.clone(),
+            },
+            None => StopReason::CriticalGaveUp(self.spec.id.clone()),
+        }
+    }
 }
 
 /// The leading arguments `Options::bin_resolver` gives for `bin` (none
@@ -502,6 +525,7 @@ pub fn run<H: HealthSource>(
             restarts: 0,
             failed_at: None,
             has_terminal: false,
+            start_error: None,
         });
     }
     let parent_pid = std::process::id();
@@ -511,6 +535,10 @@ pub fn run<H: HealthSource>(
     // Start in order, each ready before the next.
     for i in 0..procs.len() {
         spawn(&mut procs[i], stack, opts, parent_pid, &mut on_event);
+        if procs[i].phase == Phase::Done && procs[i].spec.critical {
+            reason = Some(procs[i].gave_up());
+            break;
+        }
         loop {
             if let Some(r) = step(
                 &mut procs,
@@ -719,17 +747,41 @@ fn spawn(
             let mut log = opts.log.lock().unwrap_or_else(|e| e.into_inner());
             let why = match step {
                 Some(step) => apply_failure(&p.spec, step, &e),
-                None => e.to_string(),
+                None if e.raw_os_error() == Some(libc::ENOENT) && p.program.exists() => format!(
+                    "exec {}: {e}; the program is there, so the interpreter on its `#!` line \
+                     (or its ELF loader) is missing",
+                    p.program.display()
+                ),
+                None => format!("exec {}: {e}", p.program.display()),
             };
             let _ = writeln!(log, "[supervisor] cannot start `{}`: {why}", p.spec.id);
             drop(log);
             p.child = None;
             p.phase = Phase::Done;
             p.failed_at = Some(now);
-            // Treated as a failure: the policy decides.
-            schedule_restart(p, true, on_event);
+            if step.is_some() || permanent_start_error(&e) {
+                // The same start would fail the same way: retrying only
+                // hides the reason behind a restart limit.
+                p.start_error = Some(why);
+                on_event(&Event::GaveUp {
+                    id: p.spec.id.clone(),
+                    critical: p.spec.critical,
+                });
+            } else {
+                // Possibly passing (EAGAIN, ENOMEM): the policy decides.
+                schedule_restart(p, true, on_event);
+            }
         }
     }
+}
+
+/// A start error a retry cannot mend: the program (or its script's
+/// interpreter) is missing, not executable, or not a program.
+fn permanent_start_error(e: &std::io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENOENT | libc::EACCES | libc::ENOEXEC | libc::ENOTDIR | libc::ELOOP)
+    )
 }
 
 /// Decides what follows the end of a process. Returns false when it gave up.
@@ -904,7 +956,7 @@ fn step<H: HealthSource>(
                 health.cleanup_dead();
                 spawn(p, stack, opts, parent_pid, on_event);
                 if p.phase == Phase::Done && p.spec.critical {
-                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                    return Some(p.gave_up());
                 }
             }
             _ => {}

@@ -364,8 +364,9 @@ fn a_refused_rt_start_names_process_request_errno_and_remedy() {
         stdout.contains("CHILD CapEff 0000000000000000"),
         "the child must have no capabilities:\n{all}"
     );
+    // A refusal is not retried: the same request would be refused again.
     assert!(
-        stdout.contains("CHILD reason CriticalGaveUp(\"filter\")"),
+        stdout.contains("CHILD reason CriticalCannotStart { id: \"filter\", why: \"sched = SCHED_FIFO priority 40 refused by sched_setscheduler: Operation not permitted"),
         "{all}"
     );
     assert!(stdout.contains("CHILD spawned 0"), "never ran: {all}");
@@ -374,7 +375,7 @@ fn a_refused_rt_start_names_process_request_errno_and_remedy() {
         .filter_map(|l| l.strip_prefix("CHILD log "))
         .filter(|l| l.starts_with("[supervisor] cannot start `filter`: "))
         .collect();
-    assert_eq!(refusals.len(), 2, "first start and one restart:\n{all}");
+    assert_eq!(refusals.len(), 1, "the first start only:\n{all}");
     let want = "[supervisor] cannot start `filter`: sched = SCHED_FIFO priority 40 refused by \
                 sched_setscheduler: Operation not permitted (os error 1); real-time scheduling \
                 needs privilege: run as root, grant CAP_SYS_NICE (setcap cap_sys_nice+ep on the \

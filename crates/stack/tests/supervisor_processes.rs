@@ -162,3 +162,143 @@ fn missing_binary_is_refused_before_anything_starts() {
         "{msg}"
     );
 }
+
+/// Writes `text` as `name` in `dir` with the given mode; returns its path.
+fn program(dir: &Path, name: &str, text: &str, mode: u32) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+    p.display().to_string()
+}
+
+/// A critical program that cannot be executed (not executable, or its `#!`
+/// interpreter missing) stops the stack at its first start, with the reason:
+/// retrying the same exec would only end in "exceeded its restart limit".
+/// The processes after it are never started.
+#[test]
+fn a_critical_program_that_cannot_exec_stops_the_stack_at_once_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            program(dir.path(), "plain.sh", "#!/bin/sh\nsleep 30\n", 0o644),
+            "Permission denied",
+        ),
+        (
+            program(dir.path(), "lost.sh", "#!/nonexistent/sepf-interp\n", 0o755),
+            "interpreter on its `#!` line",
+        ),
+    ];
+    for (bin, rule) in cases {
+        let s = stack(&format!(
+            r#"
+[[process]]
+id = "first"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+heartbeat = false
+
+[[process]]
+id = "broken"
+bin = "{bin}"
+critical = true
+heartbeat = false
+restart = {{ policy = "always", max = 5, window_s = 60, backoff_ms = [10, 10] }}
+
+[[process]]
+id = "after"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+heartbeat = false
+"#
+        ));
+        let sink = Sink::default();
+        let mut events = Vec::new();
+        let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
+            events.push(e.clone())
+        })
+        .unwrap();
+        let log = sink.text();
+        match &report.reason {
+            StopReason::CriticalCannotStart { id, why } => {
+                assert_eq!(id, "broken");
+                assert!(why.starts_with(&format!("exec {bin}: ")), "{why}");
+                assert!(why.contains(rule), "{why}");
+            }
+            other => panic!("{other:?}\n{log}"),
+        }
+        assert!(!report.reason.is_clean());
+        assert!(
+            report.elapsed < Duration::from_secs(10),
+            "{:?}",
+            report.elapsed
+        );
+        assert!(
+            report
+                .reason
+                .to_string()
+                .starts_with("critical process `broken` cannot start: exec "),
+            "{}",
+            report.reason
+        );
+        assert!(
+            !events.iter().any(|e| matches!(e, Event::Restarting { .. })),
+            "{events:?}"
+        );
+        let spawned: Vec<&str> = events
+            .iter()
+            .filter_map(|e| match e {
+                Event::Spawned { id, .. } => Some(id.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(spawned, ["first"], "{events:?}");
+        assert_eq!(
+            log.matches("[supervisor] cannot start `broken`: exec ")
+                .count(),
+            1,
+            "{log}"
+        );
+    }
+}
+
+/// The same failure in a non-critical process: it is given up at once (no
+/// retry loop), the rest of the stack starts and runs.
+#[test]
+fn a_non_critical_program_that_cannot_exec_is_given_up_and_the_stack_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = program(dir.path(), "lost.sh", "#!/nonexistent/sepf-interp\n", 0o755);
+    let s = stack(&format!(
+        r#"
+[[process]]
+id = "broken"
+bin = "{bin}"
+heartbeat = false
+restart = {{ policy = "always", max = 5, window_s = 60, backoff_ms = [10, 10] }}
+
+[[process]]
+id = "after"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+heartbeat = false
+"#
+    ));
+    let sink = Sink::default();
+    let mut events = Vec::new();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 600), |e| {
+        events.push(e.clone())
+    })
+    .unwrap();
+    assert_eq!(report.reason, StopReason::Duration, "{}", sink.text());
+    assert!(events.contains(&Event::GaveUp {
+        id: "broken".into(),
+        critical: false
+    }));
+    assert!(
+        !events.iter().any(|e| matches!(e, Event::Restarting { .. })),
+        "{events:?}"
+    );
+    assert!(events
+        .iter()
+        .any(|e| matches!(e, Event::Spawned { id, .. } if id == "after")));
+}
