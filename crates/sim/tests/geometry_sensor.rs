@@ -137,6 +137,52 @@ fn points_rotate_by_minus_yaw() {
     assert!(compared > 200, "{compared}");
 }
 
+/// Scans the test world from `pos` with attitude `rpy` (degrees) and a
+/// lidar mounted at `[mount.0, 0.1, 0.05]` with pitch `mount.1` and yaw
+/// `mount.2`; every point, taken back to the world, must lie on a surface.
+fn lidar_points_on_surfaces(
+    pos: (f32, f32, f32),
+    rpy: (f32, f32, f32),
+    mount: (f32, f32, f32),
+) -> Result<(), TestCaseError> {
+    let w = world_of(&[
+        boxed([4.0, 1.0, 0.0], [0.5, 0.3, 2.0], [10.0, 0.0, 20.0]),
+        ball([-2.0, 3.0, 0.5], 0.7),
+        boxed([0.0, -5.0, 0.0], [8.0, 0.2, 3.0], [0.0; 3]),
+        ObstacleSpec {
+            shape: ShapeKind::Cylinder,
+            half_extents: None,
+            radius: Some(0.4),
+            half_height: Some(3.0),
+            ..boxed([-3.0, -1.0, 0.0], [1.0; 3], [0.0, 15.0, 0.0])
+        },
+        boxed([0.0, 0.0, -3.0], [20.0, 20.0, 0.1], [0.0; 3]),
+    ]);
+    let spec = SensorSpec {
+        h_rays: 90,
+        v_rays: 9,
+        mount_offset: [mount.0, 0.1, 0.05],
+        mount_rpy_deg: [0.0, mount.1, mount.2],
+        ..SensorSpec::lidar()
+    };
+    let position = Vec3::new(pos.0, pos.1, pos.2);
+    let q = sepf_sim::world::rotation_from_rpy_deg([rpy.0, rpy.1, rpy.2]);
+    let pts = scan(&spec, &w, position, q);
+    prop_assert!(pts.len() > 100);
+    let origin_body = Vec3::from_array(spec.mount_offset);
+    for p in &pts {
+        let world_p = position + q * *p;
+        prop_assert!(
+            w.clearance(world_p, 0.0).abs() < 1e-3,
+            "{} off surface by {}",
+            world_p,
+            w.clearance(world_p, 0.0)
+        );
+        prop_assert!((*p - origin_body).length() <= spec.range_m + 1e-3);
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
 
@@ -148,31 +194,21 @@ proptest! {
         rpy in (-30.0f32..30.0, -30.0f32..30.0, -180.0f32..180.0),
         mount in (-0.3f32..0.3, -20.0f32..20.0, -180.0f32..180.0),
     ) {
-        let w = world_of(&[
-            boxed([4.0, 1.0, 0.0], [0.5, 0.3, 2.0], [10.0, 0.0, 20.0]),
-            ball([-2.0, 3.0, 0.5], 0.7),
-            boxed([0.0, -5.0, 0.0], [8.0, 0.2, 3.0], [0.0; 3]),
-            ObstacleSpec { shape: ShapeKind::Cylinder, half_extents: None, radius: Some(0.4),
-                half_height: Some(3.0), ..boxed([-3.0, -1.0, 0.0], [1.0; 3], [0.0, 15.0, 0.0]) },
-            boxed([0.0, 0.0, -3.0], [20.0, 20.0, 0.1], [0.0; 3]),
-        ]);
-        let spec = SensorSpec {
-            h_rays: 90, v_rays: 9,
-            mount_offset: [mount.0, 0.1, 0.05],
-            mount_rpy_deg: [0.0, mount.1, mount.2],
-            ..SensorSpec::lidar()
-        };
-        let position = Vec3::new(pos.0, pos.1, pos.2);
-        let q = sepf_sim::world::rotation_from_rpy_deg([rpy.0, rpy.1, rpy.2]);
-        let pts = scan(&spec, &w, position, q);
-        prop_assert!(pts.len() > 100);
-        let origin_body = Vec3::from_array(spec.mount_offset);
-        for p in &pts {
-            let world_p = position + q * *p;
-            prop_assert!(w.clearance(world_p, 0.0).abs() < 1e-3, "{} off surface", world_p);
-            prop_assert!((*p - origin_body).length() <= spec.range_m + 1e-3);
-        }
+        lidar_points_on_surfaces(pos, rpy, mount)?;
     }
+}
+
+/// The case CI's run of the proptest above found: a ray by the rim of the
+/// tilted cylinder's top cap, where parry's GJK ray cast stopped 2.4 mm
+/// above the cap (the simulator now casts cylinders exactly).
+#[test]
+fn lidar_points_by_a_cylinder_rim_lie_on_its_surface() {
+    lidar_points_on_surfaces(
+        (0.998_989_3, -0.638_738_6, 0.668_812_2),
+        (21.118_711, -1.645_184, 72.037_48),
+        (0.252_946_44, -16.973_442, 34.149_96),
+    )
+    .unwrap();
 }
 
 /// The mount offset moves the ray origin; the mount rotation turns the
