@@ -172,6 +172,60 @@ fn program(dir: &Path, name: &str, text: &str, mode: u32) -> String {
     p.display().to_string()
 }
 
+/// A stack of three: `first` (runs), `broken` (runs `bin`, restart policy
+/// `always`, so only the supervisor's own judgement keeps it from being
+/// retried) and `after`. Runs it for up to `duration_ms`; returns the report,
+/// the events, and the log.
+fn run_with_broken(
+    bin: &str,
+    critical: bool,
+    duration_ms: u64,
+) -> (sepf_stack::Report, Vec<Event>, String) {
+    let s = stack(&format!(
+        r#"
+[[process]]
+id = "first"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+heartbeat = false
+
+[[process]]
+id = "broken"
+bin = "{bin}"
+critical = {critical}
+heartbeat = false
+restart = {{ policy = "always", max = 5, window_s = 60, backoff_ms = [10, 10] }}
+
+[[process]]
+id = "after"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+heartbeat = false
+"#
+    ));
+    let sink = Sink::default();
+    let mut events = Vec::new();
+    let report = run(
+        &s,
+        &mut NoHeartbeats::new(),
+        &opts(&sink, duration_ms),
+        |e| events.push(e.clone()),
+    )
+    .unwrap();
+    (report, events, sink.text())
+}
+
+/// The ids of the processes started, in order.
+fn spawned(events: &[Event]) -> Vec<&str> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Spawned { id, .. } => Some(id.as_str()),
+            _ => None,
+        })
+        .collect()
+}
+
 /// A critical program that cannot be executed (not executable, or its `#!`
 /// interpreter missing) stops the stack at its first start, with the reason:
 /// retrying the same exec would only end in "exceeded its restart limit".
@@ -190,35 +244,8 @@ fn a_critical_program_that_cannot_exec_stops_the_stack_at_once_with_the_reason()
         ),
     ];
     for (bin, rule) in cases {
-        let s = stack(&format!(
-            r#"
-[[process]]
-id = "first"
-bin = "sh"
-args = ["-c", "exec sleep 30"]
-heartbeat = false
-
-[[process]]
-id = "broken"
-bin = "{bin}"
-critical = true
-heartbeat = false
-restart = {{ policy = "always", max = 5, window_s = 60, backoff_ms = [10, 10] }}
-
-[[process]]
-id = "after"
-bin = "sh"
-args = ["-c", "exec sleep 30"]
-heartbeat = false
-"#
-        ));
-        let sink = Sink::default();
-        let mut events = Vec::new();
-        let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
-            events.push(e.clone())
-        })
-        .unwrap();
-        let log = sink.text();
+        // Were it retried, it would run into the 20 s duration or the limit.
+        let (report, events, log) = run_with_broken(&bin, true, 20_000);
         match &report.reason {
             StopReason::CriticalCannotStart { id, why } => {
                 assert_eq!(id, "broken");
@@ -228,11 +255,6 @@ heartbeat = false
             other => panic!("{other:?}\n{log}"),
         }
         assert!(!report.reason.is_clean());
-        assert!(
-            report.elapsed < Duration::from_secs(10),
-            "{:?}",
-            report.elapsed
-        );
         assert!(
             report
                 .reason
@@ -245,14 +267,7 @@ heartbeat = false
             !events.iter().any(|e| matches!(e, Event::Restarting { .. })),
             "{events:?}"
         );
-        let spawned: Vec<&str> = events
-            .iter()
-            .filter_map(|e| match e {
-                Event::Spawned { id, .. } => Some(id.as_str()),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(spawned, ["first"], "{events:?}");
+        assert_eq!(spawned(&events), ["first"], "{events:?}");
         assert_eq!(
             log.matches("[supervisor] cannot start `broken`: exec ")
                 .count(),
@@ -268,28 +283,8 @@ heartbeat = false
 fn a_non_critical_program_that_cannot_exec_is_given_up_and_the_stack_runs() {
     let dir = tempfile::tempdir().unwrap();
     let bin = program(dir.path(), "lost.sh", "#!/nonexistent/sepf-interp\n", 0o755);
-    let s = stack(&format!(
-        r#"
-[[process]]
-id = "broken"
-bin = "{bin}"
-heartbeat = false
-restart = {{ policy = "always", max = 5, window_s = 60, backoff_ms = [10, 10] }}
-
-[[process]]
-id = "after"
-bin = "sh"
-args = ["-c", "exec sleep 30"]
-heartbeat = false
-"#
-    ));
-    let sink = Sink::default();
-    let mut events = Vec::new();
-    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 600), |e| {
-        events.push(e.clone())
-    })
-    .unwrap();
-    assert_eq!(report.reason, StopReason::Duration, "{}", sink.text());
+    let (report, events, log) = run_with_broken(&bin, false, 600);
+    assert_eq!(report.reason, StopReason::Duration, "{log}");
     assert!(events.contains(&Event::GaveUp {
         id: "broken".into(),
         critical: false
@@ -298,7 +293,5 @@ heartbeat = false
         !events.iter().any(|e| matches!(e, Event::Restarting { .. })),
         "{events:?}"
     );
-    assert!(events
-        .iter()
-        .any(|e| matches!(e, Event::Spawned { id, .. } if id == "after")));
+    assert_eq!(spawned(&events), ["first", "after"], "{events:?}");
 }
