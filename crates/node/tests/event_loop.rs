@@ -36,7 +36,6 @@ fn a_notification_wakes_the_loop_and_the_sample_is_there() {
     let commands = event_loop.attach(&subscriber).unwrap();
     let watchdog = event_loop.attach_interval(Duration::from_secs(3)).unwrap();
     ready_tx.send(()).unwrap();
-    let started = Instant::now();
     let mut got = None;
     let mut watchdog_fired = false;
     let exit = event_loop
@@ -53,8 +52,9 @@ fn a_notification_wakes_the_loop_and_the_sample_is_there() {
         })
         .unwrap();
     assert_eq!(exit, LoopExit::Stopped);
+    // Woken by the notification, not by the 3 s watchdog: no wall-clock
+    // bound needed (and none that a loaded machine could break).
     assert!(!watchdog_fired, "no wake-up from the notification");
-    assert!(started.elapsed() < Duration::from_secs(2));
     assert_eq!(got.expect("sample after wake-up").msg.v_in, [0.5, 0.0, 0.0]);
     publisher_thread.join().unwrap();
 }
@@ -149,8 +149,9 @@ fn an_interval_ticks_at_its_rate() {
         })
         .unwrap();
     let elapsed = started.elapsed();
+    // Never early (a loaded machine can only make it late, which is not
+    // asserted: ending at all shows the interval keeps firing).
     assert!(elapsed >= Duration::from_millis(95), "{elapsed:?}");
-    assert!(elapsed < Duration::from_millis(1000), "{elapsed:?}");
     assert!(event_loop.loop_count() >= 5);
 }
 

@@ -8,7 +8,6 @@ mod common;
 use common::{opts, Sink};
 use sepf_stack::{parse_stack, run, NoHeartbeats, StopReason};
 use std::path::Path;
-use std::time::Duration;
 
 fn text(body: &str) -> String {
     format!("name = \"t\"\ndomain = \"t_tty\"\n{body}")
@@ -97,8 +96,8 @@ after = ["worker"]
     let sink = Sink::default();
     let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |_| {}).unwrap();
     assert_eq!(report.reason, StopReason::TtyExited("ui".into()));
+    // Stopped by the tty process's exit, not by the 20 s duration.
     assert!(report.reason.is_clean());
-    assert!(report.elapsed < Duration::from_secs(10), "{report:?}");
     let log = sink.text();
     assert!(log.contains("[worker] worker-out"), "{log}");
     assert!(log.contains("[ui] ui-err"), "{log}");
