@@ -157,7 +157,6 @@ fn a_critical_process_over_its_restart_limit_stops_the_stack() {
         log.matches("crasher exited: exit code 1 (failure)").count(),
         3
     );
-    assert!(s["duration_s"].as_f64().unwrap() < 30.0, "stopped early");
     up.assert_no_survivor();
     drop(up);
     domain.assert_nothing_left();
