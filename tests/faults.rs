@@ -117,6 +117,44 @@ fn a_process_ignoring_sigterm_is_killed_after_the_grace_time() {
     domain.assert_nothing_left();
 }
 
+/// A critical program that cannot be executed (here: not executable) stops
+/// `sepf up` at its first start: exit 1, the exec error in the log and in
+/// `summary.json`, no retries, nothing left.
+#[test]
+fn a_critical_program_that_cannot_exec_stops_the_stack_with_the_reason() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::new("noexec");
+    let program = write(dir.path(), "plain.sh", "#!/bin/sh\nexec sleep 30\n");
+    std::fs::set_permissions(&program, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let mut text = String::from("name = \"noexec\"\ndomain = \"placeholder\"\n");
+    text += &fixture_process("bystander", "\"beat\"", "");
+    text += "[[process]]\nid = \"broken\"\nbin = \"./plain.sh\"\nheartbeat = false\n\
+             critical = true\nrestart = { policy = \"always\", max = 5, window_s = 60, backoff_ms = [50, 100] }\n";
+    let stack = write(dir.path(), "noexec.toml", &text);
+    let report = dir.path().join("report");
+    let mut up = LiveUp::spawn(Some(&stack), &domain, &report, &["--duration", "60"]);
+    let code = up.wait_exit(Duration::from_secs(60));
+    let log = up.log();
+    let s = up.summary();
+    assert_eq!(code, 1, "{log}");
+    let want = format!(
+        "critical process `broken` cannot start: exec {}: Permission denied (os error 13)",
+        program.display()
+    );
+    assert_eq!(s["stop_reason"], want.as_str(), "{s}");
+    assert!(
+        log.contains(&format!("the stack stopped because {want}")),
+        "{log}"
+    );
+    assert_eq!(s["clean"], false, "{s}");
+    assert_eq!(s["restarts"]["broken"], 0, "{s}");
+    assert_eq!(log.matches("cannot start `broken`").count(), 1, "{log}");
+    up.assert_no_survivor();
+    drop(up);
+    domain.assert_nothing_left();
+}
+
 /// A critical process over its restart limit stops the whole stack: exit
 /// status 1, the reason in the log and in `summary.json`, nothing left.
 #[test]

@@ -286,7 +286,8 @@ fn resolved_lead(opts: &Options, bin: &str) -> Vec<String> {
 /// Resolves `bin` like a shell would, after `bin_dirs`.
 pub fn resolve_bin(bin: &str, base_dir: &Path, bin_dirs: &[PathBuf]) -> Result<PathBuf, String> {
     if bin.contains('/') {
-        let p = base_dir.join(bin);
+        // `components` drops the `.` of "./bin", so messages show a clean path.
+        let p: PathBuf = base_dir.join(bin).components().collect();
         return if p.is_file() {
             Ok(p)
         } else {
