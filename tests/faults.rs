@@ -140,7 +140,8 @@ fn a_critical_program_that_cannot_exec_stops_the_stack_with_the_reason() {
     assert_eq!(code, 1, "{log}");
     let want = format!(
         "critical process `broken` cannot start: exec {}: Permission denied (os error 13)",
-        program.display()
+        // The stack's directory is taken canonical (TMPDIR may be a link).
+        program.canonicalize().unwrap().display()
     );
     assert_eq!(s["stop_reason"], want.as_str(), "{s}");
     assert!(

@@ -52,8 +52,8 @@ fn a_notification_wakes_the_loop_and_the_sample_is_there() {
         })
         .unwrap();
     assert_eq!(exit, LoopExit::Stopped);
-    // Woken by the notification, not by the 3 s watchdog: no wall-clock
-    // bound needed (and none that a loaded machine could break).
+    // Woken by the notification, not by the 3 s watchdog: no tighter
+    // wall-clock bound than the watchdog's own.
     assert!(!watchdog_fired, "no wake-up from the notification");
     assert_eq!(got.expect("sample after wake-up").msg.v_in, [0.5, 0.0, 0.0]);
     publisher_thread.join().unwrap();

@@ -345,7 +345,7 @@ pub fn cylinder_pose(obstacle_pose: Pose) -> Pose {
 /// `t ∈ [0, max_toi]` at which the ray is on the surface (side or cap), so a
 /// ray from outside gets its entry point and a ray from inside its exit
 /// point; `None` if there is none. Computed in f64: the caller's f32 inputs
-/// come out exact to f32 rounding even for rays grazing the rim.
+/// are hit to f64 precision even for rays grazing the rim.
 pub fn cylinder_ray_toi(
     origin: DVec3,
     dir: DVec3,
@@ -353,6 +353,10 @@ pub fn cylinder_ray_toi(
     radius: f64,
     max_toi: f64,
 ) -> Option<f64> {
+    // A hit exactly on the rim is on both the side and the cap; a few ulps
+    // of slack keep rounding from failing both tests (and reporting the far
+    // side instead).
+    let (h_ok, r2_ok) = (half_height * (1.0 + 1e-12), radius * radius * (1.0 + 1e-12));
     let mut best: Option<f64> = None;
     let mut offer = |t: f64| {
         if (0.0..=max_toi).contains(&t) && best.is_none_or(|b| t < b) {
@@ -369,7 +373,7 @@ pub fn cylinder_ray_toi(
             // The cancellation-free pair of roots: q / a and c / q.
             let q = -(b + disc.sqrt().copysign(b));
             let mut side = |t: f64| {
-                if (origin.y + t * dir.y).abs() <= half_height {
+                if (origin.y + t * dir.y).abs() <= h_ok {
                     offer(t);
                 }
             };
@@ -384,7 +388,7 @@ pub fn cylinder_ray_toi(
         for cap in [-half_height, half_height] {
             let t = (cap - origin.y) / dir.y;
             let (x, z) = (origin.x + t * dir.x, origin.z + t * dir.z);
-            if x * x + z * z <= radius * radius {
+            if x * x + z * z <= r2_ok {
                 offer(t);
             }
         }
@@ -479,12 +483,14 @@ impl Obstacle {
         // hits next to the rim up to mm off the surface (a proptest found a
         // lidar point 2.4 mm above a cap); the cylinder has an exact answer.
         if let Some(c) = self.shape.as_cylinder() {
-            let inv = self.pose.rotation.inverse();
-            let origin = inv * (ray.origin - self.pose.translation);
-            let dir = inv * ray.dir;
+            // Into the cylinder's frame in f64 too: in f32 the rotation
+            // alone would cost ~1e-7 of the distance to the centre.
+            let inv = self.pose.rotation.as_dquat().inverse();
+            let origin = inv * (ray.origin.as_dvec3() - self.pose.translation.as_dvec3());
+            let dir = inv * ray.dir.as_dvec3();
             return cylinder_ray_toi(
-                origin.as_dvec3(),
-                dir.as_dvec3(),
+                origin,
+                dir,
                 f64::from(c.half_height),
                 f64::from(c.radius),
                 f64::from(max_toi),

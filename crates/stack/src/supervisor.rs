@@ -258,6 +258,8 @@ struct Managed {
     has_terminal: bool,
     /// Why it cannot be started at all, once a start failed for good.
     start_error: Option<String>,
+    /// It was started at least once (so it can be started).
+    started_once: bool,
 }
 
 impl Managed {
@@ -527,6 +529,7 @@ pub fn run<H: HealthSource>(
             failed_at: None,
             has_terminal: false,
             start_error: None,
+            started_once: false,
         });
     }
     let parent_pid = std::process::id();
@@ -650,11 +653,11 @@ fn spawn(
             },
         )
     });
-    let steps = if affinity.is_some() || sched.is_some() {
-        StepPipe::new()
-    } else {
-        None
-    };
+    let wants_steps = affinity.is_some() || sched.is_some();
+    let steps = if wants_steps { StepPipe::new() } else { None };
+    // Without the pipe (pipe2 failed: out of fds) a refused step cannot be
+    // told from a failed exec.
+    let steps_unknown = wants_steps && steps.is_none();
     let step_fd = steps
         .as_ref()
         .and_then(|s| s.write.as_ref())
@@ -734,6 +737,7 @@ fn spawn(
                 p.has_terminal = true;
             }
             p.child = Some(child);
+            p.started_once = true;
             p.phase = if p.spec.heartbeat {
                 Phase::Starting { since: now }
             } else {
@@ -746,8 +750,20 @@ fn spawn(
         }
         Err(e) => {
             let mut log = opts.log.lock().unwrap_or_else(|e| e.into_inner());
+            // The child chdirs to `cwd` before exec: its errors come back
+            // the same way as exec's.
+            let cwd_missing = !p.spec.cwd.is_dir();
             let why = match step {
                 Some(step) => apply_failure(&p.spec, step, &e),
+                None if cwd_missing => format!(
+                    "cwd {}: {e}; the working directory is missing or not a directory",
+                    p.spec.cwd.display()
+                ),
+                None if steps_unknown => format!(
+                    "exec {}, or its sched/cpus (the pipe that tells which could not be \
+                     made): {e}",
+                    p.program.display()
+                ),
                 None if e.raw_os_error() == Some(libc::ENOENT) && p.program.exists() => format!(
                     "exec {}: {e}; the program is there, so the interpreter on its `#!` line \
                      (or its ELF loader) is missing",
@@ -760,9 +776,12 @@ fn spawn(
             p.child = None;
             p.phase = Phase::Done;
             p.failed_at = Some(now);
-            if step.is_some() || permanent_start_error(&e) {
+            let permanent = step.is_some() || (!cwd_missing && permanent_start_error(&e));
+            if permanent && !p.started_once {
                 // The same start would fail the same way: retrying only
-                // hides the reason behind a restart limit.
+                // hides the reason behind a restart limit. (Once it has run,
+                // a failed restart may be passing, e.g. its binary being
+                // replaced: the policy decides.)
                 p.start_error = Some(why);
                 on_event(&Event::GaveUp {
                     id: p.spec.id.clone(),

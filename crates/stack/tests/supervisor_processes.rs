@@ -295,3 +295,92 @@ fn a_non_critical_program_that_cannot_exec_is_given_up_and_the_stack_runs() {
     );
     assert_eq!(spawned(&events), ["first", "after"], "{events:?}");
 }
+
+/// A missing working directory fails the start the way a missing program
+/// does (the child chdirs before exec), but is said as what it is, and is
+/// left to the restart policy: the directory may yet be made.
+#[test]
+fn a_missing_cwd_is_named_and_left_to_the_restart_policy() {
+    let s = stack(
+        r#"
+[[process]]
+id = "lost"
+bin = "sh"
+args = ["-c", "exec sleep 30"]
+cwd = "/nonexistent/sepf-cwd"
+critical = true
+heartbeat = false
+restart = { policy = "on-failure", max = 1, window_s = 60, backoff_ms = [10, 10] }
+"#,
+    );
+    let sink = Sink::default();
+    let mut events = Vec::new();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
+        events.push(e.clone())
+    })
+    .unwrap();
+    let log = sink.text();
+    assert_eq!(
+        report.reason,
+        StopReason::CriticalGaveUp("lost".into()),
+        "{log}"
+    );
+    let want = "[supervisor] cannot start `lost`: cwd /nonexistent/sepf-cwd: No such file or \
+                directory (os error 2); the working directory is missing or not a directory";
+    assert_eq!(
+        log.matches(want).count(),
+        2,
+        "first start and one restart:\n{log}"
+    );
+    assert_eq!(
+        events
+            .iter()
+            .filter(|e| matches!(e, Event::Restarting { .. }))
+            .count(),
+        1
+    );
+}
+
+/// A program that has run once is known to be startable: if its restart
+/// then fails to exec (here it deleted itself, as a non-atomic redeploy
+/// might for a moment), the restart policy decides, not the errno.
+#[test]
+fn a_failed_exec_after_a_first_run_is_left_to_the_restart_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = program(
+        dir.path(),
+        "once.sh",
+        "#!/bin/sh\nrm -f \"$0\"\nexit 1\n",
+        0o755,
+    );
+    let s = stack(&format!(
+        r#"
+[[process]]
+id = "once"
+bin = "{bin}"
+critical = true
+heartbeat = false
+restart = {{ policy = "on-failure", max = 2, window_s = 60, backoff_ms = [10, 10] }}
+"#
+    ));
+    let sink = Sink::default();
+    let mut events = Vec::new();
+    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
+        events.push(e.clone())
+    })
+    .unwrap();
+    let log = sink.text();
+    assert_eq!(
+        report.reason,
+        StopReason::CriticalGaveUp("once".into()),
+        "{log}"
+    );
+    assert_eq!(spawned(&events), ["once"], "{events:?}");
+    assert_eq!(report.restarts["once"], 2, "{log}");
+    assert_eq!(
+        log.matches("[supervisor] cannot start `once`: exec ")
+            .count(),
+        2,
+        "{log}"
+    );
+}
