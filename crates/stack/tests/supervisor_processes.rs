@@ -32,12 +32,7 @@ heartbeat = false
 restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = [10, 40] }
 "#,
     );
-    let sink = Sink::default();
-    let mut events = Vec::new();
-    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
-        events.push(e.clone())
-    })
-    .unwrap();
+    let (report, events, log) = run_recording(&s, 20_000);
     assert_eq!(report.reason, StopReason::CriticalGaveUp("crasher".into()));
     assert!(!report.reason.is_clean());
     assert_eq!(report.restarts["crasher"], 3);
@@ -61,7 +56,6 @@ restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = [10, 40]
     assert!(events
         .iter()
         .any(|e| matches!(e, Event::GaveUp { critical: true, .. })));
-    let log = sink.text();
     assert_eq!(log.matches("[crasher] starting").count(), 4, "{log}");
 }
 
@@ -203,10 +197,19 @@ args = ["-c", "exec sleep 30"]
 heartbeat = false
 "#
     ));
+    run_recording(&s, duration_ms)
+}
+
+/// Runs `s` for up to `duration_ms`; returns the report, every event, and
+/// the supervisor's log.
+fn run_recording(
+    s: &sepf_stack::Stack,
+    duration_ms: u64,
+) -> (sepf_stack::Report, Vec<Event>, String) {
     let sink = Sink::default();
     let mut events = Vec::new();
     let report = run(
-        &s,
+        s,
         &mut NoHeartbeats::new(),
         &opts(&sink, duration_ms),
         |e| events.push(e.clone()),
@@ -313,13 +316,7 @@ heartbeat = false
 restart = { policy = "on-failure", max = 1, window_s = 60, backoff_ms = [10, 10] }
 "#,
     );
-    let sink = Sink::default();
-    let mut events = Vec::new();
-    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
-        events.push(e.clone())
-    })
-    .unwrap();
-    let log = sink.text();
+    let (report, events, log) = run_recording(&s, 20_000);
     assert_eq!(
         report.reason,
         StopReason::CriticalGaveUp("lost".into()),
@@ -363,13 +360,7 @@ heartbeat = false
 restart = {{ policy = "on-failure", max = 2, window_s = 60, backoff_ms = [10, 10] }}
 "#
     ));
-    let sink = Sink::default();
-    let mut events = Vec::new();
-    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |e| {
-        events.push(e.clone())
-    })
-    .unwrap();
-    let log = sink.text();
+    let (report, events, log) = run_recording(&s, 20_000);
     assert_eq!(
         report.reason,
         StopReason::CriticalGaveUp("once".into()),
