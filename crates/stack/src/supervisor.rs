@@ -159,9 +159,11 @@ pub enum StopReason {
     Duration,
     /// Every process ended and none will be restarted.
     AllExited,
-    /// A critical process exceeded its restart limit, or failed and its
-    /// policy does not restart it.
+    /// A critical process exceeded its restart limit.
     CriticalGaveUp(String),
+    /// A critical process failed and its restart policy (`never`) does not
+    /// restart it.
+    CriticalFailed(String),
     /// A critical process could not be started for a reason a retry does not
     /// change (its `sched` or `cpus` refused, its program or interpreter
     /// missing or not executable): `why` says which, as the log did.
@@ -193,6 +195,10 @@ impl std::fmt::Display for StopReason {
             StopReason::CriticalGaveUp(id) => {
                 write!(f, "critical process `{id}` exceeded its restart limit")
             }
+            StopReason::CriticalFailed(id) => write!(
+                f,
+                "critical process `{id}` failed and its restart policy is `never`"
+            ),
             StopReason::CriticalCannotStart { id, why } => {
                 write!(f, "critical process `{id}` cannot start: {why}")
             }
@@ -260,6 +266,8 @@ struct Managed {
     start_error: Option<String>,
     /// It was started at least once (so it can be started).
     started_once: bool,
+    /// It failed and its policy does not restart it (not a limit).
+    not_restarted: bool,
 }
 
 impl Managed {
@@ -270,6 +278,7 @@ impl Managed {
                 id: self.spec.id.clone(),
                 why: why.clone(),
             },
+            None if self.not_restarted => StopReason::CriticalFailed(self.spec.id.clone()),
             None => StopReason::CriticalGaveUp(self.spec.id.clone()),
         }
     }
@@ -530,6 +539,7 @@ pub fn run<H: HealthSource>(
             has_terminal: false,
             start_error: None,
             started_once: false,
+            not_restarted: false,
         });
     }
     let parent_pid = std::process::id();
@@ -815,6 +825,7 @@ fn schedule_restart(p: &mut Managed, failure: bool, on_event: &mut impl FnMut(&E
         p.phase = Phase::Done;
         if failure {
             // Failed and its policy says never: it is gone for good.
+            p.not_restarted = true;
             on_event(&Event::GaveUp {
                 id: p.spec.id.clone(),
                 critical: p.spec.critical,
@@ -937,7 +948,7 @@ fn step<H: HealthSource>(
                 }
                 p.failed_at = Some(now);
                 if !schedule_restart(p, failure, on_event) && p.spec.critical {
-                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                    return Some(p.gave_up());
                 }
                 continue;
             }
@@ -953,7 +964,7 @@ fn step<H: HealthSource>(
                 kill_now(p);
                 p.failed_at.get_or_insert(now);
                 if !schedule_restart(p, true, on_event) && p.spec.critical {
-                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                    return Some(p.gave_up());
                 }
             }
             Phase::Ready { last_beat }
@@ -968,7 +979,7 @@ fn step<H: HealthSource>(
                 kill_now(p);
                 p.failed_at = Some(now);
                 if !schedule_restart(p, true, on_event) && p.spec.critical {
-                    return Some(StopReason::CriticalGaveUp(p.spec.id.clone()));
+                    return Some(p.gave_up());
                 }
             }
             Phase::Backoff { until } if now >= until => {

@@ -375,3 +375,36 @@ restart = {{ policy = "on-failure", max = 2, window_s = 60, backoff_ms = [10, 10
         "{log}"
     );
 }
+
+/// A critical process that fails under `policy = "never"` stops the stack
+/// and the reason says so: it was never restarted, so no "restart limit".
+#[test]
+fn a_critical_failure_under_policy_never_is_said_as_such() {
+    let s = stack(
+        r#"
+[[process]]
+id = "once"
+bin = "sh"
+args = ["-c", "exit 3"]
+critical = true
+heartbeat = false
+restart = { policy = "never" }
+"#,
+    );
+    let (report, events, log) = run_recording(&s, 20_000);
+    assert_eq!(
+        report.reason,
+        StopReason::CriticalFailed("once".into()),
+        "{log}"
+    );
+    assert!(!report.reason.is_clean());
+    assert_eq!(
+        report.reason.to_string(),
+        "critical process `once` failed and its restart policy is `never`"
+    );
+    assert_eq!(report.restarts["once"], 0);
+    assert!(events.contains(&Event::GaveUp {
+        id: "once".into(),
+        critical: true
+    }));
+}
