@@ -339,6 +339,74 @@ impl Lanes for Portable {
     }
 }
 
+// ------------------------------------------------- fastmath on SIMD lanes
+
+/// The two bit-field steps `fastmath`'s log2 and exp2 take outside float
+/// arithmetic; with them, [`log2_lanes`] and [`exp2_lanes`] are written once
+/// for every SIMD impl (all of them x86-64 for now).
+#[cfg(target_arch = "x86_64")]
+pub(crate) trait FloatBits: Lanes {
+    /// For positive normal lanes: (unbiased exponent as f32, mantissa with
+    /// the exponent field set to 0, in [1, 2)), read from the bits.
+    fn exponent_mantissa(self) -> (Self, Self);
+    /// `2^i` for lanes holding integers `i` in [-126, 127], built in the
+    /// exponent field.
+    fn pow2_int(self) -> Self;
+    /// `m ? a : 0` per lane: one `and` (AVX2) or zero-masking move
+    /// (AVX-512), cheaper than a blend.
+    fn zero_unless(m: Self::M, a: Self) -> Self;
+}
+
+/// `fastmath::log2`'s algorithm on lanes: the division by a reciprocal with
+/// a Newton step ([`Lanes::recip`]) and the polynomial in FMA Horner form
+/// (within 4e-7 of fastmath, see the tests); below 1e-37 it gives -1000.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn log2_lanes<L: FloatBits>(x: L) -> L {
+    let one = L::splat(1.0);
+    let (e, m) = x.exponent_mantissa();
+    let big = m.gt(L::splat(std::f32::consts::SQRT_2));
+    let m = L::select(big, m.mul(L::splat(0.5)), m);
+    let e = e.add(L::zero_unless(big, one));
+    let s = m.sub(one).mul(m.add(one).recip());
+    let s2 = s.mul(s);
+    let mut p = L::splat(1.0 / 9.0);
+    for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
+        p = p.mul_add(s2, L::splat(c));
+    }
+    let r = L::splat(2.0 * std::f32::consts::LOG2_E)
+        .mul(s)
+        .mul_add(p, e);
+    L::select(x.lt(L::splat(1e-37)), L::splat(-1000.0), r)
+}
+
+/// `fastmath::exp2`'s algorithm on lanes, the polynomial in FMA Horner form;
+/// 0 below -126, and NaN gives 0 (the clamp's `max_keep` turns it into -127;
+/// the kernel never passes one).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn exp2_lanes<L: FloatBits>(x: L) -> L {
+    let y = L::splat(-127.0).max_keep(x).min_keep(L::splat(127.0));
+    // Round to the nearest integer by the 1.5·2^23 trick.
+    let magic = L::splat(12_582_912.0);
+    let i = y.add(magic).sub(magic);
+    let f = y.sub(i).mul(L::splat(std::f32::consts::LN_2));
+    let mut p = L::splat(1.0 / 5040.0);
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p.mul_add(f, L::splat(c));
+    }
+    let r = p.mul(i.pow2_int());
+    L::zero_unless(y.ge(L::splat(-126.0)), r)
+}
+
 // ---------------------------------------------------------------- AVX2
 
 #[cfg(target_arch = "x86_64")]
@@ -355,10 +423,6 @@ mod avx2 {
     /// module docs); every `unsafe` below relies on that alone.
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx2(pub(super) __m256);
-
-    const SQRT_2: f32 = std::f32::consts::SQRT_2;
-    const LOG2_E: f32 = std::f32::consts::LOG2_E;
-    const LN_2: f32 = std::f32::consts::LN_2;
 
     /// `_MM_SHUFFLE` (not const-stable yet).
     const fn shuf(z: i32, y: i32, x: i32, w: i32) -> i32 {
@@ -512,12 +576,19 @@ mod avx2 {
         }
         #[inline(always)]
         fn log2(self) -> Self {
-            // fastmath::log2's algorithm; the division by a reciprocal with
-            // a Newton step and the polynomial in FMA Horner form (within
-            // 4e-7 of fastmath, see the tests).
+            super::log2_lanes(self)
+        }
+        #[inline(always)]
+        fn exp2(self) -> Self {
+            super::exp2_lanes(self)
+        }
+    }
+
+    impl super::FloatBits for Avx2 {
+        #[inline(always)]
+        fn exponent_mantissa(self) -> (Self, Self) {
             avx!({
-                let x = self.0;
-                let bits = _mm256_castps_si256(x);
+                let bits = _mm256_castps_si256(self.0);
                 let e = _mm256_sub_epi32(
                     _mm256_srli_epi32::<23>(_mm256_and_si256(bits, _mm256_set1_epi32(0x7f80_0000))),
                     _mm256_set1_epi32(127),
@@ -526,57 +597,21 @@ mod avx2 {
                     _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
                     _mm256_set1_epi32(0x3f80_0000),
                 ));
-                let one = _mm256_set1_ps(1.0);
-                let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(SQRT_2));
-                let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
-                let e = _mm256_add_ps(_mm256_cvtepi32_ps(e), _mm256_and_ps(big, one));
-                let s = _mm256_mul_ps(_mm256_sub_ps(m, one), Avx2(_mm256_add_ps(m, one)).recip().0);
-                let s2 = _mm256_mul_ps(s, s);
-                let mut p = _mm256_set1_ps(1.0 / 9.0);
-                for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
-                    p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(c));
-                }
-                let r = _mm256_fmadd_ps(_mm256_mul_ps(_mm256_set1_ps(2.0 * LOG2_E), s), p, e);
-                let tiny = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(1e-37));
-                _mm256_blendv_ps(r, _mm256_set1_ps(-1000.0), tiny)
+                (Avx2(_mm256_cvtepi32_ps(e)), Avx2(m))
             })
-            .into()
         }
         #[inline(always)]
-        fn exp2(self) -> Self {
-            // fastmath::exp2's algorithm, the polynomial in FMA Horner form;
-            // NaN gives 0 here (the kernel never passes one).
+        fn pow2_int(self) -> Self {
             avx!({
-                let y = _mm256_min_ps(
-                    _mm256_max_ps(self.0, _mm256_set1_ps(-127.0)),
-                    _mm256_set1_ps(127.0),
-                );
-                let magic = _mm256_set1_ps(12_582_912.0);
-                let i = _mm256_sub_ps(_mm256_add_ps(y, magic), magic);
-                let f = _mm256_sub_ps(y, i);
-                let x = _mm256_mul_ps(f, _mm256_set1_ps(LN_2));
-                let mut p = _mm256_set1_ps(1.0 / 5040.0);
-                for c in [
-                    1.0 / 720.0,
-                    1.0 / 120.0,
-                    1.0 / 24.0,
-                    1.0 / 6.0,
-                    0.5,
-                    1.0,
-                    1.0,
-                ] {
-                    p = _mm256_fmadd_ps(p, x, _mm256_set1_ps(c));
-                }
-                let ii = _mm256_cvtps_epi32(i);
-                let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
-                    ii,
-                    _mm256_set1_epi32(127),
-                )));
-                let r = _mm256_mul_ps(p, scale);
-                let under = _mm256_cmp_ps::<_CMP_LT_OQ>(y, _mm256_set1_ps(-126.0));
-                _mm256_andnot_ps(under, r)
+                let i = _mm256_cvtps_epi32(self.0);
+                Avx2(_mm256_castsi256_ps(_mm256_slli_epi32::<23>(
+                    _mm256_add_epi32(i, _mm256_set1_epi32(127)),
+                )))
             })
-            .into()
+        }
+        #[inline(always)]
+        fn zero_unless(m: __m256, a: Self) -> Self {
+            Avx2(avx!(_mm256_and_ps(m, a.0)))
         }
     }
 
@@ -606,10 +641,6 @@ mod avx512 {
     /// that alone. Only AVX-512F instructions are used (no DQ/VL/BW).
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx512(pub(super) __m512);
-
-    const SQRT_2: f32 = std::f32::consts::SQRT_2;
-    const LOG2_E: f32 = std::f32::consts::LOG2_E;
-    const LN_2: f32 = std::f32::consts::LN_2;
 
     macro_rules! avx512 {
         ($e:expr) => {
@@ -780,12 +811,19 @@ mod avx512 {
         }
         #[inline(always)]
         fn log2(self) -> Self {
-            // fastmath::log2's algorithm as in the AVX2 impl (reciprocal
-            // with a Newton step, FMA Horner form), AVX-512F only: the
-            // float `and` is DQ, so masks and masked adds instead.
-            Avx512(avx512!({
-                let x = self.0;
-                let bits = _mm512_castps_si512(x);
+            super::log2_lanes(self)
+        }
+        #[inline(always)]
+        fn exp2(self) -> Self {
+            super::exp2_lanes(self)
+        }
+    }
+
+    impl super::FloatBits for Avx512 {
+        #[inline(always)]
+        fn exponent_mantissa(self) -> (Self, Self) {
+            avx512!({
+                let bits = _mm512_castps_si512(self.0);
                 let e = _mm512_sub_epi32(
                     _mm512_srli_epi32::<23>(_mm512_and_si512(bits, _mm512_set1_epi32(0x7f80_0000))),
                     _mm512_set1_epi32(127),
@@ -794,61 +832,21 @@ mod avx512 {
                     _mm512_and_si512(bits, _mm512_set1_epi32(0x007f_ffff)),
                     _mm512_set1_epi32(0x3f80_0000),
                 ));
-                let one = _mm512_set1_ps(1.0);
-                let big = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(m, _mm512_set1_ps(SQRT_2));
-                let m = _mm512_mask_mul_ps(m, big, m, _mm512_set1_ps(0.5));
-                let e = _mm512_cvtepi32_ps(e);
-                let e = _mm512_mask_add_ps(e, big, e, one);
-                let s = _mm512_mul_ps(
-                    _mm512_sub_ps(m, one),
-                    Avx512(_mm512_add_ps(m, one)).recip().0,
-                );
-                let s2 = _mm512_mul_ps(s, s);
-                let mut p = _mm512_set1_ps(1.0 / 9.0);
-                for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
-                    p = _mm512_fmadd_ps(p, s2, _mm512_set1_ps(c));
-                }
-                let r = _mm512_fmadd_ps(_mm512_mul_ps(_mm512_set1_ps(2.0 * LOG2_E), s), p, e);
-                let tiny = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(1e-37));
-                _mm512_mask_blend_ps(tiny, r, _mm512_set1_ps(-1000.0))
-            }))
+                (Avx512(_mm512_cvtepi32_ps(e)), Avx512(m))
+            })
         }
         #[inline(always)]
-        fn exp2(self) -> Self {
-            // fastmath::exp2's algorithm, the polynomial in FMA Horner form;
-            // NaN gives 0 here as in the AVX2 impl (the clamp's max turns it
-            // into -127; the kernel never passes one).
-            Avx512(avx512!({
-                let y = _mm512_min_ps(
-                    _mm512_max_ps(self.0, _mm512_set1_ps(-127.0)),
-                    _mm512_set1_ps(127.0),
-                );
-                let magic = _mm512_set1_ps(12_582_912.0);
-                let i = _mm512_sub_ps(_mm512_add_ps(y, magic), magic);
-                let f = _mm512_sub_ps(y, i);
-                let x = _mm512_mul_ps(f, _mm512_set1_ps(LN_2));
-                let mut p = _mm512_set1_ps(1.0 / 5040.0);
-                for c in [
-                    1.0 / 720.0,
-                    1.0 / 120.0,
-                    1.0 / 24.0,
-                    1.0 / 6.0,
-                    0.5,
-                    1.0,
-                    1.0,
-                ] {
-                    p = _mm512_fmadd_ps(p, x, _mm512_set1_ps(c));
-                }
-                let ii = _mm512_cvtps_epi32(i);
-                let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
-                    ii,
-                    _mm512_set1_epi32(127),
-                )));
-                let r = _mm512_mul_ps(p, scale);
-                // Zero below -126, as the AVX2 impl's andnot.
-                let keep = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, _mm512_set1_ps(-126.0));
-                _mm512_maskz_mov_ps(keep, r)
-            }))
+        fn pow2_int(self) -> Self {
+            avx512!({
+                let i = _mm512_cvtps_epi32(self.0);
+                Avx512(_mm512_castsi512_ps(_mm512_slli_epi32::<23>(
+                    _mm512_add_epi32(i, _mm512_set1_epi32(127)),
+                )))
+            })
+        }
+        #[inline(always)]
+        fn zero_unless(m: __mmask16, a: Self) -> Self {
+            Avx512(avx512!(_mm512_maskz_mov_ps(m, a.0)))
         }
     }
 }
