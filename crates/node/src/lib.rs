@@ -3,7 +3,8 @@
 //! loop (notifications, deadlines, intervals, clean exit on SIGINT/SIGTERM),
 //! heartbeats, seq-gap (loss) tracking and the leftover-file cleanup tests
 //! use; around a service's own logic, the argument checks, exit statuses,
-//! stats file and `main` flow they all share ([`service`]); and, with the
+//! stats file and `main` flow they all share ([`service`]); logging with
+//! levels and once-then-counted repeats ([`logging`]); and, with the
 //! `testing` feature (dev-dependencies only), the integration tests' support
 //! (`testing`).
 //!
@@ -44,6 +45,7 @@ mod cleanup;
 mod context;
 mod event_loop;
 mod heartbeat;
+pub mod logging;
 mod ports;
 mod seq;
 pub mod service;
