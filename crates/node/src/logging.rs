@@ -47,7 +47,7 @@ pub const DEFAULT_FILTER: &str = "info";
 /// message, filtered by `SEPF_LOG` / `RUST_LOG` (default `info`). Calling it
 /// again, or after another subscriber was installed, does nothing.
 pub fn init() {
-    let (filter, bad) = filter_from_env();
+    let (filter, bad) = filter_from(|var| std::env::var(var).ok());
     let installed = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -66,9 +66,12 @@ pub fn init() {
 /// The filter from `SEPF_LOG`, else `RUST_LOG`, else [`DEFAULT_FILTER`]; a
 /// value that does not parse falls back to the default and is returned with
 /// its error so [`init`] can say so once the subscriber is up.
-fn filter_from_env() -> (EnvFilter, Option<(&'static str, String, String)>) {
+/// `lookup` reads one variable (the environment, or a test's table).
+fn filter_from(
+    lookup: impl Fn(&str) -> Option<String>,
+) -> (EnvFilter, Option<(&'static str, String, String)>) {
     for var in [LOG_ENV, "RUST_LOG"] {
-        if let Ok(value) = std::env::var(var) {
+        if let Some(value) = lookup(var) {
             if value.trim().is_empty() {
                 continue;
             }
@@ -124,11 +127,35 @@ mod tests {
         assert_eq!((t.count(), t.repeats()), (3, 2));
     }
 
+    fn from(vars: &[(&str, &str)]) -> (String, Option<&'static str>) {
+        let (filter, bad) = filter_from(|var| {
+            vars.iter()
+                .find(|(k, _)| *k == var)
+                .map(|(_, v)| v.to_string())
+        });
+        (filter.to_string(), bad.map(|(var, _, _)| var))
+    }
+
     #[test]
-    fn a_bad_filter_falls_back_to_the_default_and_is_reported() {
-        // Parsing only: the process's environment is not touched, so this
-        // cannot race other tests.
-        assert!(EnvFilter::try_new("sepf_filter=loud").is_err());
-        assert!(EnvFilter::try_new("sepf_filter=debug,warn").is_ok());
+    fn sepf_log_wins_over_rust_log_and_the_default_is_info() {
+        assert_eq!(from(&[]), ("info".to_string(), None));
+        assert_eq!(from(&[("RUST_LOG", "warn")]), ("warn".to_string(), None));
+        assert_eq!(
+            from(&[("RUST_LOG", "warn"), (LOG_ENV, "sepf_filter=debug")]),
+            ("sepf_filter=debug".to_string(), None)
+        );
+        // An empty SEPF_LOG is as good as unset.
+        assert_eq!(
+            from(&[(LOG_ENV, " "), ("RUST_LOG", "error")]),
+            ("error".to_string(), None)
+        );
+    }
+
+    #[test]
+    fn a_bad_filter_falls_back_to_the_default_and_names_its_variable() {
+        assert_eq!(
+            from(&[(LOG_ENV, "sepf_filter=loud")]),
+            ("info".to_string(), Some(LOG_ENV))
+        );
     }
 }
