@@ -196,7 +196,7 @@ pub fn run(args: &KernelArgs) -> Result<KernelReport> {
     let mut times: Vec<Vec<Duration>> = vec![Vec::new(); parsed.len()];
     for round in 0..rounds {
         for ((name, path, f), times) in parsed.iter().zip(&mut times) {
-            eprintln!(
+            tracing::info!(
                 "kernel: {name} on {} points (round {}/{rounds}) ...",
                 args.points,
                 round + 1

@@ -402,17 +402,17 @@ pub fn run(args: &LatencyArgs) -> Result<LatencyReport> {
     std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
     let result = run_in(args, &exe, &services, &domain, &work);
     if let Err(e) = sepf_node::remove_domain_leftovers(&domain) {
-        eprintln!("latency: cleaning up domain {domain}: {e}");
+        tracing::warn!("latency: cleaning up domain {domain}: {e}");
     }
     if args.keep.is_none() {
         if result.is_err() {
             if let Ok(log) = std::fs::read_to_string(work.join("stack.log")) {
                 let lines: Vec<&str> = log.lines().collect();
                 let from = lines.len().saturating_sub(40);
-                eprintln!("latency: last lines of the stack's log:");
-                for l in &lines[from..] {
-                    eprintln!("  {l}");
-                }
+                tracing::warn!(
+                    "latency: last lines of the stack's log:\n  {}",
+                    lines[from..].join("\n  ")
+                );
             }
         }
         let _ = std::fs::remove_dir_all(&work);
@@ -428,7 +428,7 @@ fn run_in(
     work: &Path,
 ) -> Result<LatencyReport> {
     let load = Load::start(exe, args.load)?;
-    eprintln!(
+    tracing::info!(
         "latency: {} points @ {} Hz, {} s, load {} (pids {:?}), domain {domain}",
         args.points,
         args.rate_hz,
@@ -439,7 +439,7 @@ fn run_in(
     std::thread::sleep(Duration::from_millis(300));
 
     let baseline_s = args.baseline_s.unwrap_or(args.duration_s.min(10.0));
-    eprintln!("latency: baseline ping-pong for {baseline_s} s ...");
+    tracing::info!("latency: baseline ping-pong for {baseline_s} s ...");
     // With --rt-prio the baseline runs at the stack's priority (the echo
     // sets its own), and this thread goes back to SCHED_OTHER before the
     // supervisor spawns anything.
@@ -458,7 +458,7 @@ fn run_in(
         crate::latency_ipc::set_fifo(0, 0)?;
     }
     let baseline = baseline?;
-    eprintln!(
+    tracing::info!(
         "latency: baseline one-way p50 {:?} µs over {} rounds ({} lost)",
         baseline.one_way_us.map(|s| s.p50),
         baseline.rounds,
@@ -493,7 +493,7 @@ fn run_in(
     }
     let monitor = Monitor::start(domain, Duration::from_millis(5))?;
     let mut health = IpcHealth::new(domain, "supervisor").map_err(|e| anyhow!("{e}"))?;
-    eprintln!("latency: starting the stack ...");
+    tracing::info!("latency: starting the stack ...");
     let started = Instant::now();
     let mut rt_errors = Vec::new();
     let mut pids: Vec<u32> = Vec::new();
@@ -507,7 +507,7 @@ fn run_in(
             }
         }
         Event::Ready { id, after } => {
-            eprintln!(
+            tracing::info!(
                 "latency: {id} ready after {:.2} s (t = {:.1} s)",
                 after.as_secs_f64(),
                 started.elapsed().as_secs_f64()
@@ -518,18 +518,18 @@ fn run_in(
                     std::thread::sleep(Duration::from_millis(500));
                     for pid in pids {
                         if let Err(e) = crate::latency_ipc::pin_thread(pid, cpu) {
-                            eprintln!("latency: --pin-cpu: {e}");
+                            tracing::warn!("latency: --pin-cpu: {e}");
                         }
                     }
                 });
             }
         }
         Event::Exited { id, status, .. } => {
-            eprintln!("latency: {id} exited: {status}")
+            tracing::info!("latency: {id} exited: {status}")
         }
-        Event::Stopping { reason } => eprintln!("latency: stopping the stack ({reason})"),
+        Event::Stopping { reason } => tracing::info!("latency: stopping the stack ({reason})"),
         Event::GaveUp { id, .. } | Event::StartTimeout { id } | Event::Hung { id, .. } => {
-            eprintln!("latency: {id} failed: {ev:?}")
+            tracing::warn!("latency: {id} failed: {ev:?}")
         }
         _ => {}
     })
@@ -575,7 +575,7 @@ fn run_in(
     }
 
     let kernel_rounds = ((3.0 * args.rate_hz).ceil() as u64).clamp(30, 300);
-    eprintln!("latency: kernel in-process, {kernel_rounds} steps ...");
+    tracing::info!("latency: kernel in-process, {kernel_rounds} steps ...");
     if let Some(prio) = args.rt_prio {
         crate::latency_ipc::set_fifo(0, prio)?;
         // The rayon workers too (the filter's inherit its priority).
@@ -734,11 +734,11 @@ pub fn main(args: &LatencyArgs) -> Result<()> {
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
-        eprintln!("latency: wrote {}", path.display());
+        tracing::info!("latency: wrote {}", path.display());
     }
     if let Some(path) = &args.plot {
         crate::latency_plot::draw(&report, path)?;
-        eprintln!("latency: wrote {}", path.display());
+        tracing::info!("latency: wrote {}", path.display());
     }
     Ok(())
 }

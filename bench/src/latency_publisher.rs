@@ -204,7 +204,7 @@ pub fn run(args: &PublishArgs) -> Result<()> {
         "write_at_schedule": args.write_at_schedule,
         "late_us": Summary::of_ns(&late),
     });
-    eprintln!("stopping: {sent} clouds sent, {send_errors} send errors");
+    tracing::info!("stopping: {sent} clouds sent, {send_errors} send errors");
     if let Ok(dir) = std::env::var("SEPF_STATS_DIR") {
         let path = std::path::Path::new(&dir).join(format!("{id}.{}.json", std::process::id()));
         let tmp = path.with_extension("tmp");

@@ -41,8 +41,9 @@ enum Command {
 }
 
 fn main() {
+    sepf_node::logging::init();
     if let Err(e) = run() {
-        eprintln!("sepf-bench: error: {e:#}");
+        tracing::error!("sepf-bench: error: {e:#}");
         std::process::exit(1);
     }
 }
@@ -55,7 +56,7 @@ fn run() -> Result<()> {
             if let Some(path) = &args.json {
                 std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
                     .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-                eprintln!("kernel: wrote {}", path.display());
+                tracing::info!("kernel: wrote {}", path.display());
             }
         }
         Command::Latency(args) => latency::main(&args)?,
