@@ -1,6 +1,6 @@
 //! One SEPF: an axis, its lateral frame, and the outer and inner
-//! super-ellipsoids made of a front and a back half (SEPF.md, "One
-//! super-ellipsoid made of two halves").
+//! super-ellipsoids made of a front and a back half (docs/specification.md,
+//! "One super-ellipsoid made of two halves").
 
 use glam::Vec3;
 

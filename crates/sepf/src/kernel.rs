@@ -65,13 +65,14 @@ pub(crate) struct AxialAcc {
 impl AxialAcc {
     /// `V_sepf` in the SEPF's own frame `(d, e1, e2)`, for magnitude `m`.
     ///
-    /// SEPF.md: `A = along_max`, `L_j = e_j_max + e_j_min`. Amendment: the
+    /// Unamended (docs/specification.md, "Aggregation"): `A = along_max`,
+    /// `L_j = e_j_max + e_j_min`. Amendment ("The pinch"): the
     /// pinch on axis `j`, `P_j = min(pinch_max, -pinch_min)` (how strongly
     /// inner points ahead squeeze from both sides), adds to the braking,
     /// `A = min(m, A + max(P_1, P_2))`, and takes away from the lateral
     /// push, `|L_j| -> max(0, |L_j| - P_j)`, which otherwise follows the
     /// stronger side rather than the nearer one. With no pinch (`P = 0`)
-    /// this is SEPF.md's rule exactly.
+    /// this is the unamended rule exactly.
     pub fn local(&self, m: f32) -> Vec3 {
         let p1 = self.pinch_e1_max.min(-self.pinch_e1_min).max(0.0);
         let p2 = self.pinch_e2_max.min(-self.pinch_e2_min).max(0.0);

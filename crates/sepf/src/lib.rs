@@ -3,7 +3,8 @@
 //! Turns an obstacle point cloud, the vehicle's current velocity `v` and the
 //! operator's velocity command `v_in` into a safe velocity reference
 //! `v_ref = clamp(v_in - v_ca, v_max)`. Pure math: no IPC, no I/O, no
-//! allocation per step. The specification is `SEPF.md` of the design docs.
+//! allocation per step. The specification is `docs/specification.md` of
+//! this repository (the math, the rules, the amendments, the tests).
 //!
 //! All vectors are in the vehicle body frame, FLU (x forward, y left, z up),
 //! in SI units (m, m/s).

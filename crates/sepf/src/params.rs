@@ -1,12 +1,12 @@
-//! Filter parameters, their defaults and the rules they must obey (SEPF.md,
-//! "Parameters"). All lengths in metres, speeds in m/s, accelerations in m/s²,
-//! times in seconds.
+//! Filter parameters, their defaults and the rules they must obey
+//! (docs/specification.md, "Parameters"). All lengths in metres, speeds in
+//! m/s, accelerations in m/s², times in seconds.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// How the per-point avoidance vectors are reduced to one `v_ca`
-/// (SEPF.md, "Aggregating many points").
+/// (docs/specification.md, "Aggregation: from many points to `v_ca`").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Aggregate {
@@ -63,8 +63,8 @@ impl std::str::FromStr for Aggregate {
     }
 }
 
-/// The SEPF parameters. Field names are the ones of SEPF.md and of every file
-/// format (`params` in `sepf eval`, `[filter]` in scenario files, `--params`).
+/// The SEPF parameters. Field names are the ones of docs/specification.md
+/// and of every file format (`params` in `sepf eval`, `[filter]` in scenario files, `--params`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Params {
@@ -151,8 +151,9 @@ impl Params {
         self.c_i.unwrap_or(self.r_u + self.d_s)
     }
 
-    /// Checks every rule of SEPF.md (plus the few this implementation needs to
-    /// stay finite, marked "extension" below) and names the first one broken.
+    /// Checks every rule of docs/specification.md, "Parameters": the paper's,
+    /// plus the few this implementation needs to stay finite (marked
+    /// "extension" below). Names the first one broken.
     pub fn validate(&self) -> Result<(), ParamError> {
         let err = |param: &'static str, rule: &'static str, value: f32| {
             Err(ParamError {

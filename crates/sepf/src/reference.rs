@@ -1,4 +1,4 @@
-//! The plain scalar reference: SEPF.md transcribed line by line, `powf` for
+//! The plain scalar reference: docs/specification.md transcribed line by line, `powf` for
 //! every power, one point at a time, one rule at a time. Written to be read;
 //! the tests trust it and hold the fast paths to it. It is also the `naive`
 //! variant of `sepf-bench kernel`: what a direct port of the paper gives.
@@ -55,7 +55,8 @@ fn strength_and_inner_radius(sepf: &Sepf, n: f32, p: Vec3, r: f32) -> (f32, f32)
     (k, r_i)
 }
 
-/// The vector `w` of point `p` in `sepf` (SEPF.md, "The vector from one point").
+/// The vector `w` of point `p` in `sepf` (docs/specification.md, "The vector
+/// of one point").
 pub fn point_vector(sepf: &Sepf, n: f32, p: Vec3) -> Vec3 {
     match classify(p) {
         Ok(r) => sepf.magnitude * strength(sepf, n, p, r) * (p / r),

@@ -251,7 +251,8 @@ impl StepSetup {
         }
     }
 
-    /// Combines the kernels' reductions into `v_ca` (SEPF.md, "Aggregating").
+    /// Combines the kernels' reductions into `v_ca` (docs/specification.md,
+    /// "Aggregation").
     pub(crate) fn combine(&self, acc: &Accum) -> Vec3 {
         match self.params.aggregate {
             Aggregate::Axial => {

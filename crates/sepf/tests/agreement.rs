@@ -162,7 +162,7 @@ proptest! {
         v_in in velocity(),
         yaw in -std::f32::consts::PI..std::f32::consts::PI,
     ) {
-        // SEPF.md takes the lateral frame of a vertical axis from body x, which
+        // The specification takes the lateral frame of a vertical axis from body x, which
         // does not turn with the problem: with n != 2 the lateral section is a
         // squircle, so equivariance cannot hold there (found by this test).
         let vertical = |w: Vec3| w.length() > 1e-3 && w.truncate().length() < 1e-3 * w.length();

@@ -1,5 +1,5 @@
-//! One filter step at a time: each behaviour of SEPF.md that a single step
-//! shows, on every evaluation path.
+//! One filter step at a time: each behaviour of docs/specification.md that
+//! a single step shows, on every evaluation path.
 
 use sepf::{
     Aggregate, EvalPath, Filter, Frame, LaneImpl, Params, StepOutput, SuperEllipsoid, Vec3,
@@ -130,7 +130,7 @@ fn command_away_from_the_obstacle_passes_unchanged() {
 
 #[test]
 fn literal_extremal_rule_lets_a_wall_behind_push_forward() {
-    // The flaw SEPF.md documents: the body-axis rule turns an obstacle behind
+    // The flaw the specification documents: the body-axis rule turns an obstacle behind
     // into a push forward (v_ca.x < 0 means v_ref.x > v_in.x).
     let pts = wall_ahead(-3.0, 20);
     let f = filter(Aggregate::Extremal);

@@ -1,7 +1,7 @@
 //! Vehicle dynamics: pure step functions `(model, state, command, dt) -> state`
 //! shared by the lockstep runner and the real-time dynamics service.
 //!
-//! Frames (SEPF.md, "Frames and units"): the world is ENU (x east, y north,
+//! Frames (docs/specification.md, "Frames and units"): the world is ENU (x east, y north,
 //! z up); the vehicle body is FLU. Velocity commands are given in the
 //! **heading frame**: body FLU rotated by the vehicle's yaw only (x forward
 //! along the heading, z up along gravity). This is how a pilot's stick means

@@ -3,7 +3,7 @@
 //! Ground truth (clearance, collision, displacement, speed) is taken at every
 //! dynamics step; filter quantities (command tracking, reference deviation)
 //! at every filter step. [`ScenarioResult`] is the JSON shape of
-//! `sepf scenario run --json` (ARCHITECTURE.md).
+//! `sepf scenario run --json` (docs/architecture.md, "JSON and CSV shapes").
 
 use glam::Vec3;
 use serde::Serialize;
@@ -11,7 +11,8 @@ use serde::Serialize;
 use crate::scenario::{Expectations, WindowRange};
 
 /// Commands shorter than this (m/s) do not count as a command for tracking
-/// (the filter's own `eps`, SEPF.md "Two SEPFs per step").
+/// (the filter's own `EPS_SPEED`, docs/specification.md "The two SEPFs of a
+/// step").
 pub const COMMAND_EPS: f32 = 1.0e-3;
 
 /// One trajectory sample, taken at every filter step (the sensor rate), just
@@ -186,7 +187,7 @@ pub struct Check {
     pub detail: String,
 }
 
-/// The outcome of one scenario run: the `--json` shape of ARCHITECTURE.md.
+/// The outcome of one scenario run: the `--json` shape of docs/architecture.md.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ScenarioResult {
     /// Scenario `name`.

@@ -1,4 +1,4 @@
-//! Scenario files (TOML, ARCHITECTURE.md "Scenario files"): parsing with
+//! Scenario files (TOML, docs/architecture.md "Scenario files"): parsing with
 //! serde (`deny_unknown_fields` everywhere), validation of every field, and
 //! the built-in suite.
 //!
@@ -19,7 +19,7 @@
 //! yaw_deg = 0.0                    # heading, deg (0 = east, CCW positive)
 //! model = "point_mass"             # point_mass | quadrotor
 //! # [vehicle.point_mass] / [vehicle.quadrotor]: optional model parameters
-//! [filter]                         # sepf Params overrides (SEPF.md names)
+//! [filter]                         # sepf Params overrides (docs/specification.md names)
 //! aggregate = "axial"
 //! [sensor]                         # crate::sensor::SensorSpec
 //! [[obstacle]]                     # crate::world::ObstacleSpec

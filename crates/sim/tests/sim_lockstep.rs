@@ -205,7 +205,8 @@ fn aggregate_override_is_used_and_reported() {
     );
     assert_eq!(axial.result.aggregate, "axial");
     assert_eq!(extremal.result.aggregate, "extremal");
-    // SEPF.md: the literal rule flies through the diagonal corner, axial stops.
+    // As the specification says: the literal rule flies through the diagonal
+    // corner, axial stops.
     assert!(axial.result.passed, "{:?}", axial.result.checks);
     assert!(extremal.result.collided, "{:?}", extremal.result.checks);
     // ... and through the end wall of the 3 m corridor.

@@ -1,5 +1,5 @@
-//! The stack file (ARCHITECTURE.md, "Stack file"): schema, defaults and
-//! validation. Every error names the file, the field and the rule.
+//! The stack file (docs/architecture.md, "The stack file"): schema,
+//! defaults and validation. Every error names the file, the field and the rule.
 
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap, HashSet};
@@ -200,7 +200,8 @@ struct RawSched {
     priority: Option<i64>,
 }
 
-/// Defaults when the file says nothing (ARCHITECTURE.md's sketch).
+/// Defaults when the file says nothing (docs/architecture.md, "The stack
+/// file").
 pub const DEFAULT_RESTART: Restart = Restart {
     policy: RestartPolicy::OnFailure,
     max: 5,

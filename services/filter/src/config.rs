@@ -36,7 +36,7 @@ pub struct Args {
     /// Heartbeat period on `stack/health`, ms.
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     pub heartbeat_ms: u64,
-    /// TOML file of filter parameters (names as in SEPF.md); overrides the
+    /// TOML file of filter parameters (names as in docs/specification.md); overrides the
     /// scenario's `[filter]` parameter by parameter.
     #[arg(long, value_name = "FILE")]
     pub params: Option<PathBuf>,

@@ -91,7 +91,7 @@ pub struct Timeouts {
 }
 
 impl Default for Timeouts {
-    /// 500 ms each (ARCHITECTURE.md).
+    /// 500 ms each (docs/specification.md, "Fail-safe rules").
     fn default() -> Self {
         Self {
             cloud: Duration::from_millis(500),
@@ -209,7 +209,7 @@ pub fn tilt_of(state: &VehicleState) -> Option<glam::Quat> {
     (tilt.angle_between(glam::Quat::IDENTITY) > LEVEL_TOLERANCE_RAD).then_some(tilt)
 }
 
-/// Applies the fail-safe rules of ARCHITECTURE.md to the newest inputs at
+/// Applies the fail-safe rules (docs/specification.md, "Fail-safe rules") to the newest inputs at
 /// `now_ns` (monotonic ns).
 ///
 /// Freshness is by stamp: a sample is fresh while `now - min(stamp_taken,

@@ -3,7 +3,7 @@
 //!
 //! Inputs `sensor/points` (latest wins), `operator/command`, `vehicle/state`;
 //! output `filter/reference`. The math is `sepf::Filter`; this crate adds
-//! the fail-safe rules of ARCHITECTURE.md ([`core`]), the parameter sources
+//! the fail-safe rules of docs/specification.md ([`core`]), the parameter sources
 //! ([`params`]), the command line ([`config`]), the iceoryx2 loop
 //! ([`service`]) and the stats file ([`stats`]).
 //!

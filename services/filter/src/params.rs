@@ -33,7 +33,7 @@ fn to_json(params: &Params) -> Map<String, Value> {
     }
 }
 
-/// Reads a TOML parameter file (names as in SEPF.md, e.g. `n = 4.0`,
+/// Reads a TOML parameter file (names as in docs/specification.md, e.g. `n = 4.0`,
 /// `aggregate = "axial"`, all optional) and lays it over `base`.
 ///
 /// Each key is checked on its own first, so an unknown name or a value of

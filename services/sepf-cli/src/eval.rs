@@ -1,5 +1,5 @@
-//! `sepf eval`: one filter step, JSON in, JSON out (ARCHITECTURE.md, "The
-//! user's CLI"). The logic lives here, away from `main`, so it is testable.
+//! `sepf eval`: one filter step, JSON in, JSON out (docs/architecture.md,
+//! "JSON and CSV shapes"). The logic lives here, away from `main`, so it is testable.
 
 use sepf::{EvalPath, Filter, Params, StepOutput, Vec3};
 use serde::Deserialize;
@@ -18,7 +18,7 @@ struct Request {
     v: [f32; 3],
     /// Operator command, body FLU, m/s.
     v_in: [f32; 3],
-    /// Parameter overrides, names as in SEPF.md.
+    /// Parameter overrides, names as in docs/specification.md.
     #[serde(default)]
     params: Option<Map<String, Value>>,
 }

@@ -28,7 +28,7 @@ enum Command {
     ///
     /// Request: {"points": [[x,y,z],...], "v": [x,y,z], "v_in": [x,y,z],
     /// "params": {...}} (body FLU, SI units; params optional, names as in
-    /// SEPF.md; a null coordinate stands for NaN).
+    /// docs/specification.md; a null coordinate stands for NaN).
     Eval {
         /// TOML file of parameters (request params override it).
         #[arg(long, value_name = "FILE")]

@@ -39,7 +39,7 @@ pub struct FieldArgs {
     /// Forward command, m/s (default: the speed).
     #[arg(long, value_name = "V")]
     pub command: Option<f32>,
-    /// Tip flattening exponent n of the super-ellipsoids (SEPF.md; >= 2).
+    /// Tip flattening exponent n of the super-ellipsoids (>= 2, <= 12).
     #[arg(long, value_name = "N", default_value_t = 4.0)]
     pub n: f32,
     /// Grid cells along the longer side of each slice.

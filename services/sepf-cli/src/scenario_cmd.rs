@@ -2,7 +2,7 @@
 //!
 //! - `run [FILE...]`: scenario files (paths or `builtin:NAME`; without any,
 //!   the built-in suite). A table on stdout, progress on stderr, `--json OUT`
-//!   in the shape of ARCHITECTURE.md, `--plot DIR` one SVG per scenario.
+//!   in the shape of docs/architecture.md, `--plot DIR` one SVG per scenario.
 //!   Exit 0 when every expectation holds, 1 when one fails, 2 for a bad file
 //!   or argument (the message names the file, the field and the rule).
 //! - `random --count N --seed S`: Monte Carlo episodes from
@@ -235,7 +235,7 @@ fn fail(msg: &str) -> ExitCode {
     ExitCode::from(2)
 }
 
-/// The `--json` document of `scenario run` (ARCHITECTURE.md).
+/// The `--json` document of `scenario run` (docs/architecture.md).
 #[derive(Debug, Serialize)]
 struct RunReport<'a> {
     scenarios: &'a [ScenarioResult],

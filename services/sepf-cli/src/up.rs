@@ -316,7 +316,7 @@ fn read_stats(dir: &Path) -> Vec<Value> {
     out.into_iter().map(|(_, v)| v).collect()
 }
 
-/// The summary of a run (ARCHITECTURE.md's `summary.json`, plus details).
+/// The summary of a run (`summary.json`, docs/architecture.md).
 fn summary(
     stack: &Stack,
     report: &Report,
