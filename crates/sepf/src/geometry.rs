@@ -17,11 +17,12 @@ pub const PINCH_DEPTH: f32 = 0.5;
 /// (the weight ramps from 0 beside the vehicle to 1 at this cosine ahead).
 pub const PINCH_AHEAD_COS: f32 = 0.1;
 
-/// How much a point takes part in a pinch (the `axial` amendment,
-/// docs/sepf-amendments.md), from its inner depth `s_i = (r / R_i)^n` and
-/// the cosine of its direction to the SEPF axis: 1 for a point well inside
-/// the inner surface and ahead, 0 for one outside the inner surface or
-/// beside or behind the vehicle, linear between. Continuous, so that every
+/// How much a point takes part in a pinch (the `axial` amendment:
+/// docs/specification.md, "The pinch"; evidence in docs/sepf-amendments.md),
+/// from its inner depth `s_i = (r / R_i)^n` and the cosine of its direction
+/// to the SEPF axis: 1 for a point well inside the inner surface and ahead,
+/// 0 for one outside the inner surface or beside or behind the vehicle,
+/// linear between. Continuous, so that every
 /// evaluation path gives the same answer near the edges (a hard "inside and
 /// ahead" test flipped on points on the axis, found by fuzzing).
 pub fn pinch_weight(s_i: f32, ahead_cos: f32) -> f32 {

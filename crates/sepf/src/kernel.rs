@@ -55,7 +55,7 @@ pub(crate) struct AxialAcc {
     pub e2_min: f32,
     /// The lateral extremes of `pinch_weight · w_j |u_j|`: points inside the inner
     /// surface and ahead, on both sides of an axis, make a pinch (the
-    /// `axial` amendment, `docs/sepf-amendments.md`).
+    /// `axial` amendment, docs/specification.md, "The pinch").
     pub pinch_e1_max: f32,
     pub pinch_e1_min: f32,
     pub pinch_e2_max: f32,

@@ -179,7 +179,7 @@ fn extremal(vectors: impl Iterator<Item = Vec3>) -> Vec3 {
 /// pushing forward) plus the lateral extremes; then the SEPFs combined with
 /// the extremal rule per axis of the command SEPF's frame.
 ///
-/// Amended by the **pinch** (docs/sepf-amendments.md): points inside the
+/// Amended by the **pinch** (docs/specification.md, "The pinch"): points inside the
 /// inner surface and ahead that squeeze from both sides of a lateral axis
 /// (weighted by `geometry::pinch_weight`) brake by the squeeze `P` and take
 /// `P` off that axis's lateral push.
