@@ -49,13 +49,21 @@ use crate::source::{CommandSource, PilotCommand};
 /// A gamepad axis (raw value -1..=1; sticks: x right, y up positive).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PadAxis {
+    /// Left stick, x (right positive).
     LeftX,
+    /// Left stick, y (up positive).
     LeftY,
+    /// Right stick, x (right positive).
     RightX,
+    /// Right stick, y (up positive).
     RightY,
+    /// Left analog trigger as an axis (on pads that report it so).
     LeftZ,
+    /// Right analog trigger as an axis (on pads that report it so).
     RightZ,
+    /// D-pad as an axis, x (right positive).
     DpadX,
+    /// D-pad as an axis, y (up positive).
     DpadY,
 }
 
@@ -83,22 +91,39 @@ impl PadAxis {
 /// A gamepad button (value 0..=1; analog triggers in between).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PadButton {
+    /// Face button A (bottom).
     A,
+    /// Face button B (right).
     B,
+    /// Face button X (left).
     X,
+    /// Face button Y (top).
     Y,
+    /// Left bumper (the default deadman).
     Lb,
+    /// Right bumper.
     Rb,
+    /// Left trigger (analog 0..=1).
     Lt,
+    /// Right trigger (analog 0..=1).
     Rt,
+    /// Back / select.
     Back,
+    /// Start.
     Start,
+    /// Guide (the logo button).
     Guide,
+    /// Left stick pressed.
     LeftStick,
+    /// Right stick pressed.
     RightStick,
+    /// D-pad up.
     DpadUp,
+    /// D-pad down.
     DpadDown,
+    /// D-pad left.
     DpadLeft,
+    /// D-pad right.
     DpadRight,
 }
 
@@ -180,10 +205,18 @@ fn sane(v: f32, lo: f32) -> f32 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Channel {
     /// An axis, optionally inverted.
-    Axis { axis: PadAxis, invert: bool },
+    Axis {
+        /// The axis read.
+        axis: PadAxis,
+        /// Negate its value (e.g. a stick whose x grows to the right
+        /// driving `left`).
+        invert: bool,
+    },
     /// Two (analog) buttons: `positive - negative`.
     Buttons {
+        /// Pushes the channel towards +1; `None`: nothing does.
         positive: Option<PadButton>,
+        /// Pushes the channel towards -1; `None`: nothing does.
         negative: Option<PadButton>,
     },
 }
@@ -227,7 +260,10 @@ pub fn apply_expo(x: f32, e: f32) -> f32 {
 /// A validated mapping.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GamepadMap {
+    /// Fraction of full deflection read as 0 (`0 <= dead_zone < 1`); the
+    /// rest is rescaled to 0..1 so there is no jump.
     pub dead_zone: f32,
+    /// Cubic share of the response (`0` linear ..= `1` cubic).
     pub expo: f32,
     /// m/s at full horizontal deflection.
     pub v_max: f32,
@@ -237,9 +273,13 @@ pub struct GamepadMap {
     pub yaw_rate_max: f32,
     /// `None`: no deadman (always valid).
     pub deadman: Option<PadButton>,
+    /// Body-frame forward velocity (x, FLU).
     pub forward: Channel,
+    /// Body-frame leftward velocity (y, FLU).
     pub left: Channel,
+    /// Upward velocity (z, FLU).
     pub up: Channel,
+    /// Yaw rate, counter-clockwise positive.
     pub yaw: Channel,
     /// Where it came from (for the startup line).
     pub origin: String,
@@ -417,8 +457,11 @@ impl GamepadMap {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{file}: {field}: {rule}")]
 pub struct MapError {
+    /// The mapping file as given on the command line.
     pub file: String,
+    /// The key (`(file)` when the file itself cannot be read or parsed).
     pub field: String,
+    /// The rule the value breaks.
     pub rule: String,
 }
 
@@ -527,7 +570,12 @@ pub enum PadReading {
     /// No pad connected.
     Disconnected,
     /// A pad, its name and its raw values.
-    Connected { name: String, input: PadInput },
+    Connected {
+        /// The device's name, as the driver reports it.
+        name: String,
+        /// Its raw axis and button values.
+        input: PadInput,
+    },
 }
 
 /// A gamepad source over some device reader (gilrs in the real build, a
