@@ -459,7 +459,8 @@ impl GamepadMap {
 pub struct MapError {
     /// The mapping file as given on the command line.
     pub file: String,
-    /// The key (`(file)` when the file itself cannot be read or parsed).
+    /// The key, dotted for nested tables (`axes.forward`); `(file)` when
+    /// the file itself cannot be read.
     pub field: String,
     /// The rule the value breaks.
     pub rule: String,
