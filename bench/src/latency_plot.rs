@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 
-use crate::latency::{LatencyReport, ROWS};
 use crate::latency_ipc::Summary;
+use crate::latency_report::{LatencyReport, ROWS};
 
 const QUANTILES: [&str; 5] = ["p50", "p90", "p99", "p99.9", "max"];
 

@@ -9,7 +9,9 @@ use iceoryx2::prelude::{
 };
 use sepf_msgs::{iceoryx2_prefix, DomainError, PROCESS_ID_LEN};
 
-use crate::Ipc;
+/// The iceoryx2 service type every sepf port uses: inter-process, not
+/// thread safe (cheaper; ports stay on their thread).
+pub type Ipc = iceoryx2::prelude::ipc::Service;
 
 /// Why a [`NodeContext`] could not be made.
 #[derive(Debug, thiserror::Error)]

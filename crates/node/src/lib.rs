@@ -57,7 +57,7 @@ pub mod testing;
 pub use cleanup::{
     domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,
 };
-pub use context::{NodeContext, NodeContextError};
+pub use context::{Ipc, NodeContext, NodeContextError};
 pub use event_loop::{Attachment, EventLoop, Flow, LoopError, LoopExit, Wake};
 pub use heartbeat::HeartbeatPublisher;
 pub use ports::{
@@ -66,10 +66,6 @@ pub use ports::{
 };
 pub use seq::{SeqEvent, SeqStats, SeqTracker};
 pub use staleness::{age_ns, exit_code, is_stale};
-
-/// The iceoryx2 service type every sepf port uses: inter-process, not
-/// thread safe (cheaper; ports stay on their thread).
-pub type Ipc = iceoryx2::prelude::ipc::Service;
 
 /// Re-exported so services need not depend on iceoryx2 for these.
 pub use iceoryx2::node::CleanupState;

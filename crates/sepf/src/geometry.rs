@@ -129,3 +129,14 @@ pub struct Sepf {
     /// True when `a_fi` was limited to `a_fo - margin`.
     pub clamped: bool,
 }
+
+/// `v` scaled down to length `max` when longer; unchanged otherwise.
+#[inline]
+pub fn clamp_norm(v: Vec3, max: f32) -> Vec3 {
+    let l = v.length();
+    if l > max {
+        v * (max / l)
+    } else {
+        v
+    }
+}

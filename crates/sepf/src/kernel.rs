@@ -20,13 +20,14 @@
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
 
-use crate::geometry::{Sepf, PINCH_AHEAD_COS, PINCH_DEPTH};
+use crate::geometry::{Sepf, SepfKind, PINCH_AHEAD_COS, PINCH_DEPTH};
+use crate::output::{EvalPath, NearestPoint, StepOutput};
 use crate::params::Aggregate;
-use crate::reference::{classify, Skip};
+use crate::reference::{classify, Skip, FAR_LIMIT_M, ORIGIN_LIMIT_M};
+use crate::setup::StepSetup;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::{Avx2, Avx512};
 use crate::simd::{Lanes, Portable};
-use crate::step::StepSetup;
 use glam::Vec3;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -149,6 +150,80 @@ impl Accum {
             (a, b) => a.or(b),
         };
         self
+    }
+
+    /// Combines the reductions into `v_ca` by `setup`'s aggregation rule
+    /// (docs/specification.md, "Aggregation").
+    pub(crate) fn v_ca(&self, setup: &StepSetup) -> Vec3 {
+        match setup.params.aggregate {
+            Aggregate::Axial => {
+                let Some(frame) = setup.combination_frame() else {
+                    return Vec3::ZERO;
+                };
+                let mut hi = Vec3::ZERO;
+                let mut lo = Vec3::ZERO;
+                for (slot, sepf) in [setup.command, setup.motion].iter().enumerate() {
+                    let Some(sepf) = sepf else { continue };
+                    let local = self.axial[slot].local(sepf.magnitude);
+                    let in_frame = frame.to_local(sepf.frame.to_body(local));
+                    hi = hi.max(in_frame);
+                    lo = lo.min(in_frame);
+                }
+                frame.to_body(hi + lo)
+            }
+            Aggregate::Extremal => self.body_max + self.body_min,
+            Aggregate::Sum => self.sum,
+            Aggregate::Mean => {
+                if self.nonzero > 0 {
+                    self.sum / self.nonzero as f32
+                } else {
+                    Vec3::ZERO
+                }
+            }
+        }
+    }
+
+    /// The step's output from these reductions of `points` under `setup`,
+    /// evaluated on `path`.
+    pub(crate) fn output(&self, setup: &StepSetup, points: &[Vec3], path: EvalPath) -> StepOutput {
+        let v_ca = if setup.invalid_input {
+            Vec3::ZERO
+        } else {
+            self.v_ca(setup)
+        };
+        let (v_ref, reference_clamped) = setup.reference(v_ca);
+        let mut d = setup.diagnostics(path);
+        d.reference_clamped = reference_clamped;
+        d.skipped_nonfinite = self.skipped_nonfinite;
+        d.skipped_origin = self.skipped_origin;
+        d.skipped_far = self.skipped_far;
+        d.points_skipped = self.skipped_nonfinite + self.skipped_origin + self.skipped_far;
+        d.points_used = points.len() as u64 - d.points_skipped;
+        d.points_active = self.active;
+        if let Some((r2, index)) = self.nearest {
+            let distance = r2.sqrt();
+            d.nearest = Some(NearestPoint {
+                index,
+                point: points[index],
+                distance,
+                clearance: distance - setup.params.r_u,
+            });
+        }
+        if let Some((strength, index, slot)) = self.limiting {
+            d.limiting_strength = strength;
+            d.limiting_direction = Some(points[index].normalize());
+            d.limiting_sepf = Some(if slot == 0 {
+                SepfKind::Command
+            } else {
+                SepfKind::Motion
+            });
+        }
+        StepOutput {
+            v_ca,
+            v_ref,
+            v_in: setup.v_in,
+            diagnostics: d,
+        }
     }
 }
 
@@ -480,8 +555,8 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     let one = L::splat(1.0);
     let [mut x, mut y, mut z] = L::load_xyz(pts);
     let r2 = x.mul_add(x, y.mul_add(y, z.mul(z)));
-    let lim_lo = crate::ORIGIN_LIMIT_M * crate::ORIGIN_LIMIT_M;
-    let lim_hi = crate::FAR_LIMIT_M * crate::FAR_LIMIT_M;
+    let lim_lo = ORIGIN_LIMIT_M * ORIGIN_LIMIT_M;
+    let lim_hi = FAR_LIMIT_M * FAR_LIMIT_M;
     // NaN and overflow fail both comparisons.
     let mut valid = L::and(r2.ge(L::splat(lim_lo)), r2.le(L::splat(lim_hi)));
     if L::bits(valid) != L::FULL {
@@ -1135,7 +1210,7 @@ mod tests {
                         runs.push((l.to_string(), batched(&setup, &pts, l)));
                     }
                     for (name, acc) in runs {
-                        let got = setup.finish(&pts, &acc, crate::EvalPath::Batched);
+                        let got = acc.output(&setup, &pts, EvalPath::Batched);
                         let m = v.length().max(v_in.length()).max(1e-3);
                         let tol = 1e-5
                             * m

@@ -25,54 +25,18 @@
 mod fastmath;
 pub mod geometry;
 mod kernel;
+mod output;
 pub mod params;
 pub mod reference;
+mod setup;
 mod simd;
 mod step;
 
-pub use geometry::{Frame, Sepf, SepfKind, SuperEllipsoid, EPS_SPEED};
+pub use geometry::{clamp_norm, Frame, Sepf, SepfKind, SuperEllipsoid, EPS_SPEED};
 pub use glam::Vec3;
 pub use kernel::{has_avx2_fma, LaneImpl};
+pub use output::{Diagnostics, EvalPath, NearestPoint, StepOutput};
 pub use params::{Aggregate, ParamError, Params};
-pub use step::{Diagnostics, EvalPath, Filter, NearestPoint, StepOutput, StepSetup};
-
-/// Points farther than this from the vehicle (m) are garbage from any real
-/// sensor: skipped and counted as `skipped_far`.
-pub const FAR_LIMIT_M: f32 = 1.0e6;
-
-/// Points closer than this to the vehicle centre (m) have no direction:
-/// skipped and counted as `skipped_origin`.
-pub const ORIGIN_LIMIT_M: f32 = 1.0e-6;
-
-/// `EvalPath::Auto` uses the batched kernel below this many points and the
-/// parallel one at or above it.
-///
-/// Measured on the 2-vCPU dev VM with both vCPUs free (load average 1.4,
-/// 16-lane kernel): `sepf-bench kernel --points P --n N --seconds 2
-/// --rounds 5 --variants batched,parallel`, three invocations per size,
-/// median of the per-invocation ratios parallel / batched:
-///
-/// | points | n = 4 | n = 3.3 |
-/// |---|---|---|
-/// | 8192 (one rayon block) | 1.00 | 1.00 |
-/// | 16384 | 1.27 | 0.87 |
-/// | 32768 | 0.70 | 0.74 |
-/// | 65536 | 0.75 | 0.64 |
-/// | 131072 | 0.68 | 0.58 |
-/// | 300000 | 0.65 | 0.56 |
-///
-/// From 32768 points the second core pays at both exponents; at 16384 it
-/// depends on `n` (and under load, when the second vCPU is busy, parallel
-/// is up to 1.16x slower at any size: bench/README.md).
-pub const PARALLEL_CROSSOVER_POINTS: usize = 32_768;
-
-/// `v` scaled down to length `max` when longer; unchanged otherwise.
-#[inline]
-pub fn clamp_norm(v: Vec3, max: f32) -> Vec3 {
-    let l = v.length();
-    if l > max {
-        v * (max / l)
-    } else {
-        v
-    }
-}
+pub use reference::{FAR_LIMIT_M, ORIGIN_LIMIT_M};
+pub use setup::StepSetup;
+pub use step::{Filter, PARALLEL_CROSSOVER_POINTS};

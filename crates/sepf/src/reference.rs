@@ -4,10 +4,18 @@
 //! variant of `sepf-bench kernel`: what a direct port of the paper gives.
 
 use crate::geometry::{pinch_weight, Sepf, SepfKind};
+use crate::output::{EvalPath, NearestPoint, StepOutput};
 use crate::params::Aggregate;
-use crate::step::{EvalPath, NearestPoint, StepOutput, StepSetup};
-use crate::{FAR_LIMIT_M, ORIGIN_LIMIT_M};
+use crate::setup::StepSetup;
 use glam::Vec3;
+
+/// Points farther than this from the vehicle (m) are garbage from any real
+/// sensor: skipped and counted as `skipped_far`.
+pub const FAR_LIMIT_M: f32 = 1.0e6;
+
+/// Points closer than this to the vehicle centre (m) have no direction:
+/// skipped and counted as `skipped_origin`.
+pub const ORIGIN_LIMIT_M: f32 = 1.0e-6;
 
 /// Why a point was left out of the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

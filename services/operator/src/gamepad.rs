@@ -44,7 +44,7 @@ use std::path::Path;
 use glam::{Vec2, Vec3};
 use serde::Deserialize;
 
-use crate::source::{CommandSource, PilotCommand};
+use crate::command::{CommandSource, PilotCommand};
 
 /// A gamepad axis (raw value -1..=1; sticks: x right, y up positive).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -20,7 +20,7 @@ use core::time::Duration;
 use glam::{Vec2, Vec3};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
-use crate::source::{CommandSource, InputFlow, PilotCommand};
+use crate::command::{CommandSource, InputFlow, PilotCommand};
 
 /// One motion key's meaning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]

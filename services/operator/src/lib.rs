@@ -7,6 +7,7 @@
 //! gamepad` reads an Xbox-style pad ([`gamepad`]). The process id defaults
 //! to `operator`.
 
+pub mod command;
 pub mod config;
 pub mod gamepad;
 pub mod keyboard;
