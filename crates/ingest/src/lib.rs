@@ -2,7 +2,8 @@
 //! no global state, so every parser is unit-tested and can be fuzzed over
 //! arbitrary bytes (they return errors, never panic, on malformed input).
 //!
-//! - [`pcd`]: PCD files (ascii, binary), fields at any offsets.
+//! - [`pcd`]: PCD files (ascii, binary, binary_compressed), fields at any
+//!   offsets.
 //! - [`ply`]: PLY files (ascii, binary little/big endian).
 //! - [`depth`]: 16-bit depth PNGs + pinhole intrinsics → camera FLU points.
 //! - [`pointcloud2`]: ROS 2 `sensor_msgs/PointCloud2` buffers.

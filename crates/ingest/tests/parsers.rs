@@ -80,15 +80,16 @@ fn err(file: &str, bytes: &[u8]) -> IngestError {
 
 #[test]
 fn pcd_errors_name_file_line_and_rule() {
-    let compressed = PCD_ASCII_SHUFFLED.replace("DATA ascii", "DATA binary_compressed");
-    let e = err("scan.pcd", compressed.as_bytes());
+    // binary_compressed is read (tests/pcd_compressed.rs); other encodings not.
+    let unknown = PCD_ASCII_SHUFFLED.replace("DATA ascii", "DATA lzma");
+    let e = err("scan.pcd", unknown.as_bytes());
     assert_eq!(e.at, Location::Line(12));
-    assert!(e.rule.contains("binary_compressed is not supported"), "{e}");
     assert!(
-        e.to_string()
-            .starts_with("scan.pcd:12: DATA binary_compressed"),
+        e.rule
+            .contains("\"lzma\" is not ascii, binary or binary_compressed"),
         "{e}"
     );
+    assert!(e.to_string().starts_with("scan.pcd:12: DATA"), "{e}");
 
     let no_z = PCD_ASCII_SHUFFLED.replace("FIELDS intensity z", "FIELDS intensity w");
     let e = err("noz.pcd", no_z.as_bytes());

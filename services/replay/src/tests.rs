@@ -213,7 +213,10 @@ fn refusals_name_flag_or_file() {
     let bad = dir.path().join("bad.pcd");
     std::fs::write(&bad, b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n").unwrap();
     let e = err(&[bad.to_str().unwrap()]);
-    assert!(e.contains("bad.pcd:7: DATA binary_compressed"), "{e}");
+    assert!(
+        e.contains("bad.pcd: byte 87: DATA binary_compressed: the data starts with two u32 sizes"),
+        "{e}"
+    );
     let e = plan(&args(&[f, "--timing", "recorded"]))
         .unwrap_err()
         .to_string();

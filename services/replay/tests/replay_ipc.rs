@@ -162,9 +162,11 @@ fn once_publishes_each_frame_then_exits_0_and_bad_input_exits_2() {
     assert_eq!(status.code(), Some(0));
     assert_eq!(lens, vec![(0, 1), (1, 2), (2, 3)]);
 
+    // A compressed frame cut short: refused with file, byte and rule.
+    let compressed = write_pcd(&frame(3), PcdData::BinaryCompressed, None);
     std::fs::write(
         dir.path().join("scan_3.pcd"),
-        b"VERSION 0.7\nDATA binary_compressed\n",
+        &compressed[..compressed.len() - 10],
     )
     .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_sepf-replay"))
@@ -175,7 +177,8 @@ fn once_publishes_each_frame_then_exits_0_and_bad_input_exits_2() {
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("scan_3.pcd:2: DATA binary_compressed is not supported"),
+        stderr.contains("scan_3.pcd: byte ")
+            && stderr.contains("DATA binary_compressed: compressed size"),
         "{stderr}"
     );
 }
