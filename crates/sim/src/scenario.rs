@@ -298,197 +298,14 @@ impl Scenario {
         file: &str,
         base_dir: &Path,
     ) -> Result<Scenario, ScenarioError> {
-        let raw: RawScenario = toml::from_str(text).map_err(|e| {
-            let (field, rule) = describe_toml_error(text, &e);
-            ScenarioError {
-                file: file.to_string(),
-                field,
-                rule,
-            }
-        })?;
-        let err = |field: String, rule: String| ScenarioError {
+        let in_file = |(field, rule): FieldError| ScenarioError {
             file: file.to_string(),
             field,
             rule,
         };
-        let e = |field: &str, rule: &str| err(field.to_string(), rule.to_string());
-
-        if raw.name.trim().is_empty() {
-            return Err(e("name", "must not be empty"));
-        }
-        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 3600.0) {
-            return Err(e("duration_s", "must be finite, > 0 and <= 3600"));
-        }
-        let duration = raw.duration_s;
-
-        // [vehicle]
-        let rv = &raw.vehicle;
-        if !rv.start.iter().all(|x| x.is_finite()) {
-            return Err(e("vehicle.start", "all three must be finite"));
-        }
-        if !rv.yaw_deg.is_finite() {
-            return Err(e("vehicle.yaw_deg", "must be finite"));
-        }
-        let model = match rv.model {
-            ModelKind::PointMass => {
-                if rv.quadrotor.is_some() {
-                    return Err(e("vehicle.quadrotor", "not used by model = \"point_mass\""));
-                }
-                VehicleModel::PointMass(rv.point_mass.unwrap_or_default())
-            }
-            ModelKind::Quadrotor => {
-                if rv.point_mass.is_some() {
-                    return Err(e("vehicle.point_mass", "not used by model = \"quadrotor\""));
-                }
-                VehicleModel::Quadrotor(rv.quadrotor.unwrap_or_default())
-            }
-        };
-        if let Err((field, rule)) = model.validate() {
-            return Err(err(
-                format!("vehicle.{}.{field}", model.name()),
-                rule.to_string(),
-            ));
-        }
-
-        // [filter]
-        raw.filter.validate().map_err(|pe| {
-            err(
-                format!("filter.{}", pe.param),
-                format!("{} (got {})", pe.rule, pe.value),
-            )
-        })?;
-
-        // [sensor]
-        raw.sensor
-            .validate()
-            .map_err(|se| err(format!("sensor.{}", se.field), se.rule))?;
-
-        // [[obstacle]]
-        for (i, o) in raw.obstacle.iter().enumerate() {
-            o.validate()
-                .map_err(|se| err(format!("obstacle[{i}].{}", se.field), se.rule))?;
-        }
-
-        // [[command]]
-        if raw.command.is_empty() {
-            return Err(e("command", "at least one [[command]] is required"));
-        }
-        for (i, c) in raw.command.iter().enumerate() {
-            let f = |name: &str| format!("command[{i}].{name}");
-            if !c.from_s.is_finite() {
-                return Err(err(f("from_s"), "must be finite".into()));
-            }
-            if i == 0 && c.from_s != 0.0 {
-                return Err(err(f("from_s"), "the first command must start at 0".into()));
-            }
-            if i > 0 && c.from_s <= raw.command[i - 1].from_s {
-                return Err(err(
-                    f("from_s"),
-                    format!(
-                        "must be greater than command[{}].from_s ({})",
-                        i - 1,
-                        raw.command[i - 1].from_s
-                    ),
-                ));
-            }
-            if c.from_s >= duration {
-                return Err(err(
-                    f("from_s"),
-                    format!("must be < duration_s ({duration})"),
-                ));
-            }
-            if !c.v.iter().all(|x| x.is_finite()) {
-                return Err(err(f("v"), "all three must be finite".into()));
-            }
-            if !c.yaw_rate_dps.is_finite() {
-                return Err(err(f("yaw_rate_dps"), "must be finite".into()));
-            }
-        }
-
-        // [lockstep]
-        let ls = raw.lockstep;
-        let max_dt = (model.max_dt() as f64).min(0.01);
-        if !(ls.dt_s.is_finite() && ls.dt_s > 0.0 && ls.dt_s <= max_dt + 1e-12) {
-            return Err(err(
-                "lockstep.dt_s".into(),
-                format!(
-                    "must be > 0 and <= {max_dt} s (dynamics at 100 Hz or more, within what model = \"{}\" integrates accurately)",
-                    model.name()
-                ),
-            ));
-        }
-        let period = 1.0 / raw.sensor.rate_hz as f64;
-        if period < ls.dt_s {
-            return Err(err(
-                "sensor.rate_hz".into(),
-                format!(
-                    "must be <= the dynamics rate 1 / lockstep.dt_s ({} Hz)",
-                    1.0 / ls.dt_s
-                ),
-            ));
-        }
-        if !(ls.sensor_delay_s.is_finite()
-            && ls.sensor_delay_s >= 0.0
-            && ls.sensor_delay_s < duration)
-        {
-            return Err(e(
-                "lockstep.sensor_delay_s",
-                "must be finite, >= 0 and < duration_s",
-            ));
-        }
-
-        // [expect]
-        validate_expect(&raw.expect, duration)
-            .map_err(|(field, rule)| err(format!("expect.{field}"), rule))?;
-
-        // World, and a start outside every obstacle.
-        let world = World::from_specs(&raw.obstacle, base_dir).map_err(|we| match we {
-            WorldError::Spec { index, source } => {
-                err(format!("obstacle[{index}].{}", source.field), source.rule)
-            }
-            WorldError::Obj { index, source } => {
-                err(format!("obstacle[{index}].file"), source.to_string())
-            }
-            WorldError::Mesh {
-                index,
-                file,
-                message,
-            } => err(
-                format!("obstacle[{index}].file"),
-                format!("{}: {message}", file.display()),
-            ),
-        })?;
-        let start = Vec3::from_array(rv.start);
-        let gap = world.clearance(start, raw.filter.r_u);
-        if gap <= 0.0 {
-            return Err(err(
-                "vehicle.start".into(),
-                format!(
-                    "the vehicle sphere (radius filter.r_u = {} m) must start clear of every obstacle (gap {gap:.3} m)",
-                    raw.filter.r_u
-                ),
-            ));
-        }
-
-        Ok(Scenario {
-            name: raw.name,
-            description: raw.description,
-            file: file.to_string(),
-            base_dir: base_dir.to_path_buf(),
-            duration_s: duration,
-            vehicle: VehicleSpec {
-                start,
-                yaw_deg: rv.yaw_deg,
-                model,
-            },
-            filter: raw.filter,
-            sensor: raw.sensor,
-            obstacles: raw.obstacle,
-            world,
-            commands: raw.command,
-            expect: raw.expect,
-            lockstep: ls,
-        })
+        let raw: RawScenario =
+            toml::from_str(text).map_err(|e| in_file(describe_toml_error(text, &e)))?;
+        raw.into_scenario(file, base_dir).map_err(in_file)
     }
 
     /// The operator's command at time `t` (s): `(v_in heading FLU m/s,
@@ -502,6 +319,218 @@ impl Scenario {
             .unwrap_or(&self.commands[0]);
         (Vec3::from_array(seg.v), seg.yaw_rate_dps.to_radians())
     }
+}
+
+/// A refusal before the file is named: `(field, rule)`.
+type FieldError = (String, String);
+
+fn field_error(field: impl Into<String>, rule: impl Into<String>) -> FieldError {
+    (field.into(), rule.into())
+}
+
+impl RawScenario {
+    /// Every section checked in file order (the first broken rule is the
+    /// one reported), then the world built and the start checked clear.
+    fn into_scenario(self, file: &str, base_dir: &Path) -> Result<Scenario, FieldError> {
+        if self.name.trim().is_empty() {
+            return Err(field_error("name", "must not be empty"));
+        }
+        let duration = self.duration_s;
+        if !(duration.is_finite() && duration > 0.0 && duration <= 3600.0) {
+            return Err(field_error("duration_s", "must be finite, > 0 and <= 3600"));
+        }
+        let model = self.vehicle.model()?;
+        self.filter.validate().map_err(|pe| {
+            field_error(
+                format!("filter.{}", pe.param),
+                format!("{} (got {})", pe.rule, pe.value),
+            )
+        })?;
+        self.sensor
+            .validate()
+            .map_err(|se| field_error(format!("sensor.{}", se.field), se.rule))?;
+        for (i, o) in self.obstacle.iter().enumerate() {
+            o.validate()
+                .map_err(|se| field_error(format!("obstacle[{i}].{}", se.field), se.rule))?;
+        }
+        check_commands(&self.command, duration)?;
+        check_lockstep(&self.lockstep, &model, self.sensor.rate_hz as f64, duration)?;
+        validate_expect(&self.expect, duration)
+            .map_err(|(field, rule)| field_error(format!("expect.{field}"), rule))?;
+        let world = build_world(&self.obstacle, base_dir)?;
+        let start = Vec3::from_array(self.vehicle.start);
+        let gap = world.clearance(start, self.filter.r_u);
+        if gap <= 0.0 {
+            return Err(field_error(
+                "vehicle.start",
+                format!(
+                    "the vehicle sphere (radius filter.r_u = {} m) must start clear of every obstacle (gap {gap:.3} m)",
+                    self.filter.r_u
+                ),
+            ));
+        }
+        Ok(Scenario {
+            name: self.name,
+            description: self.description,
+            file: file.to_string(),
+            base_dir: base_dir.to_path_buf(),
+            duration_s: duration,
+            vehicle: VehicleSpec {
+                start,
+                yaw_deg: self.vehicle.yaw_deg,
+                model,
+            },
+            filter: self.filter,
+            sensor: self.sensor,
+            obstacles: self.obstacle,
+            world,
+            commands: self.command,
+            expect: self.expect,
+            lockstep: self.lockstep,
+        })
+    }
+}
+
+impl RawVehicle {
+    /// `[vehicle]`: a finite start and yaw, and the model's parameters
+    /// (only the table of the chosen model may be given).
+    fn model(&self) -> Result<VehicleModel, FieldError> {
+        if !self.start.iter().all(|x| x.is_finite()) {
+            return Err(field_error("vehicle.start", "all three must be finite"));
+        }
+        if !self.yaw_deg.is_finite() {
+            return Err(field_error("vehicle.yaw_deg", "must be finite"));
+        }
+        let model = match self.model {
+            ModelKind::PointMass => {
+                if self.quadrotor.is_some() {
+                    return Err(field_error(
+                        "vehicle.quadrotor",
+                        "not used by model = \"point_mass\"",
+                    ));
+                }
+                VehicleModel::PointMass(self.point_mass.unwrap_or_default())
+            }
+            ModelKind::Quadrotor => {
+                if self.point_mass.is_some() {
+                    return Err(field_error(
+                        "vehicle.point_mass",
+                        "not used by model = \"quadrotor\"",
+                    ));
+                }
+                VehicleModel::Quadrotor(self.quadrotor.unwrap_or_default())
+            }
+        };
+        model.validate().map_err(|(field, rule)| {
+            field_error(format!("vehicle.{}.{field}", model.name()), rule)
+        })?;
+        Ok(model)
+    }
+}
+
+/// `[[command]]`: at least one; starts strictly increasing from 0 and
+/// within the duration; finite values.
+fn check_commands(commands: &[CommandSegment], duration: f64) -> Result<(), FieldError> {
+    if commands.is_empty() {
+        return Err(field_error(
+            "command",
+            "at least one [[command]] is required",
+        ));
+    }
+    for (i, c) in commands.iter().enumerate() {
+        let f = |name: &str| format!("command[{i}].{name}");
+        if !c.from_s.is_finite() {
+            return Err(field_error(f("from_s"), "must be finite"));
+        }
+        if i == 0 && c.from_s != 0.0 {
+            return Err(field_error(
+                f("from_s"),
+                "the first command must start at 0",
+            ));
+        }
+        if i > 0 && c.from_s <= commands[i - 1].from_s {
+            return Err(field_error(
+                f("from_s"),
+                format!(
+                    "must be greater than command[{}].from_s ({})",
+                    i - 1,
+                    commands[i - 1].from_s
+                ),
+            ));
+        }
+        if c.from_s >= duration {
+            return Err(field_error(
+                f("from_s"),
+                format!("must be < duration_s ({duration})"),
+            ));
+        }
+        if !c.v.iter().all(|x| x.is_finite()) {
+            return Err(field_error(f("v"), "all three must be finite"));
+        }
+        if !c.yaw_rate_dps.is_finite() {
+            return Err(field_error(f("yaw_rate_dps"), "must be finite"));
+        }
+    }
+    Ok(())
+}
+
+/// `[lockstep]`: a dynamics step the model integrates accurately (100 Hz
+/// or more), a sensor no faster than the dynamics, a delay within the run.
+fn check_lockstep(
+    ls: &LockstepSpec,
+    model: &VehicleModel,
+    sensor_rate_hz: f64,
+    duration: f64,
+) -> Result<(), FieldError> {
+    let max_dt = (model.max_dt() as f64).min(0.01);
+    if !(ls.dt_s.is_finite() && ls.dt_s > 0.0 && ls.dt_s <= max_dt + 1e-12) {
+        return Err(field_error(
+            "lockstep.dt_s",
+            format!(
+                "must be > 0 and <= {max_dt} s (dynamics at 100 Hz or more, within what model = \"{}\" integrates accurately)",
+                model.name()
+            ),
+        ));
+    }
+    let period = 1.0 / sensor_rate_hz;
+    if period < ls.dt_s {
+        return Err(field_error(
+            "sensor.rate_hz",
+            format!(
+                "must be <= the dynamics rate 1 / lockstep.dt_s ({} Hz)",
+                1.0 / ls.dt_s
+            ),
+        ));
+    }
+    if !(ls.sensor_delay_s.is_finite() && ls.sensor_delay_s >= 0.0 && ls.sensor_delay_s < duration)
+    {
+        return Err(field_error(
+            "lockstep.sensor_delay_s",
+            "must be finite, >= 0 and < duration_s",
+        ));
+    }
+    Ok(())
+}
+
+/// The world of the `[[obstacle]]` specs, mesh files resolved against
+/// `base_dir`; a failure names the obstacle's field.
+fn build_world(obstacles: &[ObstacleSpec], base_dir: &Path) -> Result<World, FieldError> {
+    World::from_specs(obstacles, base_dir).map_err(|we| match we {
+        WorldError::Spec { index, source } => {
+            field_error(format!("obstacle[{index}].{}", source.field), source.rule)
+        }
+        WorldError::Obj { index, source } => {
+            field_error(format!("obstacle[{index}].file"), source.to_string())
+        }
+        WorldError::Mesh {
+            index,
+            file,
+            message,
+        } => field_error(
+            format!("obstacle[{index}].file"),
+            format!("{}: {message}", file.display()),
+        ),
+    })
 }
 
 fn validate_expect(x: &Expectations, duration: f64) -> Result<(), (String, String)> {

@@ -82,44 +82,120 @@ const ARROW_S: f32 = 0.5;
 // ---------------------------------------------------------------------------
 // sepf plot field
 
-fn field_svg(a: &FieldArgs) -> Result<(), String> {
-    let command = a.command.unwrap_or(a.speed);
-    if !(a.speed.is_finite() && a.speed >= 0.0 && command.is_finite() && command >= 0.0) {
-        return Err("--speed and --command must be finite and >= 0".into());
+/// What `sepf plot field` draws: the step's setup for the arguments and
+/// the distinct SEPFs of it.
+struct FieldPlot {
+    params: Params,
+    setup: StepSetup,
+    /// The SEPFs to draw, the first ("main") filled with its strength.
+    sepfs: Vec<Sepf>,
+    /// Which SEPFs these are, for the title.
+    kind: String,
+    /// The forward command, m/s.
+    command: f32,
+}
+
+impl FieldPlot {
+    /// Checks the arguments and sets up the step they describe.
+    fn new(a: &FieldArgs) -> Result<FieldPlot, String> {
+        let command = a.command.unwrap_or(a.speed);
+        if !(a.speed.is_finite() && a.speed >= 0.0 && command.is_finite() && command >= 0.0) {
+            return Err("--speed and --command must be finite and >= 0".into());
+        }
+        if !(8..=1000).contains(&a.grid) {
+            return Err("--grid must be within 8..=1000".into());
+        }
+        let params = Params {
+            n: a.n,
+            ..Params::default()
+        };
+        params
+            .validate()
+            .map_err(|e| format!("--n: {} (got {})", e.rule, e.value))?;
+        let setup = StepSetup::new(&params, Vec3::X * a.speed, Vec3::X * command);
+        // With `v` along `v_in` and a command given, the motion SEPF has the
+        // command SEPF's axis and shape: draw it once.
+        let mut sepfs: Vec<Sepf> = Vec::new();
+        for s in setup.sepfs() {
+            let same = sepfs
+                .iter()
+                .any(|t| t.frame == s.frame && t.outer == s.outer && t.inner == s.inner);
+            if !same {
+                sepfs.push(*s);
+            }
+        }
+        let Some(main) = sepfs.first() else {
+            return Err("with --speed 0 and --command 0 there is no SEPF to draw".into());
+        };
+        let kind = if setup.sepfs().count() > sepfs.len() {
+            "command SEPF = motion SEPF".to_string()
+        } else {
+            format!("{:?} SEPF", main.kind)
+                .to_lowercase()
+                .replace("sepf", "SEPF")
+        };
+        Ok(FieldPlot {
+            params,
+            setup,
+            sepfs,
+            kind,
+            command,
+        })
     }
-    if !(8..=1000).contains(&a.grid) {
-        return Err("--grid must be within 8..=1000".into());
+
+    /// The SEPF whose strength fills the slices.
+    fn main(&self) -> Sepf {
+        self.sepfs[0]
     }
-    let params = Params {
-        n: a.n,
-        ..Params::default()
-    };
-    params
-        .validate()
-        .map_err(|e| format!("--n: {} (got {})", e.rule, e.value))?;
-    let setup = StepSetup::new(&params, Vec3::X * a.speed, Vec3::X * command);
-    // With `v` along `v_in` and a command given, the motion SEPF has the
-    // command SEPF's axis and shape: draw it once.
-    let mut sepfs: Vec<Sepf> = Vec::new();
-    for s in setup.sepfs() {
-        let same = sepfs
-            .iter()
-            .any(|t| t.frame == s.frame && t.outer == s.outer && t.inner == s.inner);
-        if !same {
-            sepfs.push(*s);
+
+    /// The strength at `p` (body frame) in the main SEPF; 1 at the centre.
+    fn strength(&self, p: Vec3) -> f32 {
+        let r = p.length();
+        if r < 1e-6 {
+            1.0
+        } else {
+            reference::strength(&self.main(), self.params.n, p, r)
         }
     }
-    let Some(main) = sepfs.first().copied() else {
-        return Err("with --speed 0 and --command 0 there is no SEPF to draw".into());
-    };
-    let kind = if setup.sepfs().count() > sepfs.len() {
-        "command SEPF = motion SEPF".to_string()
-    } else {
-        format!("{:?} SEPF", main.kind)
-            .to_lowercase()
-            .replace("sepf", "SEPF")
-    };
+}
 
+/// One slice of the field: horizontal (x–y, z = 0) or vertical (x–z, y = 0).
+#[derive(Debug, Clone, Copy)]
+struct Slice {
+    vertical: bool,
+}
+
+impl Slice {
+    /// The body-frame point at plot coordinates `(u, v)`.
+    fn to3(self, u: f32, v: f32) -> Vec3 {
+        if self.vertical {
+            Vec3::new(u, 0.0, v)
+        } else {
+            Vec3::new(u, v, 0.0)
+        }
+    }
+
+    /// Plot coordinates of body-frame point `p`.
+    fn to2(self, p: Vec3) -> (f32, f32) {
+        if self.vertical {
+            (p.x, p.z)
+        } else {
+            (p.x, p.y)
+        }
+    }
+
+    fn label(self) -> &'static str {
+        if self.vertical {
+            "vertical slice y = 0 (x forward, z up), body frame"
+        } else {
+            "horizontal slice z = 0 (x forward, y left), body frame"
+        }
+    }
+}
+
+fn field_svg(a: &FieldArgs) -> Result<(), String> {
+    let plot = FieldPlot::new(a)?;
+    let (params, main) = (&plot.params, plot.main());
     // Extent of the slices: the outer surface plus a margin.
     let x0 = -params.b_o - 1.0;
     let x1 = main.outer.a_front + 1.0;
@@ -131,11 +207,12 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
     title
         .draw(&Text::new(
             format!(
-                "SEPF strength, {kind}: |v| = {:.2} m/s forward, |v_in| = {:.2} m/s forward, n = {}, d_min = {:.2} m{}",
+                "SEPF strength, {}: |v| = {:.2} m/s forward, |v_in| = {:.2} m/s forward, n = {}, d_min = {:.2} m{}",
+                plot.kind,
                 a.speed,
-                command,
+                plot.command,
                 a.n,
-                setup.d_min,
+                plot.setup.d_min,
                 if main.clamped { " (inner front clamped)" } else { "" }
             ),
             (12, 12),
@@ -144,21 +221,10 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
         .map_err(pe)?;
     let (upper, lower) = body.split_vertically(panel_h);
     for (area, vertical) in [(upper, false), (lower, true)] {
-        let label = if vertical {
-            "vertical slice y = 0 (x forward, z up), body frame"
-        } else {
-            "horizontal slice z = 0 (x forward, y left), body frame"
-        };
-        let to3 = move |u: f32, v: f32| {
-            if vertical {
-                Vec3::new(u, 0.0, v)
-            } else {
-                Vec3::new(u, v, 0.0)
-            }
-        };
+        let slice = Slice { vertical };
         let (xr, yr) = equal_aspect((x0, x1), (-h, h), &area, 50, 60, 30);
         let mut chart = ChartBuilder::on(&area)
-            .caption(label, ("sans-serif", 15))
+            .caption(slice.label(), ("sans-serif", 15))
             .margin(12)
             .x_label_area_size(35)
             .y_label_area_size(45)
@@ -171,130 +237,11 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
             .light_line_style(RGBColor(240, 240, 240))
             .draw()
             .map_err(pe)?;
-
-        // Strength cells.
-        let nx = a.grid;
-        let cell = (xr.1 - xr.0) / nx as f32;
-        let ny = ((yr.1 - yr.0) / cell).ceil() as usize;
-        let value = |u: f32, v: f32| -> f32 {
-            let p = to3(u, v);
-            let r = p.length();
-            if r < 1e-6 {
-                1.0
-            } else {
-                reference::strength(&main, params.n, p, r)
-            }
-        };
-        let mut cells = Vec::new();
-        for j in 0..ny {
-            for i in 0..nx {
-                let u = xr.0 + (i as f32 + 0.5) * cell;
-                let v = yr.0 + (j as f32 + 0.5) * cell;
-                let k = value(u, v);
-                if k > 0.0 {
-                    cells.push(Rectangle::new(
-                        [
-                            (u - 0.5 * cell, v - 0.5 * cell),
-                            (u + 0.5 * cell, v + 0.5 * cell),
-                        ],
-                        heat(k).filled(),
-                    ));
-                }
-            }
-        }
-        chart.draw_series(cells).map_err(pe)?;
-
-        // Iso-lines of |w| by marching squares on the same strength field.
-        let levels = [0.25f32, 0.5, 0.75];
-        let fine = cell / 2.0;
-        let gx = ((xr.1 - xr.0) / fine) as usize + 1;
-        let gy = ((yr.1 - yr.0) / fine) as usize + 1;
-        let grid: Vec<f32> = (0..gy)
-            .flat_map(|j| (0..gx).map(move |i| (i, j)))
-            .map(|(i, j)| value(xr.0 + i as f32 * fine, yr.0 + j as f32 * fine))
-            .collect();
-        for (li, &level) in levels.iter().enumerate() {
-            let segs = marching_squares(&grid, gx, gy, level);
-            let style = RGBColor(90, 0, 0).stroke_width(1);
-            let series = segs.into_iter().map(move |(p, q)| {
-                PathElement::new(
-                    vec![
-                        (xr.0 + p.x * fine, yr.0 + p.y * fine),
-                        (xr.0 + q.x * fine, yr.0 + q.y * fine),
-                    ],
-                    style,
-                )
-            });
-            let s = chart.draw_series(series).map_err(pe)?;
-            if li == 0 && !vertical {
-                s.label(format!(
-                    "|w| = {} m/s (25, 50, 75 % of m)",
-                    levels
-                        .map(|l| format!("{:.2}", l * main.magnitude))
-                        .join(", ")
-                ))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-            }
-        }
-
-        // The surfaces, exactly: R(u) of each super-ellipsoid in the plane.
-        for (si, sepf) in sepfs.iter().enumerate() {
-            let dashed = si > 0;
-            for (surface, color, name) in [
-                (&sepf.outer, RGBColor(0, 0, 160), "outer surface (|w| = 0)"),
-                (&sepf.inner, RGBColor(0, 0, 0), "inner surface (|w| = m)"),
-            ] {
-                let pts: Vec<(f32, f32)> = (0..=720)
-                    .map(|k| {
-                        let t = k as f32 / 720.0 * std::f32::consts::TAU;
-                        let u = to3(t.cos(), t.sin());
-                        let r = surface.radius(params.n, sepf.frame.to_local(u));
-                        let p = u * r;
-                        if vertical {
-                            (p.x, p.z)
-                        } else {
-                            (p.x, p.y)
-                        }
-                    })
-                    .collect();
-                let style = color.stroke_width(if dashed { 1 } else { 2 });
-                let s = chart.draw_series(LineSeries::new(pts, style)).map_err(pe)?;
-                if !vertical {
-                    let who = if dashed {
-                        format!("{name}, {:?} SEPF", sepf.kind).to_lowercase()
-                    } else {
-                        name.to_string()
-                    };
-                    s.label(who)
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-                }
-            }
-        }
-        // The vehicle sphere and the command.
-        let ring: Vec<(f32, f32)> = (0..=90)
-            .map(|k| {
-                let t = k as f32 / 90.0 * std::f32::consts::TAU;
-                (params.r_u * t.cos(), params.r_u * t.sin())
-            })
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                ring,
-                RGBColor(60, 60, 60).mix(0.6).filled(),
-            )))
-            .map_err(pe)?
-            .label(format!("vehicle sphere r_u = {} m", params.r_u))
-            .legend(|(x, y)| Circle::new((x + 10, y), 5, RGBColor(60, 60, 60).filled()));
-        if command > 0.0 {
-            draw_arrow(
-                &mut chart,
-                Vec2::ZERO,
-                Vec2::new(command, 0.0),
-                CMD_COLOR,
-                xr,
-                yr,
-            )?;
-        }
+        let cell = (xr.1 - xr.0) / a.grid as f32;
+        draw_strength_cells(&mut chart, &plot, slice, (xr, yr), a.grid)?;
+        draw_iso_lines(&mut chart, &plot, slice, (xr, yr), cell / 2.0)?;
+        draw_surfaces(&mut chart, &plot, slice)?;
+        draw_vehicle_and_command(&mut chart, &plot, (xr, yr))?;
         if !vertical {
             chart
                 .configure_series_labels()
@@ -307,6 +254,150 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
         }
     }
     root.present().map_err(pe)
+}
+
+/// Plot ranges `(x, y)` of a slice.
+type Ranges = ((f32, f32), (f32, f32));
+
+/// The strength as filled square cells, `nx` across the slice, where it
+/// is above 0.
+fn draw_strength_cells(
+    chart: &mut Chart<'_, '_>,
+    plot: &FieldPlot,
+    slice: Slice,
+    (xr, yr): Ranges,
+    nx: usize,
+) -> Result<(), String> {
+    let cell = (xr.1 - xr.0) / nx as f32;
+    let ny = ((yr.1 - yr.0) / cell).ceil() as usize;
+    let mut cells = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            let u = xr.0 + (i as f32 + 0.5) * cell;
+            let v = yr.0 + (j as f32 + 0.5) * cell;
+            let k = plot.strength(slice.to3(u, v));
+            if k > 0.0 {
+                cells.push(Rectangle::new(
+                    [
+                        (u - 0.5 * cell, v - 0.5 * cell),
+                        (u + 0.5 * cell, v + 0.5 * cell),
+                    ],
+                    heat(k).filled(),
+                ));
+            }
+        }
+    }
+    chart.draw_series(cells).map_err(pe)?;
+    Ok(())
+}
+
+/// Iso-lines of `|w|` by marching squares on the strength sampled every
+/// `fine` m; the horizontal slice labels them.
+fn draw_iso_lines(
+    chart: &mut Chart<'_, '_>,
+    plot: &FieldPlot,
+    slice: Slice,
+    (xr, yr): Ranges,
+    fine: f32,
+) -> Result<(), String> {
+    let levels = [0.25f32, 0.5, 0.75];
+    let gx = ((xr.1 - xr.0) / fine) as usize + 1;
+    let gy = ((yr.1 - yr.0) / fine) as usize + 1;
+    let grid: Vec<f32> = (0..gy)
+        .flat_map(|j| (0..gx).map(move |i| (i, j)))
+        .map(|(i, j)| plot.strength(slice.to3(xr.0 + i as f32 * fine, yr.0 + j as f32 * fine)))
+        .collect();
+    for (li, &level) in levels.iter().enumerate() {
+        let segs = marching_squares(&grid, gx, gy, level);
+        let style = RGBColor(90, 0, 0).stroke_width(1);
+        let series = segs.into_iter().map(move |(p, q)| {
+            PathElement::new(
+                vec![
+                    (xr.0 + p.x * fine, yr.0 + p.y * fine),
+                    (xr.0 + q.x * fine, yr.0 + q.y * fine),
+                ],
+                style,
+            )
+        });
+        let s = chart.draw_series(series).map_err(pe)?;
+        if li == 0 && !slice.vertical {
+            s.label(format!(
+                "|w| = {} m/s (25, 50, 75 % of m)",
+                levels
+                    .map(|l| format!("{:.2}", l * plot.main().magnitude))
+                    .join(", ")
+            ))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+        }
+    }
+    Ok(())
+}
+
+/// The surfaces, exactly: `R(u)` of each super-ellipsoid in the slice's
+/// plane; a second SEPF dashed (thinner).
+fn draw_surfaces(chart: &mut Chart<'_, '_>, plot: &FieldPlot, slice: Slice) -> Result<(), String> {
+    for (si, sepf) in plot.sepfs.iter().enumerate() {
+        let dashed = si > 0;
+        for (surface, color, name) in [
+            (&sepf.outer, RGBColor(0, 0, 160), "outer surface (|w| = 0)"),
+            (&sepf.inner, RGBColor(0, 0, 0), "inner surface (|w| = m)"),
+        ] {
+            let pts: Vec<(f32, f32)> = (0..=720)
+                .map(|k| {
+                    let t = k as f32 / 720.0 * std::f32::consts::TAU;
+                    let u = slice.to3(t.cos(), t.sin());
+                    let r = surface.radius(plot.params.n, sepf.frame.to_local(u));
+                    slice.to2(u * r)
+                })
+                .collect();
+            let style = color.stroke_width(if dashed { 1 } else { 2 });
+            let s = chart.draw_series(LineSeries::new(pts, style)).map_err(pe)?;
+            if !slice.vertical {
+                let who = if dashed {
+                    format!("{name}, {:?} SEPF", sepf.kind).to_lowercase()
+                } else {
+                    name.to_string()
+                };
+                s.label(who)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The vehicle sphere and, when there is one, the command arrow.
+fn draw_vehicle_and_command(
+    chart: &mut Chart<'_, '_>,
+    plot: &FieldPlot,
+    (xr, yr): Ranges,
+) -> Result<(), String> {
+    let r_u = plot.params.r_u;
+    let ring: Vec<(f32, f32)> = (0..=90)
+        .map(|k| {
+            let t = k as f32 / 90.0 * std::f32::consts::TAU;
+            (r_u * t.cos(), r_u * t.sin())
+        })
+        .collect();
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            ring,
+            RGBColor(60, 60, 60).mix(0.6).filled(),
+        )))
+        .map_err(pe)?
+        .label(format!("vehicle sphere r_u = {r_u} m"))
+        .legend(|(x, y)| Circle::new((x + 10, y), 5, RGBColor(60, 60, 60).filled()));
+    if plot.command > 0.0 {
+        draw_arrow(
+            chart,
+            Vec2::ZERO,
+            Vec2::new(plot.command, 0.0),
+            CMD_COLOR,
+            xr,
+            yr,
+        )?;
+    }
+    Ok(())
 }
 
 /// White (0) → yellow → red → dark red (1).
