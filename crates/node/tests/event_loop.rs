@@ -177,28 +177,30 @@ fn heartbeats_come_from_the_loop_with_state_and_loss() {
     let tick = event_loop
         .attach_interval(Duration::from_millis(10))
         .unwrap();
-    let started = Instant::now();
+    // Driven by what the beats say, not by time: ready once a `Starting`
+    // beat has arrived, stop once a `Ready` one has.
+    let mut all: Vec<Heartbeat> = Vec::new();
+    let mut ticks = 0u32;
     event_loop
         .run(|wake| {
             if wake.fired(&tick) {
-                if started.elapsed() > Duration::from_millis(50) {
+                ticks += 1;
+                beats.for_each(|r| all.push(r.msg)).unwrap();
+                let seen = |s| all.iter().any(|b| b.state() == Ok(s));
+                if seen(HeartbeatState::Starting) {
                     event_loop.set_ready();
                 }
-                if started.elapsed() > Duration::from_millis(120) {
+                if seen(HeartbeatState::Ready) {
                     return Flow::Stop;
                 }
+                // Only so that a loop that never beats fails instead of hanging.
+                assert!(ticks < 1000, "no Starting then Ready beat: {all:?}");
             }
             Flow::Continue
         })
         .unwrap();
-
-    let mut all = Vec::new();
+    // The beat the loop sends as it stops.
     beats.for_each(|r| all.push(r.msg)).unwrap();
-    assert!(
-        all.len() >= 5,
-        "about 120 ms / 20 ms beats, got {}",
-        all.len()
-    );
     let first = all.first().unwrap();
     let last = all.last().unwrap();
     assert_eq!(first.state(), Ok(HeartbeatState::Starting));

@@ -74,13 +74,15 @@ fn a_symbolic_link_planted_in_the_domain_is_refused() {
 
 #[test]
 fn a_file_another_user_made_in_the_domain_is_refused() {
+    // Making a file owned by someone else needs root (chown); CI runs as
+    // root. Without it the test cannot check what it is for: it fails and
+    // says so (like tests/security.rs), never passes having checked nothing.
     // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        // Making a file owned by someone else needs root (chown); CI runs
-        // as root. Say so rather than pass silently.
-        eprintln!("SKIPPED: needs root to chown a file to another uid");
-        return;
-    }
+    let me = unsafe { libc::geteuid() };
+    assert_eq!(
+        me, 0,
+        "TEST CANNOT RUN: it needs root to chown a file to another uid"
+    );
     let domain = TestDomain::new("foreign");
     let prefix = sepf_msgs::iceoryx2_prefix(&domain.name).unwrap();
     // What an attacker would make: the domain's node counter, world-writable,

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use glam::Vec3;
 use sepf::Aggregate;
-use sepf_sim::{builtin_suite, simulate, Run, RunOptions, Sample, Scenario};
+use sepf_sim::{builtin_suite, simulate, Command, Run, RunOptions, Sample, Scenario, VehicleState};
 
 fn builtin(file: &str) -> &'static str {
     builtin_suite()
@@ -38,32 +38,7 @@ fn bits(tr: &[Sample]) -> Vec<u64> {
 
 /// A noisy, dropping, delayed, yawing quadrotor run: everything that could
 /// break reproducibility at once.
-const NOISY: &str = r#"
-name = "noisy"
-duration_s = 8.0
-[vehicle]
-start = [0.0, 0.0, 1.5]
-model = "quadrotor"
-[sensor]
-h_rays = 120
-v_rays = 9
-rate_hz = 30.0
-noise_std_m = 0.03
-dropout = 0.1
-seed = 7
-[[obstacle]]
-shape = "box"
-center = [6.0, 1.0, 1.5]
-half_extents = [0.1, 20.0, 10.0]
-rotation_deg = [0.0, 0.0, 20.0]
-[[command]]
-from_s = 0.0
-v = [2.0, 0.3, 0.1]
-yaw_rate_dps = 5.0
-[lockstep]
-dt_s = 0.004
-sensor_delay_s = 0.05
-"#;
+const NOISY: &str = include_str!("fixtures/noisy.toml");
 
 #[test]
 fn same_file_and_seed_give_identical_output() {
@@ -170,6 +145,44 @@ fn zero_order_hold_between_slow_filter_steps() {
         .trajectory
         .windows(2)
         .all(|w| (w[1].t - w[0].t - 0.5).abs() < 1e-9));
+    // The hold itself: each scan's v_ref, applied on every one of the 100
+    // dynamics ticks (5 ms) up to the next scan, takes the vehicle from one
+    // sample exactly to the next. A reference that acted for fewer ticks
+    // (or fell back to v_ref = 0 between scans) would leave it short.
+    let model = s.vehicle.model;
+    let dt = s.lockstep.dt_s as f32;
+    let ticks = (0.5 / s.lockstep.dt_s).round() as usize;
+    assert_eq!(ticks, 100);
+    for w in run.trajectory.windows(2) {
+        let mut state = VehicleState::at_rest(w[0].position, w[0].yaw);
+        state.velocity = w[0].velocity;
+        let held = Command {
+            v_ref: w[0].v_ref,
+            yaw_rate: 0.0,
+        };
+        for _ in 0..ticks {
+            state = model.step(&state, &held, dt);
+        }
+        assert!(
+            (state.position - w[1].position).length() < 1e-4
+                && (state.velocity - w[1].velocity).length() < 1e-4,
+            "t {}: held {:?} gives {:?} {:?}, the run has {:?} {:?}",
+            w[0].t,
+            held.v_ref,
+            state.position,
+            state.velocity,
+            w[1].position,
+            w[1].velocity
+        );
+    }
+    // ... and it moves: v_ref is 1 m/s forward at every scan in free space,
+    // so by the second interval the vehicle is well under way.
+    assert!(run.trajectory.iter().all(|x| x.v_ref.x > 0.99));
+    assert!(
+        run.trajectory[2].velocity.x > 0.9,
+        "{:?}",
+        run.trajectory[2]
+    );
 }
 
 #[test]

@@ -8,52 +8,7 @@ use sepf_sim::{builtin_suite, Scenario, ScenarioError, VehicleModel};
 
 const FILE: &str = "scenarios/x.toml";
 
-const BASE: &str = r#"
-name = "golden"
-duration_s = 10.0
-
-[vehicle]
-start = [0.0, 0.0, 1.5]
-yaw_deg = 0.0
-model = "point_mass"
-
-[filter]
-aggregate = "axial"
-
-[sensor]
-kind = "lidar"
-h_rays = 36
-v_rays = 3
-rate_hz = 20.0
-
-[[obstacle]]
-shape = "box"
-center = [6.0, 0.0, 1.5]
-half_extents = [0.1, 20.0, 10.0]
-
-[[obstacle]]
-shape = "box"
-center = [0.0, 6.0, 1.5]
-half_extents = [20.0, 0.1, 10.0]
-
-[[obstacle]]
-shape = "ball"
-center = [-6.0, 0.0, 1.5]
-radius = 1.0
-
-[[command]]
-from_s = 0.0
-v = [1.0, 0.0, 0.0]
-
-[[command]]
-from_s = 4.0
-v = [0.0, 0.0, 0.0]
-yaw_rate_dps = 10.0
-
-[expect]
-no_collision = true
-min_clearance_m = 0.3
-"#;
+const BASE: &str = include_str!("fixtures/golden_base.toml");
 
 fn parse(text: &str) -> Result<Scenario, ScenarioError> {
     Scenario::from_toml_str(text, FILE, Path::new("."))

@@ -92,10 +92,12 @@ fn golden_refusals_name_file_field_and_rule() {
         (p("[[process]]\nid=\"a\"\nbin=\"b\"\nrestart = { policy = \"sometimes\" }\n"), "line 6", "sometimes"),
         (p("[[process]]\nid=\"a\"\nbin=\"b\"\ncritcal = true\n"), "line 6", "unknown field `critcal`"),
         (p("[[process]]\nid=\"a\"\nbin=\"b\"\nargs = \"--x\"\n"), "line 6", "invalid type"),
-        (p("[[process]\n"), "line 3", ""),
+        (p("[[process]\n"), "line 3", "expected `]`"),
         (p("[[process]]\nid=\"a-very-long-process-identifier-xx\"\nbin=\"b\"\n"), "process[0].id", "1 to 32"),
     ];
     for (text, field, rule) in cases {
+        // An empty expectation would make `contains` true of anything.
+        assert!(!field.is_empty() && !rule.is_empty(), "case for:\n{text}");
         let (file, got_field, got_rule) = refused(&text);
         assert_eq!(file, "bad.toml");
         assert!(

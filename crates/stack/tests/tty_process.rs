@@ -65,10 +65,46 @@ tty = true
     assert!(e.rule.contains("bool"), "{e}");
 }
 
+/// For its life, this test process's stdin (fd 0) reads `path`; the old
+/// stdin comes back on drop. A tty child inherits fd 0, so what it reads
+/// tells whether it got ours: under CI our own stdin is `/dev/null`, the
+/// very thing a child must not get, so it cannot be the witness. Only the
+/// test below uses stdin in this test binary.
+struct StdinFrom {
+    saved: libc::c_int,
+}
+
+impl StdinFrom {
+    fn file(path: &Path) -> StdinFrom {
+        use std::os::fd::AsRawFd;
+        let file = std::fs::File::open(path).unwrap();
+        // SAFETY: dup/dup2 on fd 0 and on a file this function holds open;
+        // the results are checked.
+        let saved = unsafe { libc::dup(0) };
+        assert!(saved >= 0, "dup(0): {}", std::io::Error::last_os_error());
+        // SAFETY: as above.
+        let r = unsafe { libc::dup2(file.as_raw_fd(), 0) };
+        assert_eq!(r, 0, "dup2: {}", std::io::Error::last_os_error());
+        StdinFrom { saved }
+    }
+}
+
+impl Drop for StdinFrom {
+    fn drop(&mut self) {
+        // SAFETY: puts back the fd 0 saved by `file` and closes the copy.
+        unsafe {
+            libc::dup2(self.saved, 0);
+            libc::close(self.saved);
+        }
+    }
+}
+
 #[test]
 fn the_tty_process_keeps_stdout_its_stderr_is_prefixed_and_its_exit_stops_the_stack() {
     let dir = tempfile::tempdir().unwrap();
     let marker = dir.path().join("stdin");
+    let given = dir.path().join("given");
+    std::fs::write(&given, "typed at the terminal\n").unwrap();
     let s = parse_stack(
         &text(&format!(
             r#"
@@ -81,8 +117,8 @@ heartbeat = false
 [[process]]
 id = "ui"
 bin = "sh"
-# stdin is passed through (not /dev/null): record what it is, then quit.
-args = ["-c", "readlink /proc/self/fd/0 > {}; echo ui-out; echo ui-err >&2; sleep 0.3; exit 0"]
+# stdin is passed through (not /dev/null): copy what it reads, then quit.
+args = ["-c", "cat > {}; echo ui-out; echo ui-err >&2; sleep 0.3; exit 0"]
 heartbeat = false
 tty = true
 after = ["worker"]
@@ -94,7 +130,10 @@ after = ["worker"]
     )
     .unwrap();
     let sink = Sink::default();
-    let report = run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |_| {}).unwrap();
+    let report = {
+        let _stdin = StdinFrom::file(&given);
+        run(&s, &mut NoHeartbeats::new(), &opts(&sink, 20_000), |_| {}).unwrap()
+    };
     assert_eq!(report.reason, StopReason::TtyExited("ui".into()));
     // Stopped by the tty process's exit, not by the 20 s duration.
     assert!(report.reason.is_clean());
@@ -103,10 +142,9 @@ after = ["worker"]
     assert!(log.contains("[ui] ui-err"), "{log}");
     // Its stdout went to ours, not into the log.
     assert!(!log.contains("ui-out"), "{log}");
-    // Its stdin is ours, not /dev/null (unless ours is /dev/null).
-    let ours = std::fs::read_link("/proc/self/fd/0").unwrap();
-    let theirs = std::fs::read_to_string(&marker).unwrap();
-    assert_eq!(theirs.trim(), ours.display().to_string());
+    // It read our stdin, not /dev/null.
+    let read = std::fs::read_to_string(&marker).unwrap();
+    assert_eq!(read, "typed at the terminal\n");
 }
 
 #[test]

@@ -158,11 +158,20 @@ fn no_cloud_brakes_and_a_stopped_cloud_brakes_after_the_timeout() {
         first.r.stamp_taken_ns - first.r.cloud_stamp_taken_ns > 300 * MS,
         "not before the timeout"
     );
-    assert!(
-        first.at_ns - last_cloud.1 < 1000 * MS,
-        "within timeout + margin: {} ms",
-        (first.at_ns - last_cloud.1) / MS
-    );
+    // Not late either, by the filter's own stamps rather than a wall-clock
+    // margin: every reference made when its cloud was older than the
+    // timeout is this brake.
+    for g in peer.since(mark) {
+        let age = g.r.stamp_taken_ns - g.r.cloud_stamp_taken_ns;
+        if age > 300 * MS {
+            assert_eq!(
+                status(g),
+                ReferenceStatus::StaleCloud,
+                "age {age} ns: {:?}",
+                g.r
+            );
+        }
+    }
     for g in &stale {
         assert_eq!(g.r.v_ref, [0.0; 3]);
         assert_eq!(g.r.cloud_seq, last_cloud.0, "names the stale cloud");
@@ -226,7 +235,14 @@ fn a_stopped_or_released_command_is_treated_as_zero() {
     assert!(timed_out.len() >= 5, "references on every cloud");
     let first = timed_out[0];
     assert!(first.r.stamp_taken_ns - last_command_ns > 300 * MS - 20 * MS);
-    assert!(first.at_ns - last_command_ns < 1000 * MS);
+    // Not late either, by the filter's own stamps rather than a wall-clock
+    // margin: every reference made more than the timeout after the last
+    // command (stamped just before `last_command_ns`) treats it as gone.
+    for g in peer.since(mark) {
+        if g.r.stamp_taken_ns > last_command_ns + 300 * MS {
+            assert_eq!(status(g), ReferenceStatus::NoCommand, "{:?}", g.r);
+        }
+    }
     for g in &timed_out {
         assert_eq!(status(g), ReferenceStatus::NoCommand, "{:?}", g.r);
         assert_eq!(g.r.v_in, [0.0; 3]);

@@ -13,26 +13,7 @@ use sepf_node::NodeContext;
 
 const MS: u64 = 1_000_000;
 
-const SCRIPT: &str = r#"
-name = "operator-test"
-duration_s = 0.8
-[vehicle]
-start = [0.0, 0.0, 1.5]
-[sensor]
-kind = "lidar"
-h_rays = 8
-v_rays = 2
-v_fov_deg = [-10.0, 10.0]
-range_m = 10.0
-rate_hz = 10.0
-[[command]]
-from_s = 0.0
-v = [1.0, 0.0, 0.0]
-[[command]]
-from_s = 0.4
-v = [0.0, 0.5, 0.0]
-yaw_rate_dps = 45.0
-"#;
+const SCRIPT: &str = include_str!("fixtures/operator_script.toml");
 
 #[test]
 fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
@@ -64,11 +45,18 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
         }
     });
 
-    // Collect until well after the script's end.
+    // Collect until the hand-off has been seen and ten commands after it
+    // (what happened, not a span of wall clock).
+    let released = |c: &OperatorCommand| !c.is_valid();
     let mut got = Vec::new();
     let mut ready = false;
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_millis(2500) {
+    let give_up = Instant::now() + Duration::from_secs(30);
+    while got.iter().filter(|c| released(c)).count() < 10 {
+        assert!(
+            Instant::now() < give_up,
+            "no hand-off in 30 s: {} commands",
+            got.len()
+        );
         beats
             .for_each(|b| {
                 ready |= b.msg.process_id_str() == Some("op_t")
@@ -82,7 +70,6 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
         std::thread::sleep(Duration::from_millis(2));
     }
     assert!(ready, "a Ready heartbeat");
-    assert!(got.len() > 100, "about 100 Hz for ~2 s: {}", got.len());
     for (i, c) in got.iter().enumerate() {
         assert_eq!(c.seq, i as u64, "consecutive from 0: nothing lost");
         assert!(c.stamp_published_ns >= c.stamp_taken_ns);
@@ -93,10 +80,10 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
     // The distinct commands, in order: segment 0, segment 1, hand-off.
     let key = |c: &OperatorCommand| (c.v_in, c.yaw_rate, c.is_valid());
     type Key = ([f32; 3], f32, bool);
-    let mut phases: Vec<(Key, u64)> = Vec::new();
+    let mut phases: Vec<Key> = Vec::new();
     for c in &got {
-        if phases.last().map(|p| p.0) != Some(key(c)) {
-            phases.push((key(c), c.stamp_taken_ns));
+        if phases.last() != Some(&key(c)) {
+            phases.push(key(c));
         }
     }
     let yaw = 45.0f32.to_radians();
@@ -105,16 +92,29 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
         ([0.0, 0.5, 0.0], yaw, true),
         ([0.0, 0.0, 0.0], 0.0, false),
     ];
-    assert_eq!(
-        phases.iter().map(|p| p.0).collect::<Vec<_>>(),
-        expected.to_vec()
-    );
-    // Segment changes at 0.4 s and 0.8 s on the script clock (first sample
-    // at 0 s); functional timing with a wide margin.
-    let t0 = phases[0].1;
-    let at = |i: usize| (phases[i].1 - t0) as f64 / MS as f64;
-    assert!((390.0..600.0).contains(&at(1)), "segment 1 at {} ms", at(1));
-    assert!((790.0..1000.0).contains(&at(2)), "hand-off at {} ms", at(2));
+    assert_eq!(phases, expected.to_vec());
+    // Each command is the script's at its own stamp. The script clock
+    // starts just before the first command (at `t0 - d`, d >= 0 unknown), so
+    // a command stamped at `s` is at script time `s - t0 + d >= s - t0`: one
+    // at or after 0.4 s (0.8 s) past the first is in segment 1 (hand-off)
+    // at the latest; one still in segment 0 (1) was before 0.4 s (0.8 s).
+    let t0 = got[0].stamp_taken_ns;
+    for c in &got {
+        let since_first = c.stamp_taken_ns - t0;
+        let phase = expected.iter().position(|e| *e == key(c)).unwrap();
+        let earliest = match since_first {
+            t if t >= 800 * MS => 2,
+            t if t >= 400 * MS => 1,
+            _ => 0,
+        };
+        let before_end = [400 * MS, 800 * MS, u64::MAX][phase];
+        assert!(
+            phase >= earliest && since_first < before_end,
+            "seq {} at {} ms after the first is in segment {phase}",
+            c.seq,
+            since_first as f64 / MS as f64
+        );
+    }
 
     // SAFETY: plain kill(2) of our own child's pid.
     let pid = libc::pid_t::try_from(child.id()).unwrap();

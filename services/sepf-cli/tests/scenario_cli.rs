@@ -22,28 +22,10 @@ fn read_json(p: &Path) -> Value {
     serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}\n{t}", p.display()))
 }
 
-/// A head-on scenario with `expect` lines appended.
+/// A head-on scenario (`fixtures/cli_head_on.toml`, ending in its
+/// `[expect]` table) with `expect` lines appended.
 fn head_on(expect: &str) -> String {
-    format!(
-        r#"name = "cli-head-on"
-duration_s = 10.0
-[vehicle]
-start = [0.0, 0.0, 1.5]
-[sensor]
-h_rays = 90
-v_rays = 9
-[[obstacle]]
-shape = "box"
-center = [6.1, 0.0, 1.5]
-half_extents = [0.1, 10.0, 10.0]
-[[command]]
-from_s = 0.0
-v = [2.0, 0.0, 0.0]
-[expect]
-no_collision = true
-{expect}
-"#
-    )
+    format!("{}{expect}\n", include_str!("fixtures/cli_head_on.toml"))
 }
 
 /// Every SVG in `dir`, as text.
