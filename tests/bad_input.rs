@@ -4,10 +4,9 @@
 //! stack, and malformed stack, scenario and parameter files refused by the
 //! real binaries with the file, the field and the rule named.
 
-#[path = "soak/common.rs"]
-mod common;
+use sepf_system_tests as common;
 
-use common::{service, Domain, LiveUp};
+use common::{fault_fixture, fault_fixture_bin, service, Domain, LiveUp};
 use sepf_msgs::{
     monotonic_ns, HeartbeatState, OperatorCommand, ReferenceStatus, VehicleState,
     VelocityReference, COMMAND_FLAG_VALID, REFERENCE_FLAG_COMMAND_CLAMPED,
@@ -15,7 +14,6 @@ use sepf_msgs::{
 use sepf_node::NodeContext;
 use serde_json::Value;
 use std::io::Read;
-use std::path::Path;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
@@ -103,7 +101,7 @@ fn bad_clouds_are_counted_and_the_filter_keeps_going() {
     }
     assert!(ready, "filter ready");
 
-    let mut fixture = service("sepf-fault-fixture")
+    let mut fixture = fault_fixture(fault_fixture_bin!())
         .args(["--domain", &domain.name, "--id", "badpub"])
         .args(["bad-clouds", "--oversize", "800"])
         .stdout(Stdio::piped())
@@ -239,9 +237,8 @@ fn mismatched_payload_types_are_refused_and_logged() {
     let dir = tempfile::tempdir().unwrap();
     let domain = Domain::new("mismatch");
     let stack = dir.path().join("mismatch.toml");
-    std::fs::write(
-        &stack,
-        r#"
+    // The fixture is named by its path: `sepf` does not carry it.
+    let text = r#"
 name = "mismatch"
 domain = "placeholder"
 [[process]]
@@ -262,9 +259,9 @@ args = ["wrong-type-name"]
 heartbeat = false
 restart = { policy = "never" }
 after = ["filter"]
-"#,
-    )
-    .unwrap();
+"#
+    .replace("sepf-fault-fixture", fault_fixture_bin!());
+    std::fs::write(&stack, text).unwrap();
     let report = dir.path().join("report");
     let mut up = LiveUp::spawn(Some(&stack), &domain, &report, &["--duration", "4"]);
     let code = up.wait_exit(Duration::from_secs(60));
@@ -305,11 +302,6 @@ struct Golden {
     field: &'static str,
     rule: &'static str,
 }
-
-const SCENARIO_OK: &str = "name = \"g\"\nduration_s = 2.0\n[vehicle]\nstart = [0.0, 0.0, 1.5]\n\
-[sensor]\nkind = \"lidar\"\nh_rays = 8\nv_rays = 2\n[[obstacle]]\nshape = \"box\"\n\
-center = [6.0, 0.0, 1.5]\nhalf_extents = [0.1, 5.0, 5.0]\n[[command]]\nfrom_s = 0.0\n\
-v = [0.5, 0.0, 0.0]\n";
 
 const GOLDEN: &[Golden] = &[
     Golden {
@@ -370,7 +362,7 @@ const GOLDEN: &[Golden] = &[
         text: "name = \"g\"\nduration_s = -2.0\n[vehicle]\nstart = [0.0, 0.0, 1.5]\n\
                [sensor]\nkind = \"lidar\"\n[[command]]\nfrom_s = 0.0\nv = [0.5, 0.0, 0.0]\n",
         field: "duration_s",
-        rule: "",
+        rule: "must be finite, > 0 and <= 3600",
     },
     Golden {
         what: "scenario: unknown shape",
@@ -451,7 +443,7 @@ fn malformed_files_are_refused_naming_file_field_and_rule() {
     let dir = tempfile::tempdir().unwrap();
     // The scenario base the scenario cases start from is itself valid.
     let ok = dir.path().join("ok.toml");
-    std::fs::write(&ok, SCENARIO_OK).unwrap();
+    std::fs::copy(common::fixture("scenario_ok.toml"), &ok).unwrap();
     let out = common::sepf()
         .args(["scenario", "run"])
         .arg(&ok)
@@ -465,6 +457,12 @@ fn malformed_files_are_refused_naming_file_field_and_rule() {
     );
     let mut failures = Vec::new();
     for g in GOLDEN {
+        // An empty expectation would make `contains` true of anything.
+        assert!(
+            !g.field.is_empty() && !g.rule.is_empty(),
+            "{}: field and rule must be named",
+            g.what
+        );
         let path = dir.path().join(g.file_name);
         std::fs::write(&path, g.text).unwrap();
         let p = path.to_str().unwrap();
@@ -493,6 +491,4 @@ fn malformed_files_are_refused_naming_file_field_and_rule() {
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
-    assert!(GOLDEN.len() >= 15);
-    assert!(Path::new(dir.path()).exists());
 }

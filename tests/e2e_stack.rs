@@ -2,21 +2,15 @@
 //! separate processes over iceoryx2 shared memory, each test under a fresh
 //! random domain that it cleans up.
 //!
-//! These run from the `sepf-cli` package (see its Cargo.toml `[[test]]`), so
-//! `CARGO_BIN_EXE_sepf` is the binary under test; it finds the service
-//! binaries next to itself, or runs them through its own multi-call entry.
+//! The binary under test is `sepf_system_tests::sepf_bin` (built by Cargo
+//! for these tests); it runs the services through its own multi-call entry.
 
+use sepf_system_tests::{alive, leftovers, sepf};
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn sepf() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_sepf"));
-    c.env_remove("SEPF_DOMAIN").env_remove("SEPF_STATS_DIR");
-    c
-}
 
 /// A domain no other test (or stack) uses.
 fn fresh_domain(tag: &str) -> String {
@@ -27,16 +21,6 @@ fn fresh_domain(tag: &str) -> String {
     format!("e2e_{tag}_{}_{nanos}", std::process::id())
 }
 
-fn alive(pid: i32) -> bool {
-    // SAFETY: signal 0 only checks existence.
-    let r = unsafe { libc::kill(pid, 0) };
-    // A zombie still "exists": count it as dead if its state is Z.
-    r == 0
-        && std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .map(|s| s.split(' ').nth(2).is_none_or(|st| st != "Z"))
-            .unwrap_or(false)
-}
-
 /// Pids the supervisor reported as started ("started X (pid N)").
 fn started_pids(stderr: &str) -> Vec<i32> {
     stderr
@@ -44,10 +28,6 @@ fn started_pids(stderr: &str) -> Vec<i32> {
         .filter_map(|l| l.split("(pid ").nth(1))
         .filter_map(|r| r.trim_end_matches(')').parse().ok())
         .collect()
-}
-
-fn leftovers(domain: &str) -> Vec<PathBuf> {
-    sepf_node::domain_leftovers(domain).unwrap_or_default()
 }
 
 fn write_stack(dir: &Path, name: &str, scenario: &str, extra_filter_args: &[&str]) -> PathBuf {
@@ -278,6 +258,10 @@ fn sigkilled_supervisor_takes_its_children_along() {
         }
     }
     assert_eq!(ready, 4, "the demo came up");
+    // Without the pids the survivor check below would pass having watched
+    // nothing: the four services were seen starting, and are alive now.
+    assert_eq!(pids.len(), 4, "one `started` line per service: {pids:?}");
+    assert!(pids.iter().all(|p| alive(*p)), "all running: {pids:?}");
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = child.wait();
@@ -324,6 +308,8 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
             "{required} not carried: {listed}"
         );
     }
+    // The fault fixture is a test-only binary, never part of `sepf`.
+    assert!(!names.contains(&"sepf-fault-fixture"), "{listed}");
     for name in names {
         let out = sepf().args(["__service", name, "--help"]).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);

@@ -1,5 +1,5 @@
 //! Faults across real processes: the `sepf` supervisor running the fault
-//! fixture (`sepf __service sepf-fault-fixture`) and the real services, each
+//! fixture (`sepf-fault-fixture`, a test-only binary) and the real services, each
 //! test under a fresh random domain that it checks is left empty.
 //!
 //! (The SIGKILLed supervisor is covered by `tests/e2e_stack.rs`.)
@@ -7,10 +7,9 @@
 //! The soak (`soak_ten_sigkills_of_each_service`, ignored here) is run by
 //! `tests/soak/run.sh`; the CI version kills each service once.
 
-#[path = "soak/common.rs"]
-mod common;
+use sepf_system_tests as common;
 
-use common::{demo_stack, kill, quantile, Domain, LiveUp};
+use common::{demo_stack, fault_fixture_bin, kill, quantile, Domain, LiveUp};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -21,8 +20,11 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     p
 }
 
+/// A stack process running the fault fixture (named by its path: `sepf`
+/// does not carry it).
 fn fixture_process(id: &str, args: &str, extra: &str) -> String {
-    format!("[[process]]\nid = \"{id}\"\nbin = \"sepf-fault-fixture\"\nargs = [{args}]\n{extra}\n")
+    let bin = fault_fixture_bin!();
+    format!("[[process]]\nid = \"{id}\"\nbin = \"{bin}\"\nargs = [{args}]\n{extra}\n")
 }
 
 /// A main loop that stops beating is seen by its heartbeat and restarted;

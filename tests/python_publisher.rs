@@ -17,6 +17,7 @@ use sepf_msgs::{
     COMMAND_FLAG_VALID, NO_SEQ,
 };
 use sepf_node::{remove_domain_leftovers, NodeContext};
+use sepf_system_tests::repo_root;
 
 /// The wheel version the example is written against.
 const WHEEL: &str = "iceoryx2==0.10.0";
@@ -27,14 +28,6 @@ const V_CMD: f32 = 2.0;
 const V_NOW: f32 = 1.0;
 /// Wall distance ahead of the vehicle centre, m.
 const WALL_X: f32 = 1.2;
-
-fn repo_root() -> PathBuf {
-    // This test is a target of services/sepf-cli.
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()
-        .expect("repository root")
-}
 
 fn run_ok(cmd: &mut Command, what: &str) {
     let out = cmd
@@ -87,18 +80,9 @@ fn venv_python(root: &Path) -> PathBuf {
 
 /// `sepf-filter` next to the test executable (a workspace build puts it
 /// there), else the `sepf` multi-call entry.
+/// The real filter, through the `sepf` under test.
 fn filter_command() -> Command {
-    let exe = std::env::current_exe().expect("test executable");
-    let deps = exe.parent().expect("deps dir");
-    for dir in [Some(deps), deps.parent()].into_iter().flatten() {
-        let candidate = dir.join("sepf-filter");
-        if candidate.is_file() {
-            return Command::new(candidate);
-        }
-    }
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_sepf"));
-    cmd.args(["__service", "sepf-filter"]);
-    cmd
+    sepf_system_tests::service("sepf-filter")
 }
 
 struct Killed(Option<Child>);

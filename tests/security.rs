@@ -8,8 +8,7 @@
 //! root). Without root or `useradd` the test fails and says why: it cannot
 //! check what it is for.
 
-#[path = "soak/common.rs"]
-mod common;
+use sepf_system_tests as common;
 
 use common::{Domain, LiveUp};
 use serde_json::Value;
@@ -62,9 +61,9 @@ fn probe_user() -> (u32, u32) {
     }
 }
 
-/// `sepf __service sepf-fault-fixture probe` as `uid:gid` (or as ourselves).
+/// `sepf-fault-fixture probe` as `uid:gid` (or as ourselves).
 fn probe(domain: &Domain, as_user: Option<(u32, u32)>) -> (i32, Value, String) {
-    let mut cmd = common::service("sepf-fault-fixture");
+    let mut cmd = common::fault_fixture(common::fault_fixture_bin!());
     cmd.args(["--domain", &domain.name, "--id", "probe", "probe"])
         .env("HOME", "/tmp")
         .current_dir("/");

@@ -1,12 +1,13 @@
 //! The service binaries behind one executable. `sepf` carries the four
-//! services, the recorded-cloud publisher `sepf-replay` and the fault
-//! fixture: for `bin = "sepf-filter"` (and the others) `sepf up` runs
-//! `sepf __service sepf-filter ARGS...`, which calls the very same library
-//! entry the service's own `main` calls; each is still its own process. So
-//! the supervisor always runs services of its own build (never a stale copy
-//! left next to it or on `PATH`), and `cargo run --bin sepf` needs nothing
-//! else built. A separately built service runs when the stack names it by a
-//! path (`bin = "./bin/sepf-filter"`) or `--bin-dir` holds it.
+//! services and the recorded-cloud publisher `sepf-replay` (not the fault
+//! fixture, a test-only binary of `tests/`): for `bin = "sepf-filter"` (and
+//! the others) `sepf up` runs `sepf __service sepf-filter ARGS...`, which
+//! calls the very same library entry the service's own `main` calls; each
+//! is still its own process. So the supervisor always runs services of its
+//! own build (never a stale copy left next to it or on `PATH`), and
+//! `cargo run --bin sepf` needs nothing else built. A separately built
+//! service runs when the stack names it by a path
+//! (`bin = "./bin/sepf-filter"`) or `--bin-dir` holds it.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -15,13 +16,12 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 6] = [
+pub const SERVICES: [&str; 5] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
     "sepf-replay",
-    "sepf-fault-fixture",
 ];
 
 /// The program (and leading arguments) that provides `bin`, if this binary
@@ -53,9 +53,6 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
             sepf_operator_service::main_with(sepf_operator_service::Args::parse_from(argv))
         }
         "sepf-replay" => sepf_replay::main_with(sepf_replay::Args::parse_from(argv)),
-        "sepf-fault-fixture" => {
-            sepf_fault_fixture::main_with(sepf_fault_fixture::Args::parse_from(argv))
-        }
         other => {
             eprintln!(
                 "sepf: `{other}` is not a service of this binary (have: {})",
