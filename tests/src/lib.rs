@@ -101,6 +101,8 @@ fn build_sepf() -> PathBuf {
             m["reason"] == "compiler-artifact"
                 && m["target"]["name"] == "sepf"
                 && m["target"]["kind"][0] == "bin"
+                // Not the unit-test harness of the same target.
+                && m["profile"]["test"] == false
         })
         .find_map(|m| m["executable"].as_str().map(PathBuf::from))
         .expect("cargo reported no `sepf` executable")

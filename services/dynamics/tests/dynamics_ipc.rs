@@ -208,8 +208,8 @@ fn follows_forward_references_brakes_when_they_stop_and_exits_cleanly() {
     let rate = stats["rate_hz_measured"].as_f64().unwrap();
     assert!(rate.is_finite() && rate > 0.0, "{stats}");
 
-    // Trajectory: header, a row at most every 50 ms (20 Hz, on the first
-    // tick of each slot), the same final position.
+    // Trajectory: header, at most one row per 50 ms slot (20 Hz, on the
+    // first tick at or after each slot's start), the same final position.
     let text = std::fs::read_to_string(&traj).unwrap();
     let mut lines = text.lines();
     assert_eq!(
@@ -219,10 +219,12 @@ fn follows_forward_references_brakes_when_they_stop_and_exits_cleanly() {
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(stats["trajectory_rows"], rows.len());
     let times: Vec<f64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
-    // t_s is printed to 0.1 ms.
+    // Two neighbours may be closer than 50 ms (a late tick, then an early
+    // one), but one row per slot puts every second row more than a slot
+    // later (t_s is printed to 0.1 ms).
     assert!(
-        times.windows(2).all(|w| w[1] - w[0] >= 0.05 - 2e-4),
-        "rows closer than 50 ms: {times:?}"
+        times.windows(3).all(|w| w[2] - w[0] > 0.05 - 2e-4),
+        "two rows in one 50 ms slot: {times:?}"
     );
     assert!(rows.iter().any(|r| r[12] == "ok" && r[9] == "1.00000"));
     assert!(rows.iter().any(|r| r[12] == "stale"));
