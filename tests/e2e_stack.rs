@@ -5,7 +5,7 @@
 //! The binary under test is `sepf_system_tests::sepf_bin` (built by Cargo
 //! for these tests); it runs the services through its own multi-call entry.
 
-use sepf_system_tests::{alive, leftovers, sepf};
+use sepf_system_tests::{alive, leftovers, repo_root, sepf};
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -217,7 +217,7 @@ fn malformed_stack_file_is_refused_with_the_field_named() {
     }
     let out = sepf()
         .args(["validate"])
-        .arg("../../deploy/stacks/demo.toml")
+        .arg(repo_root().join("deploy/stacks/demo.toml"))
         .output()
         .unwrap();
     assert_eq!(
