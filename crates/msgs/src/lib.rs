@@ -1,7 +1,7 @@
 //! The sepf topic contract: the only place payload layouts live.
 //!
 //! Every payload is `#[repr(C)]`, fixed size, pointer free and derives
-//! iceoryx2's [`ZeroCopySend`] with an explicit, versioned type name
+//! iceoryx2's `ZeroCopySend` (feature `ipc`, on by default) with an explicit, versioned type name
 //! (`sepf.<Type>.v<N>`). Python (ctypes) and C++ peers match these layouts
 //! byte for byte, so every gap a C compiler would pad is an explicit
 //! `_reserved` field (write zero, ignore on read) and the tests pin size,
@@ -20,10 +20,12 @@
 //! - Vectors in the body frame are FLU (x forward, y left, z up), metres and
 //!   m/s; the world frame is ENU.
 
+#[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
 
 mod domain;
 mod qos;
+mod stamps;
 
 pub use domain::{iceoryx2_prefix, validate_domain, DomainError, DOMAIN_MAX_LEN, DOMAIN_SEPARATOR};
 pub use qos::{
@@ -31,6 +33,7 @@ pub use qos::{
     EVENT_ID_SAMPLE, FILTER_REFERENCE, OPERATOR_COMMAND, SENSOR_POINTS, STACK_HEALTH, TOPICS,
     VEHICLE_STATE,
 };
+pub use stamps::{age_ns, is_stale};
 
 /// The `seq` value meaning "no such sample" in fields that refer to another
 /// publisher's sample (e.g. [`VelocityReference::cloud_seq`] before any cloud
@@ -58,8 +61,8 @@ pub fn monotonic_ns() -> u64 {
 /// One obstacle point, body frame FLU, metres. The element of the
 /// `sensor/points` slice.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("sepf.Point.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("sepf.Point.v1"))]
 pub struct Point {
     /// Forward, m.
     pub x: f32,
@@ -99,8 +102,12 @@ pub const FRAME_BODY_FLU: u32 = 0;
 
 /// The user header of a `sensor/points` sample: what the slice is.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("sepf.CloudHeader.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("sepf.CloudHeader.v1")
+)]
 pub struct CloudHeader {
     /// Per publisher, from 0.
     pub seq: u64,
@@ -126,8 +133,12 @@ pub const COMMAND_FLAG_VALID: u32 = 1 << 0;
 
 /// The operator's velocity command on `operator/command`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("sepf.OperatorCommand.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("sepf.OperatorCommand.v1")
+)]
 pub struct OperatorCommand {
     /// Per publisher, from 0.
     pub seq: u64,
@@ -167,8 +178,12 @@ pub const STATE_FLAG_SIMULATED: u32 = 1 << 1;
 
 /// The vehicle's state on `vehicle/state`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("sepf.VehicleState.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("sepf.VehicleState.v1")
+)]
 pub struct VehicleState {
     /// Per publisher, from 0.
     pub seq: u64,
@@ -305,8 +320,12 @@ pub const LIMITING_MOTION: u32 = 2;
 ///
 /// The u64 fields come first so the layout has no padding holes.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("sepf.VelocityReference.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("sepf.VelocityReference.v1")
+)]
 pub struct VelocityReference {
     /// Per publisher, from 0.
     pub seq: u64,
@@ -431,8 +450,8 @@ pub const HEARTBEAT_TOPIC_SLOTS: usize = 8;
 /// stuck loop stops beating), with its subscription statistics so the
 /// supervisor can report loss per topic.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("sepf.Heartbeat.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("sepf.Heartbeat.v1"))]
 pub struct Heartbeat {
     /// Per publisher, from 0.
     pub seq: u64,
@@ -489,5 +508,5 @@ pub fn encode_process_id(id: &str) -> Option<[u8; PROCESS_ID_LEN]> {
     Some(out)
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "ipc"))]
 mod tests;

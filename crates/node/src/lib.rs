@@ -64,8 +64,9 @@ pub use ports::{
     with_event_qos, with_pubsub_qos, CloudPublisher, CloudSample, CloudSubscriber, HasListener,
     Message, PortError, PortErrorKind, PublishError, Publisher, Received, Subscriber, TakeError,
 };
+pub use sepf_msgs::{age_ns, is_stale};
 pub use seq::{SeqEvent, SeqStats, SeqTracker};
-pub use staleness::{age_ns, exit_code, is_stale};
+pub use staleness::exit_code;
 
 /// Re-exported so services need not depend on iceoryx2 for these.
 pub use iceoryx2::node::CleanupState;

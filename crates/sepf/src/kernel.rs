@@ -518,9 +518,46 @@ macro_rules! unroll {
     }};
 }
 
-const AXIAL: u8 = 0;
-const EXTREMAL: u8 = 1;
-const SUM: u8 = 2; // also mean: same sums, plus the non-zero count
+/// Which accumulation an aggregation rule needs (`Aggregate` as the kernel
+/// sees it: sum and mean share their sums).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum RuleKind {
+    /// Per-SEPF axial extremes.
+    Axial,
+    /// Per-axis extremes of the weighted directions.
+    Extremal,
+    /// Sums of the weighted directions and the non-zero count (sum, mean).
+    Sum,
+}
+
+/// The aggregation rule of a monomorphised kernel, chosen once per step
+/// like [`Exponent`]: a marker type whose [`Rule::KIND`] is a constant, so
+/// each kernel has only its own rule's branch.
+trait Rule: Copy {
+    /// The accumulation this rule needs.
+    const KIND: RuleKind;
+}
+
+/// [`RuleKind::Axial`].
+#[derive(Clone, Copy)]
+struct AxialRule;
+impl Rule for AxialRule {
+    const KIND: RuleKind = RuleKind::Axial;
+}
+
+/// [`RuleKind::Extremal`].
+#[derive(Clone, Copy)]
+struct ExtremalRule;
+impl Rule for ExtremalRule {
+    const KIND: RuleKind = RuleKind::Extremal;
+}
+
+/// [`RuleKind::Sum`] (sum and mean).
+#[derive(Clone, Copy)]
+struct SumRule;
+impl Rule for SumRule {
+    const KIND: RuleKind = RuleKind::Sum;
+}
 
 /// Per-lane state of a sequential run (registers, once inlined).
 struct State<L: Lanes, const NS: usize> {
@@ -543,7 +580,7 @@ struct State<L: Lanes, const NS: usize> {
 
 /// `max(acc, w)` per lane keeping `acc` for NaN `w`, etc.: see [`Lanes`].
 #[inline(always)]
-fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
+fn group<L: Lanes, E: Exponent, const NS: usize, R: Rule>(
     e: &E,
     kc: &[SepfC<L>; NS],
     pts: &[Vec3],
@@ -620,8 +657,8 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
             let stronger = strength.gt(st.lim_k[s]);
             st.lim_k[s] = L::select(stronger, strength, st.lim_k[s]);
             st.lim_g[s] = L::select(stronger, gv, st.lim_g[s]);
-            match RULE {
-                AXIAL => {
+            match R::KIND {
+                RuleKind::Axial => {
                     let a = &mut st.ax[s];
                     let wa = kk.mul(l[0]);
                     let w1 = kk.mul(l[1]);
@@ -649,14 +686,14 @@ fn group<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
                         a[8] = a[8].min_keep(p2);
                     }
                 }
-                EXTREMAL => {
+                RuleKind::Extremal => {
                     for (j, c) in [x, y, z].into_iter().enumerate() {
                         let w = kk.mul(c);
                         st.bmax[j] = st.bmax[j].max_keep(w);
                         st.bmin[j] = st.bmin[j].min_keep(w);
                     }
                 }
-                _ => {
+                RuleKind::Sum => {
                     // kk is 0 for lanes outside; x, y, z are finite.
                     for (j, c) in [x, y, z].into_iter().enumerate() {
                         st.sum[j] = kk.mul_add(c, st.sum[j]);
@@ -694,7 +731,7 @@ fn fix_invalid<L: Lanes>(valid: L::M, pts: &[Vec3], count: usize, skipped: &mut 
 
 /// The kernel proper: lanes `L`, `NS` SEPFs, one rule, one exponent.
 #[inline(always)]
-fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
+fn run<L: Lanes, E: Exponent, const NS: usize, R: Rule>(
     e: E,
     ks: &[SepfK; NS],
     points: &[Vec3],
@@ -724,7 +761,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
     let mut chunks = points.chunks_exact(L::N);
     let mut g = 0usize;
     for c in &mut chunks {
-        group::<L, E, NS, RULE>(&e, &kc, c, L::N, g, &mut st);
+        group::<L, E, NS, R>(&e, &kc, c, L::N, g, &mut st);
         g += 1;
     }
     let rest = chunks.remainder();
@@ -732,7 +769,7 @@ fn run<L: Lanes, E: Exponent, const NS: usize, const RULE: u8>(
         // NaN padding: invalid, not counted (lanes past `count`).
         let mut buf = [Vec3::NAN; MAX_LANES];
         buf[..rest.len()].copy_from_slice(rest);
-        group::<L, E, NS, RULE>(&e, &kc, &buf[..L::N], rest.len(), g, &mut st);
+        group::<L, E, NS, R>(&e, &kc, &buf[..L::N], rest.len(), g, &mut st);
     }
     finish(&st, ks, base)
 }
@@ -801,7 +838,7 @@ fn finish<L: Lanes, const NS: usize>(st: &State<L, NS>, ks: &[SepfK; NS], base: 
 struct Plan {
     sepfs: [Option<SepfK>; 2],
     n: f32,
-    rule: u8,
+    rule: RuleKind,
 }
 
 impl Plan {
@@ -816,17 +853,17 @@ impl Plan {
             }
         }
         let rule = match setup.params.aggregate {
-            Aggregate::Axial => AXIAL,
-            Aggregate::Extremal => EXTREMAL,
-            Aggregate::Sum | Aggregate::Mean => SUM,
+            Aggregate::Axial => RuleKind::Axial,
+            Aggregate::Extremal => RuleKind::Extremal,
+            Aggregate::Sum | Aggregate::Mean => RuleKind::Sum,
         };
         Plan { sepfs, n, rule }
     }
 }
 
 /// Picks the monomorphised kernel for a plan. `$f` receives the exponent,
-/// the SEPF array, the points and the base index; the SEPF count and the
-/// rule are const generics.
+/// the SEPF array, the points and the base index; the SEPF count is a const
+/// generic and the rule a [`Rule`] marker type.
 macro_rules! dispatch {
     ($plan:expr, $points:expr, $base:expr, $f:ident) => {{
         let plan: &Plan = $plan;
@@ -856,31 +893,31 @@ macro_rules! dispatch {
     (@rule $plan:ident, $e:expr, $s:expr, $ns:literal, $points:expr, $base:expr, $f:ident) => {{
         let s: [SepfK; $ns] = $s;
         match $plan.rule {
-            AXIAL => $f::<_, $ns, AXIAL>($e, &s, $points, $base),
-            EXTREMAL => $f::<_, $ns, EXTREMAL>($e, &s, $points, $base),
-            _ => $f::<_, $ns, SUM>($e, &s, $points, $base),
+            RuleKind::Axial => $f::<_, $ns, AxialRule>($e, &s, $points, $base),
+            RuleKind::Extremal => $f::<_, $ns, ExtremalRule>($e, &s, $points, $base),
+            RuleKind::Sum => $f::<_, $ns, SumRule>($e, &s, $points, $base),
         }
     }};
 }
 
 #[inline(never)]
-fn run_scalar<E: Exponent, const NS: usize, const RULE: u8>(
+fn run_scalar<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<f32, E, NS, RULE>(e, sepfs, points, base)
+    run::<f32, E, NS, R>(e, sepfs, points, base)
 }
 
 #[inline(never)]
-fn run_portable<E: Exponent, const NS: usize, const RULE: u8>(
+fn run_portable<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<Portable, E, NS, RULE>(e, sepfs, points, base)
+    run::<Portable, E, NS, R>(e, sepfs, points, base)
 }
 
 /// The kernel on `__m256` lanes, compiled for AVX2 + FMA.
@@ -889,13 +926,13 @@ fn run_portable<E: Exponent, const NS: usize, const RULE: u8>(
 /// The CPU must have AVX2 and FMA ([`has_avx2_fma`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn run_avx2<E: Exponent, const NS: usize, const RULE: u8>(
+unsafe fn run_avx2<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
+    run::<Avx2, E, NS, R>(e, sepfs, points, base)
 }
 
 /// The same `__m256` kernel where AVX-512VL is present too: the encoding
@@ -906,13 +943,13 @@ unsafe fn run_avx2<E: Exponent, const NS: usize, const RULE: u8>(
 /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-unsafe fn run_avx512vl<E: Exponent, const NS: usize, const RULE: u8>(
+unsafe fn run_avx512vl<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<Avx2, E, NS, RULE>(e, sepfs, points, base)
+    run::<Avx2, E, NS, R>(e, sepfs, points, base)
 }
 
 /// The kernel on `__m512` lanes (16 points a group), compiled for AVX-512F.
@@ -921,13 +958,13 @@ unsafe fn run_avx512vl<E: Exponent, const NS: usize, const RULE: u8>(
 /// The CPU must have AVX-512F ([`LaneImpl::Avx512`]`.is_available()`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn run_avx512<E: Exponent, const NS: usize, const RULE: u8>(
+unsafe fn run_avx512<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
     base: usize,
 ) -> Accum {
-    run::<Avx512, E, NS, RULE>(e, sepfs, points, base)
+    run::<Avx512, E, NS, R>(e, sepfs, points, base)
 }
 
 // The `*_checked` wrappers are the only callers of the `unsafe fn`s above:
@@ -935,7 +972,7 @@ unsafe fn run_avx512<E: Exponent, const NS: usize, const RULE: u8>(
 // failing: `batched_block` only picks an available impl).
 
 #[cfg(target_arch = "x86_64")]
-fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
+fn run_avx2_checked<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
@@ -943,11 +980,11 @@ fn run_avx2_checked<E: Exponent, const NS: usize, const RULE: u8>(
 ) -> Accum {
     assert!(LaneImpl::Avx2.is_available());
     // SAFETY: AVX2 and FMA are present (asserted).
-    unsafe { run_avx2::<E, NS, RULE>(e, sepfs, points, base) }
+    unsafe { run_avx2::<E, NS, R>(e, sepfs, points, base) }
 }
 
 #[cfg(target_arch = "x86_64")]
-fn run_avx512vl_checked<E: Exponent, const NS: usize, const RULE: u8>(
+fn run_avx512vl_checked<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
@@ -955,11 +992,11 @@ fn run_avx512vl_checked<E: Exponent, const NS: usize, const RULE: u8>(
 ) -> Accum {
     assert!(LaneImpl::Avx2Vl.is_available());
     // SAFETY: AVX2, FMA, AVX-512F and AVX-512VL are present (asserted).
-    unsafe { run_avx512vl::<E, NS, RULE>(e, sepfs, points, base) }
+    unsafe { run_avx512vl::<E, NS, R>(e, sepfs, points, base) }
 }
 
 #[cfg(target_arch = "x86_64")]
-fn run_avx512_checked<E: Exponent, const NS: usize, const RULE: u8>(
+fn run_avx512_checked<E: Exponent, const NS: usize, R: Rule>(
     e: E,
     sepfs: &[SepfK; NS],
     points: &[Vec3],
@@ -967,7 +1004,7 @@ fn run_avx512_checked<E: Exponent, const NS: usize, const RULE: u8>(
 ) -> Accum {
     assert!(LaneImpl::Avx512.is_available());
     // SAFETY: AVX-512F is present (asserted).
-    unsafe { run_avx512::<E, NS, RULE>(e, sepfs, points, base) }
+    unsafe { run_avx512::<E, NS, R>(e, sepfs, points, base) }
 }
 
 /// Whether this CPU runs the AVX2 + FMA build of the kernel.

@@ -23,6 +23,7 @@
 //! ```
 
 mod fastmath;
+pub mod frames;
 pub mod geometry;
 mod kernel;
 mod output;

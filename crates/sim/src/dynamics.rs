@@ -73,13 +73,13 @@ impl VehicleState {
 
     /// The heading frame: rotation by yaw only (heading FLU → world ENU).
     pub fn heading(&self) -> Quat {
-        Quat::from_rotation_z(self.yaw())
+        sepf::frames::heading(self.orientation)
     }
 
     /// Roll and pitch only: rotates full body FLU vectors into the heading
     /// frame (`orientation = heading() * tilt()`).
     pub fn tilt(&self) -> Quat {
-        (self.heading().inverse() * self.orientation).normalize()
+        sepf::frames::tilt(self.orientation)
     }
 
     /// Angle between body z and world z, rad.
@@ -105,23 +105,11 @@ impl VehicleState {
     }
 }
 
-/// Yaw (rotation about world z) of an attitude, rad, from its ZYX Euler
-/// decomposition.
-pub fn yaw_of(q: Quat) -> f32 {
-    let (yaw, _pitch, _roll) = q.to_euler(EulerRot::ZYX);
-    yaw
-}
+pub use sepf::frames::yaw_of;
 
-/// What the dynamics is asked to do for one step.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct Command {
-    /// Velocity reference in the heading frame (FLU, yaw only), m/s. It is
-    /// rotated into the world by the vehicle's *current* yaw, as a flight
-    /// controller applies a body-frame command.
-    pub v_ref: Vec3,
-    /// Yaw rate, rad/s (positive = turning left).
-    pub yaw_rate: f32,
-}
+/// What the dynamics is asked to do for one step: the vehicle side of the
+/// fail-safe rules (`sepf_failsafe::vehicle`) produces it.
+pub use sepf_failsafe::vehicle::Command;
 
 /// Parameters of the velocity-tracking point mass.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

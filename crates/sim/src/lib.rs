@@ -21,7 +21,7 @@ pub mod sensor;
 pub mod world;
 
 pub use dynamics::{Command, VehicleModel, VehicleState};
-pub use lockstep::{effective_params, level_cloud, run_scenario, simulate, Run, RunOptions};
+pub use lockstep::{effective_params, run_scenario, simulate, Run, RunOptions};
 pub use metrics::{Check, Metrics, Sample, ScenarioResult};
 pub use scenario::{builtin_scenarios, builtin_suite, Scenario, ScenarioError};
 pub use sensor::{Sensor, SensorSpec};

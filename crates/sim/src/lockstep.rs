@@ -9,18 +9,29 @@
 //! - Sensor + filter at `sensor.rate_hz`: a scan is due at the first
 //!   dynamics tick at or after `k / rate_hz` (k = 0, 1, ...), so a rate that
 //!   does not divide the dynamics rate keeps its mean rate.
-//! - Each reference enters a FIFO and becomes active `lockstep.sensor_delay_s`
-//!   after its scan (the sensor-to-actuation delay); the active one is held
-//!   (zero-order hold) until the next becomes active. Before the first is
-//!   active the vehicle is told `v_ref = 0` (the filter's "no cloud yet"
-//!   fail-safe).
+//! - Each reference enters a FIFO and reaches the vehicle
+//!   `lockstep.sensor_delay_s` after its scan (the sensor-to-actuation
+//!   delay).
+//!
+//! # Fail-safe rules
+//! The filter and the vehicle run the stack's own rules
+//! (`sepf_failsafe`): at each scan instant the runner hands the filter the
+//! newest cloud, pilot command and vehicle state as contract messages
+//! stamped on the simulated clock, and [`FailSafeFilter`] decides the status
+//! and the reference, exactly as in the filter service (a sensor outage,
+//! [`RunOptions::sensor_outage_s`], makes it `NoCloud` or `StaleCloud` and
+//! brake; a reference is produced when one is due, as the service publishes
+//! it). The vehicle holds the latest reference that reached it with
+//! [`ReferenceHold`]: zero-order hold while fresh, `v_ref = 0` before the
+//! first and once it is stale (the link in the simulation loses nothing,
+//! so the hold's timeout covers at least two scan periods).
 //!
 //! # Frames
 //! The filter works in the vehicle's **heading frame** (body FLU rotated by
-//! yaw only): the operator's `v_in` is given in it, the velocity given to the
-//! filter is [`VehicleState::heading_velocity`], and the cloud (returned by
-//! the sensor in the full body frame) is levelled into it by the vehicle's
-//! roll and pitch, as an IMU-levelled cloud would be. For the point mass,
+//! yaw only, [`sepf::frames`]): the operator's `v_in` is given in it, and the
+//! vehicle's body-frame velocity and the cloud (returned by the sensor in
+//! the full body frame) are levelled into it by the vehicle's roll and
+//! pitch inside [`FailSafeFilter`], as in the filter service. For the point mass,
 //! which never tilts, heading and body frame are the same. A tilting
 //! quadrotor still sees the world through a tilting sensor (its rays sweep
 //! with the attitude), which is the effect worth simulating.
@@ -30,12 +41,16 @@
 //! clearance ≤ 0.
 
 use std::collections::VecDeque;
+use std::time::Duration;
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use sepf::{Aggregate, Filter, Params};
+use sepf_failsafe::filter::{CloudInfo, FailSafeFilter, PublishSchedule, Timed, Timeouts};
+use sepf_failsafe::vehicle::ReferenceHold;
+use sepf_msgs::{OperatorCommand, VelocityReference, COMMAND_FLAG_VALID, FRAME_BODY_FLU};
 use serde::Serialize;
 
-use crate::dynamics::{Command, VehicleState};
+use crate::dynamics::VehicleState;
 use crate::metrics::{evaluate, Metrics, Recorder, Sample, ScenarioResult};
 use crate::scenario::Scenario;
 use crate::sensor::Sensor;
@@ -50,7 +65,24 @@ pub struct RunOptions {
     pub no_filter: bool,
     /// Replaces the file's `[sensor] seed` (noise and dropout draws).
     pub seed: Option<u64>,
+    /// `(from, to)`, s: the sensor delivers no cloud in `[from, to)` (a
+    /// sensor outage, or a late start from 0). The filter still wakes at the
+    /// scan instants and applies its rules to the newest cloud it has.
+    pub sensor_outage_s: Option<(f64, f64)>,
 }
+
+/// The simulated monotonic clock at `t = 0`, ns. Not 0: a stamp of 0 means
+/// "never received" to the fail-safe rules.
+pub const SIM_CLOCK_START_NS: u64 = 1_000_000_000;
+
+/// The simulated monotonic clock at `t` s.
+fn sim_clock_ns(t: f64) -> u64 {
+    SIM_CLOCK_START_NS + (t * 1e9).round() as u64
+}
+
+/// The vehicle's reference timeout in the sepf-dynamics service, ms (its
+/// `--reference-timeout-ms` default); the lockstep hold uses at least this.
+pub const VEHICLE_REFERENCE_TIMEOUT_MS: u64 = 200;
 
 /// A run: its result, what was measured and the trajectory at the filter
 /// rate.
@@ -71,19 +103,6 @@ pub fn effective_params(scenario: &Scenario, opts: &RunOptions) -> Params {
         p.aggregate = a;
     }
     p
-}
-
-/// Moves a cloud from the vehicle's full body frame (what
-/// [`Sensor::scan`] returns) into the heading frame the filter works in, by
-/// the vehicle's roll and pitch. A level vehicle (the point mass, always)
-/// leaves the cloud untouched, bit for bit.
-pub fn level_cloud(state: &VehicleState, cloud: &mut [Vec3]) {
-    let tilt = state.tilt();
-    if tilt != Quat::IDENTITY {
-        for p in cloud.iter_mut() {
-            *p = tilt * *p;
-        }
-    }
 }
 
 /// Runs `scenario` and evaluates its expectations.
@@ -117,50 +136,93 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     let mut rec = Recorder::new(start, world.clearance(start, r_u), params.v_max);
     let mut trajectory = Vec::with_capacity((scenario.duration_s / period) as usize + 2);
     let mut cloud: Vec<Vec3> = Vec::with_capacity(sensor.ray_count());
-    let mut fifo: VecDeque<(f64, Command)> = VecDeque::new();
-    let mut active = Command::default();
+    // The stack's fail-safe rules with their default timeouts, no point cap.
+    let timeouts = Timeouts::default();
+    let mut guard = FailSafeFilter::new(filter, timeouts, usize::MAX);
+    let mut schedule = PublishSchedule::new(timeouts.refresh_period());
+    let mut hold = ReferenceHold::new(
+        Duration::from_millis(VEHICLE_REFERENCE_TIMEOUT_MS)
+            .max(Duration::from_secs_f64(2.0 * period)),
+    );
+    let mut fifo: VecDeque<(f64, VelocityReference)> = VecDeque::new();
     let mut scans: u64 = 0;
+    let mut clouds: u64 = 0;
+    let outage = opts.sensor_outage_s;
 
     for i in 0..steps {
         let t = i as f64 * dt;
+        let now_ns = sim_clock_ns(t);
         if t + tick_eps >= scans as f64 * period {
             scans += 1;
-            sensor.scan(world, state.position, state.orientation, &mut cloud);
-            level_cloud(&state, &mut cloud);
-            let v = state.heading_velocity();
+            let new_cloud = !outage.is_some_and(|(from, to)| t + tick_eps >= from && t < to);
+            if new_cloud {
+                sensor.scan(world, state.position, state.orientation, &mut cloud);
+                guard.inputs.cloud = Some(CloudInfo {
+                    seq: clouds,
+                    stamp_taken_ns: now_ns,
+                    stamp_published_ns: now_ns,
+                    received_ns: now_ns,
+                    len: cloud.len(),
+                    frame: FRAME_BODY_FLU,
+                });
+                clouds += 1;
+            }
             let (v_in, yaw_rate) = scenario.command_at(t);
-            let out = filter.step(&cloud, v, v_in);
-            let (v_ref, v_ca) = if opts.no_filter {
-                (v_in, Vec3::ZERO)
-            } else {
-                (out.v_ref, out.v_ca)
-            };
-            let sample = Sample {
-                t,
-                position: state.position,
-                velocity: state.velocity,
-                yaw: state.yaw(),
-                v_in,
-                v_ca,
-                v_ref,
-                clearance: world.clearance(state.position, r_u),
-                points: cloud.len() as u32,
-                points_active: out.diagnostics.points_active as u32,
-                clamped: out.diagnostics.clamped,
-            };
-            rec.filter_step(&sample, v);
-            trajectory.push(sample);
-            fifo.push_back((t + delay, Command { v_ref, yaw_rate }));
+            guard.inputs.command = Some(Timed {
+                msg: OperatorCommand {
+                    seq: scans - 1,
+                    stamp_taken_ns: now_ns,
+                    stamp_published_ns: now_ns,
+                    v_in: v_in.to_array(),
+                    yaw_rate,
+                    flags: COMMAND_FLAG_VALID,
+                    ..Default::default()
+                },
+                received_ns: now_ns,
+            });
+            guard.inputs.state = Some(Timed {
+                msg: state_message(&state, scans - 1, now_ns),
+                received_ns: now_ns,
+            });
+            let assessment = guard.assess(now_ns);
+            if schedule.is_due(&assessment, now_ns, new_cloud) {
+                let points = assessment.cloud_usable.then_some(cloud.as_slice());
+                let computed = guard.compute(now_ns, points);
+                schedule.published(&computed.assessment, now_ns);
+                let out = &computed.output;
+                let mut reference = computed.reference;
+                if opts.no_filter {
+                    reference.v_ref = v_in.to_array();
+                    reference.v_ca = [0.0; 3];
+                }
+                let sample = Sample {
+                    t,
+                    position: state.position,
+                    velocity: state.velocity,
+                    yaw: state.yaw(),
+                    v_in,
+                    v_ca: Vec3::from_array(reference.v_ca),
+                    v_ref: Vec3::from_array(reference.v_ref),
+                    clearance: world.clearance(state.position, r_u),
+                    points: points.map_or(0, |p| p.len() as u32),
+                    points_active: out.diagnostics.points_active as u32,
+                    clamped: out.diagnostics.clamped,
+                };
+                rec.filter_step(&sample, computed.assessment.v);
+                trajectory.push(sample);
+                fifo.push_back((t + delay, reference));
+            }
         }
-        while let Some(&(t_apply, cmd)) = fifo.front() {
+        while let Some(&(t_apply, reference)) = fifo.front() {
             if t_apply <= t + tick_eps {
-                active = cmd;
+                hold.offer(&reference, now_ns);
                 fifo.pop_front();
             } else {
                 break;
             }
         }
-        state = model.step(&state, &active, dt32);
+        let (command, _) = hold.command_at(now_ns);
+        state = model.step(&state, &command, dt32);
         let t_next = (i + 1) as f64 * dt;
         rec.dynamics_step(
             t_next,
@@ -192,5 +254,21 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
         result,
         metrics,
         trajectory,
+    }
+}
+
+/// The `vehicle/state` message of a simulated state, as the dynamics service
+/// publishes it (what the filter's rules read: stamp, attitude, body-frame
+/// velocity).
+fn state_message(state: &VehicleState, seq: u64, now_ns: u64) -> sepf_msgs::VehicleState {
+    sepf_msgs::VehicleState {
+        seq,
+        stamp_taken_ns: now_ns,
+        stamp_published_ns: now_ns,
+        position: state.position.as_dvec3().to_array(),
+        orientation: state.orientation.to_array(),
+        velocity_body: state.body_velocity().to_array(),
+        yaw_rate: state.yaw_rate,
+        ..Default::default()
     }
 }

@@ -1,42 +1,17 @@
 //! How services and the CLI name a scenario on the command line: a path to a
 //! TOML file, or `builtin:NAME` for a file of the embedded suite (NAME is its
-//! file name without `.toml`, e.g. `builtin:corridor_end`).
+//! file name without `.toml`, e.g. `builtin:corridor_end`). The text is
+//! found by `sepf-scenarios` (which the flight services use alone); here it
+//! is parsed into the whole scenario.
 
-use crate::scenario::{builtin_suite, Scenario, ScenarioError};
-use std::path::Path;
+use crate::scenario::{Scenario, ScenarioError};
 
-/// The prefix that selects the embedded suite.
-pub const BUILTIN_PREFIX: &str = "builtin:";
+pub use sepf_scenarios::{builtin_names, BUILTIN_PREFIX};
 
 /// Loads the scenario named by `arg` (`builtin:NAME` or a file path).
 pub fn load_scenario_arg(arg: &str) -> Result<Scenario, ScenarioError> {
-    match arg.strip_prefix(BUILTIN_PREFIX) {
-        Some(name) => {
-            let file = format!("{name}.toml");
-            match builtin_suite().into_iter().find(|(f, _)| *f == file) {
-                Some((f, text)) => {
-                    Scenario::from_toml_str(text, &format!("scenarios/{f}"), Path::new("."))
-                }
-                None => Err(ScenarioError {
-                    file: arg.to_string(),
-                    field: String::new(),
-                    rule: format!(
-                        "no built-in scenario `{name}` (have: {})",
-                        builtin_names().join(", ")
-                    ),
-                }),
-            }
-        }
-        None => Scenario::load(Path::new(arg)),
-    }
-}
-
-/// Names of the embedded scenarios (file names without `.toml`).
-pub fn builtin_names() -> Vec<&'static str> {
-    builtin_suite()
-        .into_iter()
-        .map(|(f, _)| f.trim_end_matches(".toml"))
-        .collect()
+    let s = sepf_scenarios::read_scenario_arg(arg)?;
+    Scenario::from_toml_str(&s.text, &s.file, &s.base_dir)
 }
 
 #[cfg(test)]

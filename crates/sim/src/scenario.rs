@@ -31,7 +31,6 @@
 //! [lockstep]                       # see `LockstepSpec`
 //! ```
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use glam::Vec3;
@@ -42,29 +41,9 @@ use crate::dynamics::{PointMassParams, QuadrotorParams, VehicleModel};
 use crate::sensor::SensorSpec;
 use crate::world::{ObstacleSpec, World, WorldError};
 
-/// A scenario file that cannot be used: which file, which field, which rule.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub struct ScenarioError {
-    /// The file as given by the caller (for built-ins, `scenarios/<name>.toml`).
-    pub file: String,
-    /// Path of the field inside the file, e.g. `obstacle[2].half_extents`,
-    /// `command[1].from_s`, `filter.n`; empty when the whole file is at fault
-    /// (e.g. it cannot be read).
-    pub field: String,
-    /// The rule broken, in words (for parse errors: toml's message followed by
-    /// `(line L, column C)`).
-    pub rule: String,
-}
-
-impl fmt::Display for ScenarioError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.field.is_empty() {
-            write!(f, "{}: {}", self.file, self.rule)
-        } else {
-            write!(f, "{}: {}: {}", self.file, self.field, self.rule)
-        }
-    }
-}
+/// Scenario errors, command segments and the embedded suite are shared with
+/// the flight services, which read their own tables without the simulator.
+pub use sepf_scenarios::{builtin_suite, CommandSegment, ScenarioError};
 
 /// Which vehicle model a file asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -101,20 +80,6 @@ pub struct VehicleSpec {
     pub yaw_deg: f32,
     /// Dynamics model with its parameters.
     pub model: VehicleModel,
-}
-
-/// One `[[command]]`: the operator's command from `from_s` until the next
-/// segment starts (or the run ends).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CommandSegment {
-    /// Start time, s from the start of the run.
-    pub from_s: f64,
-    /// Velocity command `v_in`, heading frame FLU (x forward, y left, z up), m/s.
-    pub v: [f32; 3],
-    /// Yaw rate, deg/s (counter-clockwise positive).
-    #[serde(default)]
-    pub yaw_rate_dps: f32,
 }
 
 /// An axis-aligned box in the world, for `final_position_within`.
@@ -311,12 +276,7 @@ impl Scenario {
     /// The operator's command at time `t` (s): `(v_in heading FLU m/s,
     /// yaw rate rad/s)` of the last segment with `from_s <= t`.
     pub fn command_at(&self, t: f64) -> (Vec3, f32) {
-        let seg = self
-            .commands
-            .iter()
-            .rev()
-            .find(|c| c.from_s <= t)
-            .unwrap_or(&self.commands[0]);
+        let seg = sepf_scenarios::segment_at(&self.commands, t);
         (Vec3::from_array(seg.v), seg.yaw_rate_dps.to_radians())
     }
 }
@@ -717,35 +677,6 @@ fn unquote_path(s: &str) -> String {
         .map(|p| p.trim().trim_matches('"').trim_matches('\'').to_string())
         .collect::<Vec<_>>()
         .join(".")
-}
-
-/// The built-in scenario suite: `(file name, TOML text)`, embedded at
-/// compile time. Obstacles are boxes only, so every file is self-contained.
-pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
-    macro_rules! s {
-        ($($f:literal),* $(,)?) => {
-            vec![$(($f, include_str!(concat!("../scenarios/", $f)))),*]
-        };
-    }
-    s![
-        "head_on.toml",
-        "oblique_30.toml",
-        "oblique_45.toml",
-        "oblique_60.toml",
-        "corner_diagonal.toml",
-        "corridor_end.toml",
-        "funnel_4m.toml",
-        "funnel_3m.toml",
-        "funnel_vertical.toml",
-        "hover_near_wall.toml",
-        "away_from_wall.toml",
-        "quad_head_on.toml",
-        "quad_corner.toml",
-        "quad_oblique_45.toml",
-        "delayed_head_on.toml",
-        "depth_head_on.toml",
-        "demo_room.toml",
-    ]
 }
 
 /// Parses every built-in scenario (file names `scenarios/<file>`).

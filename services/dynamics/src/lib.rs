@@ -4,7 +4,7 @@
 //! [`sepf_sim::VehicleModel::step`] (the function the lockstep runner calls),
 //! applying the latest `filter/reference` and braking to rest when it goes
 //! stale; publishes `vehicle/state` with ground-truth clearance on every
-//! tick. The logic lives in [`core`] (no IPC, unit tested); [`run`] wires it
+//! tick. The logic lives in [`vehicle`] (no IPC, unit tested); [`run`] wires it
 //! to iceoryx2 through `sepf-node`'s `EventLoop`, the only place it waits.
 //!
 //! # Publishing rate
@@ -29,7 +29,7 @@
 //! `references_non_finite`, `end_to_end_us`, `filter_to_dynamics_us`
 //! (`{p50, p90, p99, p999, max, count}`), `trajectory_rows`.
 
-pub mod core;
+pub mod vehicle;
 /// The stats file and latency summaries, shared by every service.
 pub use sepf_node::stats;
 pub mod trajectory;
@@ -47,9 +47,9 @@ use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
-use crate::core::{Dynamics, InputState, ReferenceOutcome, TickEvents};
 use crate::stats::{latency_histogram, record_ns, summary, RateMeter};
 use crate::trajectory::TrajectoryWriter;
+use crate::vehicle::{Dynamics, InputState, ReferenceOutcome, TickEvents};
 
 /// The service's name: the default process id and the stats file's
 /// `service`.
@@ -263,7 +263,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         scenario.vehicle.yaw_deg,
         scenario.filter.r_u,
         config.rate_hz,
-        core::substeps_for(
+        vehicle::substeps_for(
             (1.0 / config.rate_hz) as f32,
             scenario.vehicle.model.max_dt()
         ),
@@ -415,7 +415,7 @@ fn log_events(events: &TickEvents, dynamics: &Dynamics<'_>) {
         eprintln!(
             "stall: {:.0} ms since the last tick, integrated {:.0} ms",
             stall * 1e3,
-            core::MAX_TICK_DT_S * 1e3
+            vehicle::MAX_TICK_DT_S * 1e3
         );
     }
 }

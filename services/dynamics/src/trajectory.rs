@@ -15,7 +15,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use crate::core::Dynamics;
+use crate::vehicle::Dynamics;
 
 /// The CSV header line (without the newline).
 pub const HEADER: &str = "t_s,x,y,z,vx,vy,vz,yaw,clearance_m,vref_x,vref_y,vref_z,status";

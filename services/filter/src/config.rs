@@ -8,8 +8,8 @@ use sepf::{Aggregate, Params};
 use sepf_node::service::{check_domain_and_id, IdentityError};
 use serde_json::{json, Value};
 
-use crate::core::Timeouts;
 use crate::params::{resolve_params, ParamsError};
+use sepf_failsafe::filter::Timeouts;
 
 /// The default process id when neither `--id` nor `SEPF_PROCESS_ID` is set.
 pub const DEFAULT_ID: &str = "filter";
@@ -111,15 +111,16 @@ impl Args {
     /// Loads the scenario and parameter files and checks everything.
     pub fn resolve(&self) -> Result<FilterConfig, ConfigError> {
         check_domain_and_id(&self.domain, &self.id)?;
-        let scenario = match &self.scenario {
+        let scenario_params = match &self.scenario {
             Some(s) => Some(
-                sepf_sim::resolve::load_scenario_arg(s)
+                sepf_scenarios::read_scenario_arg(s)
+                    .and_then(|text| text.filter_params())
                     .map_err(|e| ConfigError::Scenario(e.to_string()))?,
             ),
             None => None,
         };
         let params = resolve_params(
-            scenario.as_ref().map(|s| &s.filter),
+            scenario_params.as_ref(),
             self.params.as_deref(),
             self.aggregate,
         )?;
@@ -155,8 +156,7 @@ impl FilterConfig {
     /// dynamics, which brakes on its own when references stop, keeps seeing
     /// the filter's brake.
     pub fn refresh_period(&self) -> Duration {
-        let t = &self.timeouts;
-        (t.cloud.min(t.command).min(t.state) / 2).max(Duration::from_millis(5))
+        self.timeouts.refresh_period()
     }
 
     /// The configuration as JSON (startup line, stats file).

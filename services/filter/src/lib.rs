@@ -2,10 +2,12 @@
 //! operator and the vehicle.
 //!
 //! Inputs `sensor/points` (latest wins), `operator/command`, `vehicle/state`;
-//! output `filter/reference`. The math is `sepf::Filter`; this crate adds
-//! the fail-safe rules of docs/specification.md ([`core`]), the parameter sources
-//! ([`params`]), the command line ([`config`]), the iceoryx2 loop
-//! ([`service`]) and the stats file ([`stats`]).
+//! output `filter/reference`. The math is `sepf::Filter` and the fail-safe
+//! rules (docs/specification.md, "Fail-safe rules") are
+//! `sepf_failsafe::filter` (shared with the lockstep simulator);
+//! this crate adds the parameter sources ([`params`]), the command line
+//! ([`config`]), the iceoryx2 loop ([`service`]) and the stats file
+//! ([`stats`]).
 //!
 //! Decisions documented here (the contract leaves them to the filter):
 //! - Freshness is by stamp: an input is fresh while
@@ -14,7 +16,9 @@
 //!   at once; one stamped more than 50 ms ahead of its arrival counts in
 //!   `future_stamps`, is used, and ages from its arrival.
 //! - `--scenario` and `--params` combine: defaults < scenario `[filter]` <
-//!   `--params` file (per parameter) < `--aggregate`.
+//!   `--params` file (per parameter) < `--aggregate`. Only the scenario's
+//!   `[filter]` table is read (`sepf-scenarios`, no simulator linked); its
+//!   other tables are checked by the services that use them.
 //! - A braking reference (every status but `Ok` and `NoCommand`) has
 //!   `v_ref = 0` and `yaw_rate = 0`; its diagnostics and `v_in` still show
 //!   what the step saw and what the pilot asked for.
@@ -26,14 +30,13 @@
 //! - The process id defaults to `filter`.
 
 pub mod config;
-pub mod core;
 pub mod params;
 pub mod service;
 pub mod stats;
 
 pub use config::{Args, ConfigError, FilterConfig};
 pub use sepf_node::service::Report;
-pub use service::{run, ServiceError};
+pub use service::{run, FilterLoop, FilterPorts, ServiceError};
 
 /// What `main` does with parsed arguments: resolve, run, exit status. Also
 /// the entry of `sepf __service sepf-filter` (the multi-call binary).

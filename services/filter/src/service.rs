@@ -1,37 +1,33 @@
-//! The filter's main loop over iceoryx2: receive, apply the rules of
-//! [`crate::core`], publish. Everything waits in the node crate's
+//! The filter's main loop over iceoryx2: receive, apply the fail-safe rules
+//! of `sepf_failsafe::filter`, publish. Everything waits in the node crate's
 //! `EventLoop`, so SIGINT/SIGTERM end it cleanly.
 //!
-//! When a reference is published:
-//! - on every new cloud (the newest of those queued: latest wins);
-//! - whenever the status or the command in use changes (a new command with
-//!   another `v_in`/yaw rate/deadman, a command or state timing out, ...),
-//!   re-running the step on the newest cloud still held;
-//! - while braking, at least every refresh period (half the shortest
-//!   timeout), so a stale input yields a steady brake even when nothing
-//!   arrives. Deadlines on the three inputs wake the loop the moment one
-//!   goes quiet; the refresh interval catches inputs that age by stamp.
-//! - once at start (NoCloud, a brake), so a dynamics that is already up
-//!   holds still.
+//! A reference is published when the rules say one is due
+//! (`sepf_failsafe::filter::PublishSchedule`: at start, on every new cloud
+//! (the newest of those queued: latest wins), on a change of status or
+//! command, and while braking every refresh period). Deadlines on the three
+//! inputs wake the loop the moment one goes quiet; the refresh interval
+//! catches inputs that age by stamp.
 
-use core::time::Duration;
+use std::time::Duration;
 
 use sepf_msgs::{
     monotonic_ns, OperatorCommand, ReferenceStatus, VehicleState, VelocityReference, FRAME_BODY_FLU,
 };
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContextError,
-    PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext,
+    NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
 };
 use serde_json::{json, Value};
 
-use crate::config::FilterConfig;
-use crate::core::{
-    check_stamp, points_as_vec3, Assessment, CloudInfo, EffectiveCommand, FilterCore, StampCheck,
-    Timed,
+use sepf_failsafe::filter::{
+    check_stamp, effective_stamp, points_as_vec3, CloudInfo, FailSafeFilter, PublishSchedule,
+    StampCheck, Timed,
 };
-use crate::stats::{self, FilterStats, CLOUD, COMMAND, INPUT_TOPICS, STATE};
+
+use crate::config::FilterConfig;
+use crate::stats::{self, FilterStats, Input, PerInput};
 
 /// The service could not run.
 #[derive(Debug, thiserror::Error)]
@@ -72,20 +68,12 @@ impl ServiceFailure for ServiceError {
     }
 }
 
-/// What the last published reference was about.
-#[derive(Debug, Clone, Copy)]
-struct LastPublished {
-    status: ReferenceStatus,
-    command: EffectiveCommand,
-    at_ns: u64,
-}
-
 /// First-occurrence log switches (one line per kind of event, then counts).
 #[derive(Debug, Default)]
 struct Logged {
-    first: [bool; 3],
-    stale: [bool; 3],
-    future: [bool; 3],
+    first: PerInput<bool>,
+    stale: PerInput<bool>,
+    future: PerInput<bool>,
     truncated: bool,
     nonfinite: bool,
     mismatch: bool,
@@ -93,13 +81,39 @@ struct Logged {
     publish_error: bool,
 }
 
-struct Service {
-    core: FilterCore,
+/// The filter's input and output ports.
+pub struct FilterPorts {
+    /// `sensor/points`.
+    pub clouds: CloudSubscriber,
+    /// `operator/command`.
+    pub commands: Subscriber<OperatorCommand>,
+    /// `vehicle/state`.
+    pub states: Subscriber<VehicleState>,
+    /// `filter/reference`.
+    pub references: Publisher<VelocityReference>,
+}
+
+impl FilterPorts {
+    /// Opens the four ports on `ctx`.
+    pub fn open(ctx: &NodeContext) -> Result<Self, PortError> {
+        Ok(Self {
+            clouds: ctx.cloud_subscriber()?,
+            commands: ctx.subscriber::<OperatorCommand>()?,
+            states: ctx.subscriber::<VehicleState>()?,
+            references: ctx.publisher::<VelocityReference>()?,
+        })
+    }
+}
+
+/// The filter between wake-ups: the fail-safe filter, the newest cloud
+/// held in shared memory, the counters. [`FilterLoop::cycle`] is the loop
+/// body [`run`] calls on every wake-up.
+pub struct FilterLoop {
+    core: FailSafeFilter,
     stats: FilterStats,
     /// The newest cloud, still in shared memory, while it is fresh.
     held: Option<CloudSample>,
-    last: Option<LastPublished>,
-    refresh_ns: u64,
+    schedule: PublishSchedule,
     logged: Logged,
 }
 
@@ -107,9 +121,45 @@ fn ms(ns: u64) -> f64 {
     ns as f64 / 1e6
 }
 
-impl Service {
-    fn note_stamp(&mut self, input: usize, taken_ns: u64, received_ns: u64, timeout: Duration) {
-        let topic = INPUT_TOPICS[input];
+impl FilterLoop {
+    /// The loop of `config`, nothing received yet.
+    pub fn new(config: &FilterConfig) -> Result<Self, ServiceError> {
+        let filter = sepf::Filter::new(config.params)?;
+        Ok(Self {
+            core: FailSafeFilter::new(filter, config.timeouts, config.max_points),
+            stats: FilterStats::new(),
+            held: None,
+            schedule: PublishSchedule::new(config.refresh_period()),
+            logged: Logged::default(),
+        })
+    }
+
+    /// One wake-up: takes what the `fired` inputs have queued, applies the
+    /// rules at the current time and publishes a reference when one is due;
+    /// returns the status in force. Missed deadlines and the refresh tick
+    /// need no handling of their own: every wake-up re-applies the rules.
+    pub fn cycle(
+        &mut self,
+        ports: &FilterPorts,
+        fired: PerInput<bool>,
+    ) -> Result<ReferenceStatus, TakeError> {
+        let new_cloud = fired.cloud && self.receive_clouds(&ports.clouds)?;
+        if fired.command {
+            self.receive_commands(&ports.commands)?;
+        }
+        if fired.state {
+            self.receive_states(&ports.states)?;
+        }
+        Ok(self.update(&ports.references, new_cloud))
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> &FilterStats {
+        &self.stats
+    }
+
+    fn note_stamp(&mut self, input: Input, taken_ns: u64, received_ns: u64, timeout: Duration) {
+        let topic = input.topic();
         match check_stamp(taken_ns, received_ns, timeout) {
             StampCheck::Ok => {}
             StampCheck::Stale => {
@@ -136,8 +186,8 @@ impl Service {
         }
     }
 
-    fn note_seq(&mut self, input: usize, seq: u64, event: SeqEvent) {
-        let topic = INPUT_TOPICS[input];
+    fn note_seq(&mut self, input: Input, seq: u64, event: SeqEvent) {
+        let topic = input.topic();
         match event {
             SeqEvent::First if !std::mem::replace(&mut self.logged.first[input], true) => {
                 eprintln!("{topic}: first sample, seq {seq}");
@@ -157,9 +207,9 @@ impl Service {
             let header = *sample.header();
             let received_ns = sample.received_ns();
             let len = sample.points().len();
-            self.note_seq(CLOUD, header.seq, sample.seq_event());
+            self.note_seq(Input::Cloud, header.seq, sample.seq_event());
             self.note_stamp(
-                CLOUD,
+                Input::Cloud,
                 header.stamp_taken_ns,
                 received_ns,
                 self.core.timeouts().cloud,
@@ -211,8 +261,8 @@ impl Service {
         let timeout = self.core.timeouts().command;
         let mut newest: Option<Received<OperatorCommand>> = None;
         commands.for_each(|r| {
-            self.note_seq(COMMAND, r.msg.seq, r.seq_event);
-            self.note_stamp(COMMAND, r.msg.stamp_taken_ns, r.received_ns, timeout);
+            self.note_seq(Input::Command, r.msg.seq, r.seq_event);
+            self.note_stamp(Input::Command, r.msg.stamp_taken_ns, r.received_ns, timeout);
             newest = Some(r);
         })?;
         if let Some(r) = newest {
@@ -228,8 +278,8 @@ impl Service {
         let timeout = self.core.timeouts().state;
         let mut newest: Option<Received<VehicleState>> = None;
         states.for_each(|r| {
-            self.note_seq(STATE, r.msg.seq, r.seq_event);
-            self.note_stamp(STATE, r.msg.stamp_taken_ns, r.received_ns, timeout);
+            self.note_seq(Input::State, r.msg.seq, r.seq_event);
+            self.note_stamp(Input::State, r.msg.stamp_taken_ns, r.received_ns, timeout);
             newest = Some(r);
         })?;
         if let Some(r) = newest {
@@ -241,26 +291,12 @@ impl Service {
         Ok(())
     }
 
-    /// Whether a reference is due at `now_ns` (see the module docs).
-    fn due(&self, a: &Assessment, now_ns: u64, new_cloud: bool) -> bool {
-        let Some(last) = self.last else {
-            return true;
-        };
-        new_cloud
-            || a.status != last.status
-            || a.command != last.command
-            || (a.status.is_braking() && now_ns.saturating_sub(last.at_ns) >= self.refresh_ns)
-    }
-
     fn describe(&self, now_ns: u64) -> String {
         let i = &self.core.inputs;
         let age = |stamp: u64, received: u64| {
             format!(
                 "{:.0} ms",
-                ms(age_ns(
-                    now_ns,
-                    crate::core::effective_stamp(stamp, received)
-                ))
+                ms(age_ns(now_ns, effective_stamp(stamp, received)))
             )
         };
         let cloud = i.cloud.map_or("none".into(), |c| {
@@ -301,7 +337,7 @@ impl Service {
             // used again (its header facts stay for the references).
             self.held = None;
         }
-        if !self.due(&a, now_ns, new_cloud) {
+        if !self.schedule.is_due(&a, now_ns, new_cloud) {
             return a.status;
         }
         let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
@@ -312,7 +348,7 @@ impl Service {
         if new_cloud && computed.assessment.cloud_usable {
             self.note_cloud_step(&r);
         }
-        let previous = self.last.map(|l| l.status);
+        let previous = self.schedule.last().map(|l| l.status);
         if previous != Some(status) {
             eprintln!(
                 "status {} -> {} ({})",
@@ -336,11 +372,7 @@ impl Service {
                 }
             }
         }
-        self.last = Some(LastPublished {
-            status,
-            command: computed.assessment.command,
-            at_ns: now_ns,
-        });
+        self.schedule.published(&computed.assessment, now_ns);
         status
     }
 
@@ -369,7 +401,7 @@ impl Service {
 /// Runs the filter service until SIGINT/SIGTERM (or a failure), then writes
 /// the stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
 pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
-    let filter = sepf::Filter::new(config.params)?;
+    let mut svc = FilterLoop::new(config)?;
     eprintln!(
         "sepf-filter {}: config {}",
         env!("CARGO_PKG_VERSION"),
@@ -379,63 +411,54 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         eprintln!("termination requested during setup");
         return Ok(Report::setup_interrupted(Value::Null));
     };
-    let clouds = ctx.cloud_subscriber()?;
-    let commands = ctx.subscriber::<OperatorCommand>()?;
-    let states = ctx.subscriber::<VehicleState>()?;
-    let references = ctx.publisher::<VelocityReference>()?;
+    let ports = FilterPorts::open(&ctx)?;
+    let FilterPorts {
+        clouds,
+        commands,
+        states,
+        references,
+    } = &ports;
 
     let event_loop = EventLoop::with_heartbeat(&ctx, config.heartbeat)?;
-    event_loop.track_cloud(&clouds);
-    event_loop.track(&commands);
-    event_loop.track(&states);
+    event_loop.track_cloud(clouds);
+    event_loop.track(commands);
+    event_loop.track(states);
     let t = config.timeouts;
-    let cloud_wake = event_loop.attach_deadline(&clouds, t.cloud)?;
-    let command_wake = event_loop.attach_deadline(&commands, t.command)?;
-    let state_wake = event_loop.attach_deadline(&states, t.state)?;
-    let refresh = config.refresh_period();
-    let _refresh_tick = event_loop.attach_interval(refresh)?;
+    let cloud_wake = event_loop.attach_deadline(clouds, t.cloud)?;
+    let command_wake = event_loop.attach_deadline(commands, t.command)?;
+    let state_wake = event_loop.attach_deadline(states, t.state)?;
+    let _refresh_tick = event_loop.attach_interval(config.refresh_period())?;
 
-    let mut svc = Service {
-        core: FilterCore::new(filter, t, config.max_points),
-        stats: FilterStats::new(),
-        held: None,
-        last: None,
-        refresh_ns: u64::try_from(refresh.as_nanos()).unwrap_or(u64::MAX),
-        logged: Logged::default(),
-    };
     event_loop.set_ready();
     eprintln!("ready");
-    let status = svc.update(&references, false);
+    let status = svc.update(references, false);
     event_loop.set_degraded(status != ReferenceStatus::Ok);
 
     let mut failure: Option<ServiceError> = None;
     let exit = event_loop.run(|wake| {
-        let mut new_cloud = false;
-        let received = (|| -> Result<(), TakeError> {
-            if wake.fired(&cloud_wake) {
-                new_cloud = svc.receive_clouds(&clouds)?;
+        let fired = PerInput {
+            cloud: wake.fired(&cloud_wake),
+            command: wake.fired(&command_wake),
+            state: wake.fired(&state_wake),
+        };
+        match svc.cycle(&ports, fired) {
+            Ok(status) => {
+                event_loop.set_degraded(status != ReferenceStatus::Ok);
+                Flow::Continue
             }
-            if wake.fired(&command_wake) {
-                svc.receive_commands(&commands)?;
+            Err(e) => {
+                failure = Some(e.into());
+                Flow::Stop
             }
-            if wake.fired(&state_wake) {
-                svc.receive_states(&states)?;
-            }
-            Ok(())
-        })();
-        if let Err(e) = received {
-            failure = Some(e.into());
-            return Flow::Stop;
         }
-        // Missed deadlines and the refresh tick need no handling of their
-        // own: every wake-up re-applies the rules at the current time.
-        let status = svc.update(&references, new_cloud);
-        event_loop.set_degraded(status != ReferenceStatus::Ok);
-        Flow::Continue
     });
     svc.held = None;
 
-    let seq = [clouds.stats(), commands.stats(), states.stats()];
+    let seq = PerInput {
+        cloud: clouds.stats(),
+        command: commands.stats(),
+        state: states.stats(),
+    };
     let doc = stats::stats_json(
         &config.id,
         seq,

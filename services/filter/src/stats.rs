@@ -19,19 +19,74 @@ pub const STATUSES: [ReferenceStatus; 7] = [
     ReferenceStatus::StaleState,
 ];
 
-/// The three inputs, index order of the per-input counters below.
-pub const INPUT_TOPICS: [&str; 3] = [
-    SENSOR_POINTS.service,
-    OPERATOR_COMMAND.service,
-    VEHICLE_STATE.service,
-];
+/// The filter's three inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Input {
+    /// `sensor/points`.
+    Cloud,
+    /// `operator/command`.
+    Command,
+    /// `vehicle/state`.
+    State,
+}
 
-/// Index of `sensor/points` in [`INPUT_TOPICS`].
-pub const CLOUD: usize = 0;
-/// Index of `operator/command` in [`INPUT_TOPICS`].
-pub const COMMAND: usize = 1;
-/// Index of `vehicle/state` in [`INPUT_TOPICS`].
-pub const STATE: usize = 2;
+impl Input {
+    /// Every input, in the order the stats document lists them.
+    pub const ALL: [Input; 3] = [Input::Cloud, Input::Command, Input::State];
+
+    /// The input's topic (its iceoryx2 service name).
+    pub const fn topic(self) -> &'static str {
+        match self {
+            Input::Cloud => SENSOR_POINTS.service,
+            Input::Command => OPERATOR_COMMAND.service,
+            Input::State => VEHICLE_STATE.service,
+        }
+    }
+}
+
+/// One value per input.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PerInput<T> {
+    /// For `sensor/points`.
+    pub cloud: T,
+    /// For `operator/command`.
+    pub command: T,
+    /// For `vehicle/state`.
+    pub state: T,
+}
+
+impl<T> core::ops::Index<Input> for PerInput<T> {
+    type Output = T;
+
+    fn index(&self, input: Input) -> &T {
+        match input {
+            Input::Cloud => &self.cloud,
+            Input::Command => &self.command,
+            Input::State => &self.state,
+        }
+    }
+}
+
+impl<T> core::ops::IndexMut<Input> for PerInput<T> {
+    fn index_mut(&mut self, input: Input) -> &mut T {
+        match input {
+            Input::Cloud => &mut self.cloud,
+            Input::Command => &mut self.command,
+            Input::State => &mut self.state,
+        }
+    }
+}
+
+impl<T> PerInput<T> {
+    /// `f` of every input's value.
+    pub fn map<U>(&self, f: impl Fn(&T) -> U) -> PerInput<U> {
+        PerInput {
+            cloud: f(&self.cloud),
+            command: f(&self.command),
+            state: f(&self.state),
+        }
+    }
+}
 
 /// Counters of one run.
 #[derive(Debug, Clone)]
@@ -43,9 +98,9 @@ pub struct FilterStats {
     /// References sent per status (index = raw status).
     pub statuses: [u64; 7],
     /// Samples already older than their timeout on arrival, per input.
-    pub stale_stamps: [u64; 3],
+    pub stale_stamps: PerInput<u64>,
     /// Samples stamped more than 50 ms ahead of their arrival, per input.
-    pub future_stamps: [u64; 3],
+    pub future_stamps: PerInput<u64>,
     /// Clouds with no points (valid: nothing in range).
     pub empty_clouds: u64,
     /// Clouds longer than `--max-points`.
@@ -75,8 +130,8 @@ impl FilterStats {
             references_published: 0,
             publish_errors: 0,
             statuses: [0; 7],
-            stale_stamps: [0; 3],
-            future_stamps: [0; 3],
+            stale_stamps: PerInput::default(),
+            future_stamps: PerInput::default(),
             empty_clouds: 0,
             clouds_truncated: 0,
             points_truncated: 0,
@@ -128,20 +183,19 @@ impl FilterStats {
     }
 }
 
-fn per_topic(values: [u64; 3]) -> Value {
+fn per_topic(values: PerInput<u64>) -> Value {
     Value::Object(
-        INPUT_TOPICS
+        Input::ALL
             .iter()
-            .zip(values)
-            .map(|(t, n)| (t.to_string(), json!(n)))
+            .map(|i| (i.topic().to_string(), json!(values[*i])))
             .collect(),
     )
 }
 
 /// The stats document: `{"id", "pid", "received", "lost", ...}` with the
 /// per-topic maps keyed by service name. `seq` holds the subscribers'
-/// counters in [`INPUT_TOPICS`] order; `extra` is merged in last (config).
-pub fn stats_json(id: &str, seq: [SeqStats; 3], stats: &FilterStats, extra: Value) -> Value {
+/// counters; `extra` is merged in last (config).
+pub fn stats_json(id: &str, seq: PerInput<SeqStats>, stats: &FilterStats, extra: Value) -> Value {
     let mut doc = json!({
         "id": id,
         "pid": std::process::id(),
@@ -178,16 +232,15 @@ mod tests {
         s.count_status(ReferenceStatus::StaleCloud);
         s.record_compute(12_345);
         s.record_compute(0);
-        s.stale_stamps[CLOUD] = 2;
-        let seq = [
-            SeqStats {
+        s.stale_stamps[Input::Cloud] = 2;
+        let seq = PerInput {
+            cloud: SeqStats {
                 received: 10,
                 lost: 1,
                 ..Default::default()
             },
-            SeqStats::default(),
-            SeqStats::default(),
-        ];
+            ..Default::default()
+        };
         let doc = stats_json("filter", seq, &s, json!({"max_points": 5}));
         assert_eq!(doc["id"], "filter");
         assert_eq!(doc["received"]["sensor/points"], 10);

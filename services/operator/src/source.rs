@@ -8,7 +8,7 @@
 use core::time::Duration;
 
 use glam::Vec3;
-use sepf_sim::scenario::{CommandSegment, Scenario};
+use sepf_scenarios::{segment_at, CommandScript, CommandSegment};
 
 pub use crate::command::{CommandSource, InputFlow, PilotCommand};
 use crate::gamepad::GamepadMap;
@@ -97,10 +97,14 @@ impl SourceKind {
                     name: "script",
                     what: "--scenario",
                 })?;
-                let scenario = sepf_sim::resolve::load_scenario_arg(arg)
+                let text = sepf_scenarios::read_scenario_arg(arg)
                     .map_err(|e| SourceError::Scenario(e.to_string()))?;
-                Ok(Box::new(ScriptSource::from_scenario(
-                    &scenario,
+                let script = text
+                    .command_script()
+                    .map_err(|e| SourceError::Scenario(e.to_string()))?;
+                Ok(Box::new(ScriptSource::from_script(
+                    &script,
+                    &text.file,
                     options.looping,
                 )?))
             }
@@ -203,13 +207,16 @@ impl ScriptSource {
         })
     }
 
-    /// The script of `scenario` (already validated by its loader).
-    pub fn from_scenario(scenario: &Scenario, looping: bool) -> Result<Self, ScriptError> {
-        let mut s = Self::new(scenario.commands.clone(), scenario.duration_s, looping)?;
+    /// The script of a scenario read from `file`.
+    pub fn from_script(
+        script: &CommandScript,
+        file: &str,
+        looping: bool,
+    ) -> Result<Self, ScriptError> {
+        let mut s = Self::new(script.commands.clone(), script.duration_s, looping)?;
         s.label = format!(
-            "scenario {:?} ({}), {} segments",
-            scenario.name,
-            scenario.file,
+            "scenario {:?} ({file}), {} segments",
+            script.name,
             s.segments.len()
         );
         Ok(s)
@@ -246,12 +253,8 @@ impl ScriptSource {
             }
             ts %= total;
         }
-        let seg = self
-            .segments
-            .iter()
-            .rev()
-            .find(|s| s.from_s <= ts)
-            .unwrap_or(&self.segments[0]);
+        // The lookup the lockstep runner's script uses too.
+        let seg = segment_at(&self.segments, ts);
         PilotCommand {
             v_in: Vec3::from_array(seg.v),
             yaw_rate: seg.yaw_rate_dps.to_radians(),
@@ -367,23 +370,32 @@ yaw_rate_dps = -90.0
     }
 
     #[test]
-    fn agrees_with_the_scenario_within_its_duration() {
-        let scenario =
-            Scenario::from_toml_str(SCRIPTED, "scripted.toml", std::path::Path::new(".")).unwrap();
-        assert_eq!(scenario.commands.len(), 3);
-        let mut src = ScriptSource::from_scenario(&scenario, false).unwrap();
-        // Whole milliseconds, so `t` is exact in both f64 and Duration.
+    fn plays_a_scenario_file_script() {
+        let text = sepf_scenarios::ScenarioText {
+            file: "scripted.toml".into(),
+            base_dir: ".".into(),
+            text: SCRIPTED.into(),
+        };
+        let script = text.command_script().unwrap();
+        assert_eq!(script.commands.len(), 3);
+        let mut src = ScriptSource::from_script(&script, &text.file, false).unwrap();
+        assert!(
+            src.describe().contains("scripted.toml"),
+            "{}",
+            src.describe()
+        );
         for ms in (0..4000).step_by(5) {
-            let (v, yaw) = scenario.command_at(ms as f64 / 1000.0);
+            let t = ms as f64 / 1000.0;
+            let seg = segment_at(&script.commands, t);
             let c = src.command(Duration::from_millis(ms)).unwrap();
             assert_eq!(
                 (c.v_in, c.yaw_rate, c.deadman),
-                (v, yaw, true),
+                (Vec3::from_array(seg.v), seg.yaw_rate_dps.to_radians(), true),
                 "t = {ms} ms"
             );
         }
         assert_eq!(
-            src.command(secs(scenario.duration_s)),
+            src.command(secs(script.duration_s)),
             Some(PilotCommand::RELEASED)
         );
     }

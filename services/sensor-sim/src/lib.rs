@@ -4,7 +4,7 @@
 //! [`sepf_sim::Sensor::scan`], the function the lockstep runner calls) from
 //! the latest `vehicle/state` at a fixed rate from a WaitSet interval, and
 //! publishes each cloud on `sensor/points` with a [`sepf_msgs::CloudHeader`].
-//! The logic lives in [`core`] (no IPC, unit tested; frame and stamp rules
+//! The logic lives in [`scanner`] (no IPC, unit tested; frame and stamp rules
 //! are documented there); [`run`] wires it to iceoryx2 through `sepf-node`.
 //!
 //! # Memory
@@ -22,7 +22,7 @@
 //! `scans_from_start_pose`, `invalid_states`, `scan_us` and `publish_us`
 //! (`{p50, p90, p99, p999, max, count}`).
 
-pub mod core;
+pub mod scanner;
 /// The stats file and latency summaries, shared by every service.
 pub use sepf_node::stats;
 
@@ -38,7 +38,7 @@ use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
-use crate::core::{PoseSource, SensorSim};
+use crate::scanner::{PoseSource, SensorSim};
 use crate::stats::{latency_histogram, record_ns, summary, RateMeter};
 
 /// The service's name: the default process id and the stats file's

@@ -74,6 +74,7 @@ impl Rule {
             },
             no_filter: rule == Some(Rule::None),
             seed,
+            ..RunOptions::default()
         }
     }
 }

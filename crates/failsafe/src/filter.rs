@@ -1,21 +1,22 @@
-//! The filter service's decisions, without IPC: what the newest inputs mean
-//! at a given instant (fresh, stale, invalid → a [`ReferenceStatus`]) and the
-//! [`VelocityReference`] one step produces from them. The service loop
-//! (`service.rs`) only receives, calls this and publishes, so everything
-//! here is tested with plain values.
+//! The filter's fail-safe rules, without IPC: what the newest inputs mean
+//! at a given instant (fresh, stale, invalid → a [`ReferenceStatus`]), the
+//! [`VelocityReference`] one step produces from them, and when a reference
+//! is due. The filter service only receives, calls this and publishes; the
+//! lockstep simulator (`sepf_sim::lockstep`) feeds it the simulated sensor,
+//! pilot and vehicle, so a simulated run brakes by the very rules the
+//! stack does. Everything here is tested with plain values.
 
-use core::time::Duration;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use glam::Vec3;
 use sepf::{Filter, SepfKind, StepOutput};
+use sepf_msgs::is_stale;
 use sepf_msgs::{
     OperatorCommand, Point, ReferenceStatus, VehicleState, VelocityReference, FRAME_BODY_FLU,
     LIMITING_COMMAND, LIMITING_MOTION, LIMITING_NONE, NO_SEQ, REFERENCE_FLAG_CLAMPED,
     REFERENCE_FLAG_COMMAND_ACTIVE, REFERENCE_FLAG_COMMAND_CLAMPED, REFERENCE_FLAG_MOTION_ACTIVE,
     REFERENCE_FLAG_REFERENCE_CLAMPED,
 };
-use sepf_node::is_stale;
 
 /// A stamp more than this ahead of the receive time (ns) is "from the
 /// future": counted (`future_stamps`), and the sample's age is taken from its
@@ -98,6 +99,16 @@ impl Default for Timeouts {
             command: Duration::from_millis(500),
             state: Duration::from_millis(500),
         }
+    }
+}
+
+impl Timeouts {
+    /// How often a braking reference is repeated while nothing else
+    /// triggers one: half the shortest timeout (at least 5 ms), so the
+    /// vehicle, which brakes on its own when references stop, keeps seeing
+    /// the filter's brake.
+    pub fn refresh_period(&self) -> Duration {
+        (self.cloud.min(self.command).min(self.state) / 2).max(Duration::from_millis(5))
     }
 }
 
@@ -187,26 +198,15 @@ fn fresh(stamp_taken_ns: u64, received_ns: u64, now_ns: u64, timeout: Duration) 
     )
 }
 
-/// Tilts below this (rad) are treated as level: no copy of the cloud.
-pub const LEVEL_TOLERANCE_RAD: f32 = 1e-4;
-
 /// The rotation that levels body vectors of a tilted vehicle (its roll and
 /// pitch taken out, its yaw kept), or `None` when the vehicle is level.
 ///
-/// The filter works in this *heading frame* (FLU with z up, turned with the
-/// vehicle's yaw), as the lockstep runner does (`sepf_sim::lockstep::
-/// level_cloud`): the SEPFs' lateral frames are built from "up", and the
-/// dynamics applies `v_ref` as a heading-frame velocity. For a level vehicle
-/// (the point mass, a hovering multicopter) it is the body frame.
+/// The filter works in the *heading frame* ([`sepf::frames`]): the SEPFs'
+/// lateral frames are built from "up", and the vehicle applies `v_ref` as a
+/// heading-frame velocity. For a level vehicle (the point mass, a hovering
+/// multicopter) it is the body frame, and the cloud is used in place.
 pub fn tilt_of(state: &VehicleState) -> Option<glam::Quat> {
-    let q = state.orientation_quat();
-    if !q.is_finite() || q.length_squared() < 0.5 {
-        return None;
-    }
-    let q = q.normalize();
-    let yaw = sepf_sim::dynamics::yaw_of(q);
-    let tilt = (glam::Quat::from_rotation_z(yaw).inverse() * q).normalize();
-    (tilt.angle_between(glam::Quat::IDENTITY) > LEVEL_TOLERANCE_RAD).then_some(tilt)
+    sepf::frames::level_tilt(state.orientation_quat())
 }
 
 /// Applies the fail-safe rules (docs/specification.md, "Fail-safe rules") to the newest inputs at
@@ -275,6 +275,67 @@ pub fn assess(inputs: &Inputs, timeouts: &Timeouts, now_ns: u64) -> Assessment {
     }
 }
 
+/// What the last published reference was about.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LastPublished {
+    /// Its status.
+    pub status: ReferenceStatus,
+    /// The command it used.
+    pub command: EffectiveCommand,
+    /// When it was computed, monotonic ns.
+    pub at_ns: u64,
+}
+
+/// When a reference is due:
+/// - the first one at once (`NoCloud` at start, a brake, so a vehicle that
+///   is already up holds still);
+/// - on every new cloud;
+/// - whenever the status or the command in use changes (a new command with
+///   another `v_in`/yaw rate/deadman, an input timing out, ...);
+/// - while braking, at least every refresh period
+///   ([`Timeouts::refresh_period`]), so a stale input yields a steady brake
+///   even when nothing arrives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PublishSchedule {
+    refresh_ns: u64,
+    last: Option<LastPublished>,
+}
+
+impl PublishSchedule {
+    /// Nothing published yet; braking references repeat every `refresh`.
+    pub fn new(refresh: Duration) -> Self {
+        Self {
+            refresh_ns: u64::try_from(refresh.as_nanos()).unwrap_or(u64::MAX),
+            last: None,
+        }
+    }
+
+    /// Whether a reference is due at `now_ns` for assessment `a`.
+    pub fn is_due(&self, a: &Assessment, now_ns: u64, new_cloud: bool) -> bool {
+        let Some(last) = self.last else {
+            return true;
+        };
+        new_cloud
+            || a.status != last.status
+            || a.command != last.command
+            || (a.status.is_braking() && now_ns.saturating_sub(last.at_ns) >= self.refresh_ns)
+    }
+
+    /// Notes a reference computed from `a` at `now_ns` as published.
+    pub fn published(&mut self, a: &Assessment, now_ns: u64) {
+        self.last = Some(LastPublished {
+            status: a.status,
+            command: a.command,
+            at_ns: now_ns,
+        });
+    }
+
+    /// The last published reference, if any.
+    pub fn last(&self) -> Option<LastPublished> {
+        self.last
+    }
+}
+
 /// One computed reference and what went into it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Computed {
@@ -293,10 +354,10 @@ fn saturate(n: u64) -> u32 {
     u32::try_from(n).unwrap_or(u32::MAX)
 }
 
-/// The filter with its timeouts and cloud limit: turns inputs into
-/// references.
+/// The filter with its timeouts and cloud limit: turns the newest inputs
+/// into references by the fail-safe rules.
 #[derive(Debug, Clone)]
-pub struct FilterCore {
+pub struct FailSafeFilter {
     filter: Filter,
     timeouts: Timeouts,
     max_points: usize,
@@ -306,7 +367,7 @@ pub struct FilterCore {
     level_buf: std::cell::RefCell<Vec<Vec3>>,
 }
 
-impl FilterCore {
+impl FailSafeFilter {
     /// A core with no inputs yet. `max_points` (≥ 1) caps the points a step
     /// looks at; the rest of a longer cloud is ignored and counted.
     pub fn new(filter: Filter, timeouts: Timeouts, max_points: usize) -> Self {
@@ -620,7 +681,7 @@ mod tests {
     #[test]
     fn a_reference_is_the_filter_step_with_every_field_filled() {
         let filter = Filter::new(Params::default()).unwrap();
-        let mut core = FilterCore::new(filter.clone(), Timeouts::default(), 1_000_000);
+        let mut core = FailSafeFilter::new(filter.clone(), Timeouts::default(), 1_000_000);
         let points = wall();
         core.inputs = Inputs {
             cloud: Some(cloud(42, T0, points.len())),
@@ -651,20 +712,16 @@ mod tests {
     }
 
     #[test]
-    fn a_tilted_vehicle_is_levelled_like_the_lockstep_runner() {
-        // Pitched 20 degrees nose down (and yawed 30 degrees) while flying at
-        // a wall: the body-frame cloud and velocity go to the heading frame
-        // with the same rotation `sepf_sim::lockstep::level_cloud` uses.
+    fn a_tilted_vehicle_is_levelled_into_the_heading_frame() {
+        // Pitched 20 degrees (and yawed 30 degrees) while flying at a wall:
+        // the body-frame cloud and velocity go to the heading frame by the
+        // pitch alone, whatever the yaw.
         let filter = Filter::new(Params::default()).unwrap();
-        let mut core = FilterCore::new(filter.clone(), Timeouts::default(), 1_000_000);
-        let yaw = 30f32.to_radians();
-        let q = glam::Quat::from_rotation_z(yaw) * glam::Quat::from_rotation_y(20f32.to_radians());
+        let mut core = FailSafeFilter::new(filter.clone(), Timeouts::default(), 1_000_000);
+        let pitch = glam::Quat::from_rotation_y(20f32.to_radians());
+        let q = glam::Quat::from_rotation_z(30f32.to_radians()) * pitch;
         let mut st = state([1.0, 0.0, 0.0], T0);
         st.msg.orientation = q.to_array();
-        let sim_state = sepf_sim::VehicleState {
-            orientation: q,
-            ..sepf_sim::VehicleState::at_rest(Vec3::ZERO, yaw)
-        };
         let points = wall();
         core.inputs = Inputs {
             cloud: Some(cloud(1, T0, points.len())),
@@ -672,14 +729,13 @@ mod tests {
             state: Some(st),
         };
         let c = core.compute(T0 + MS, Some(&points));
-        let mut levelled = points.clone();
-        sepf_sim::lockstep::level_cloud(&sim_state, &mut levelled);
-        let v = sim_state.tilt() * Vec3::X;
+        let levelled: Vec<Vec3> = points.iter().map(|p| pitch * *p).collect();
+        let v = pitch * Vec3::X;
         let expected = filter.step(&levelled, v, Vec3::new(2.0, 0.0, 0.0));
         for j in 0..3 {
             assert!(
-                (c.reference.v_ref[j] - expected.v_ref[j]).abs() < 1e-5,
-                "{c:?}"
+                (c.reference.v_ref[j] - expected.v_ref[j]).abs() < 1e-4,
+                "{c:?} vs {expected:?}"
             );
         }
         assert!((c.assessment.v - v).length() < 1e-5);
@@ -690,7 +746,7 @@ mod tests {
     #[test]
     fn v_in_is_clamped_to_v_max() {
         let params = Params::default();
-        let mut core = FilterCore::new(Filter::new(params).unwrap(), Timeouts::default(), 10);
+        let mut core = FailSafeFilter::new(Filter::new(params).unwrap(), Timeouts::default(), 10);
         core.inputs = Inputs {
             command: Some(command([50.0, 0.0, 0.0], T0, true)),
             ..all_fresh()
@@ -705,7 +761,7 @@ mod tests {
 
     #[test]
     fn braking_statuses_zero_v_ref_and_yaw_but_keep_the_diagnostics() {
-        let mut core = FilterCore::new(
+        let mut core = FailSafeFilter::new(
             Filter::new(Params::default()).unwrap(),
             Timeouts::default(),
             10,

@@ -22,17 +22,16 @@
 //! ([`SimState::body_velocity`]), as the contract says.
 //!
 //! # Fail-safe
-//! The reference is *fresh* while its receive time (monotonic, this process)
-//! is at most `reference_timeout` old; otherwise (and before the first one)
-//! the vehicle is commanded `v_ref = 0`, yaw rate 0: it brakes to rest and
-//! hovers. The receive time rather than the publisher's stamp is used so a
-//! peer whose stamps are off cannot keep a reference alive.
+//! `sepf_failsafe::vehicle::ReferenceHold`, the rule the lockstep runner
+//! applies too: the reference is *fresh* while its receive time (monotonic,
+//! this process) is at most `reference_timeout` old; otherwise (and before
+//! the first one) the vehicle is commanded `v_ref = 0`, yaw rate 0: it
+//! brakes to rest and hovers.
 
-use glam::Vec3;
+use sepf_failsafe::vehicle::ReferenceHold;
 use sepf_msgs::{
     ReferenceStatus, VelocityReference, NO_SEQ, STATE_FLAG_COLLIDED, STATE_FLAG_SIMULATED,
 };
-use sepf_node::is_stale;
 use sepf_sim::dynamics::VehicleState as SimState;
 use sepf_sim::{Command, Scenario, VehicleModel, World};
 
@@ -40,48 +39,7 @@ use sepf_sim::{Command, Scenario, VehicleModel, World};
 /// 200 Hz: longer gaps are stalls (the host was busy), not the loop's rate.
 pub const MAX_TICK_DT_S: f32 = 0.05;
 
-/// What the vehicle is being told to do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum InputState {
-    /// No reference received yet: braking.
-    NoReference,
-    /// The latest reference is fresh and applied.
-    Fresh,
-    /// The latest reference is older than the timeout: braking.
-    Stale,
-}
-
-impl InputState {
-    /// Whether the vehicle is braking because of this state.
-    pub const fn is_braking(self) -> bool {
-        !matches!(self, Self::Fresh)
-    }
-}
-
-/// The latest valid reference received.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HeldReference {
-    /// Its `seq`.
-    pub seq: u64,
-    /// When this process received it, monotonic ns.
-    pub received_ns: u64,
-    /// Velocity reference, heading frame FLU, m/s.
-    pub v_ref: Vec3,
-    /// Yaw rate, rad/s.
-    pub yaw_rate: f32,
-    /// The filter's raw `status`.
-    pub status: u32,
-}
-
-/// What a reference did when offered to [`Dynamics::on_reference`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ReferenceOutcome {
-    /// Held; applied from the next tick on.
-    Accepted,
-    /// Refused: `v_ref` or the yaw rate is not finite. The previous reference
-    /// stays (and ages out normally).
-    NonFinite,
-}
+pub use sepf_failsafe::vehicle::{HeldReference, InputState, ReferenceOutcome};
 
 /// What happened during one tick that deserves a log line.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -130,11 +88,9 @@ pub struct Dynamics<'w> {
     model: VehicleModel,
     world: &'w World,
     r_u: f32,
-    timeout: core::time::Duration,
     state: SimState,
     last_tick_ns: u64,
-    held: Option<HeldReference>,
-    input: InputState,
+    hold: ReferenceHold,
     command: Command,
     clearance_m: f32,
     collided: bool,
@@ -161,11 +117,9 @@ impl<'w> Dynamics<'w> {
             model: scenario.vehicle.model,
             world: &scenario.world,
             r_u,
-            timeout: reference_timeout,
             state,
             last_tick_ns: now_ns,
-            held: None,
-            input: InputState::NoReference,
+            hold: ReferenceHold::new(reference_timeout),
             command: Command::default(),
             clearance_m,
             collided,
@@ -191,20 +145,12 @@ impl<'w> Dynamics<'w> {
         reference: &VelocityReference,
         received_ns: u64,
     ) -> ReferenceOutcome {
-        let v_ref = reference.v_ref_vec3();
-        if !v_ref.is_finite() || !reference.yaw_rate.is_finite() {
-            self.metrics.references_non_finite += 1;
-            return ReferenceOutcome::NonFinite;
+        let outcome = self.hold.offer(reference, received_ns);
+        match outcome {
+            ReferenceOutcome::Accepted => self.metrics.references_accepted += 1,
+            ReferenceOutcome::NonFinite => self.metrics.references_non_finite += 1,
         }
-        self.metrics.references_accepted += 1;
-        self.held = Some(HeldReference {
-            seq: reference.seq,
-            received_ns,
-            v_ref,
-            yaw_rate: reference.yaw_rate,
-            status: reference.status,
-        });
-        ReferenceOutcome::Accepted
+        outcome
     }
 
     /// Integrates from the previous tick to `now_ns` with the command the
@@ -212,25 +158,15 @@ impl<'w> Dynamics<'w> {
     pub fn tick(&mut self, now_ns: u64) -> TickEvents {
         let mut events = TickEvents::default();
 
-        let input = match &self.held {
-            None => InputState::NoReference,
-            Some(held) if is_stale(now_ns, held.received_ns, self.timeout) => InputState::Stale,
-            Some(_) => InputState::Fresh,
-        };
-        if input != self.input {
-            events.input_change = Some((self.input, input));
-            if self.input == InputState::Fresh && input == InputState::Stale {
+        let (command, previous) = self.hold.command_at(now_ns);
+        self.command = command;
+        if let Some(before) = previous {
+            let input = self.hold.input();
+            events.input_change = Some((before, input));
+            if before == InputState::Fresh && input == InputState::Stale {
                 self.metrics.stale_transitions += 1;
             }
-            self.input = input;
         }
-        self.command = match (input, &self.held) {
-            (InputState::Fresh, Some(held)) => Command {
-                v_ref: held.v_ref,
-                yaw_rate: held.yaw_rate,
-            },
-            _ => Command::default(),
-        };
 
         let measured_s = now_ns.saturating_sub(self.last_tick_ns) as f64 * 1e-9;
         self.last_tick_ns = now_ns;
@@ -286,10 +222,7 @@ impl<'w> Dynamics<'w> {
             yaw_rate: self.state.yaw_rate,
             clearance_m: self.clearance_m,
             flags,
-            reference_seq: match (self.input, &self.held) {
-                (InputState::Fresh, Some(held)) => held.seq,
-                _ => NO_SEQ,
-            },
+            reference_seq: self.hold.applied().map_or(NO_SEQ, |held| held.seq),
             ..Default::default()
         }
     }
@@ -306,12 +239,12 @@ impl<'w> Dynamics<'w> {
 
     /// The input state of the last tick.
     pub fn input(&self) -> InputState {
-        self.input
+        self.hold.input()
     }
 
     /// The latest valid reference received (fresh or not).
     pub fn held_reference(&self) -> Option<&HeldReference> {
-        self.held.as_ref()
+        self.hold.held()
     }
 
     /// Ground-truth clearance at the last tick, m.
@@ -334,7 +267,7 @@ impl<'w> Dynamics<'w> {
     /// (`ok`, `no-cloud`, ... ; `status-N` for a value this build does not
     /// know).
     pub fn status_word(&self) -> std::borrow::Cow<'static, str> {
-        match (self.input, &self.held) {
+        match (self.hold.input(), self.hold.applied()) {
             (InputState::Fresh, Some(held)) => match ReferenceStatus::try_from(held.status) {
                 Ok(status) => status.as_str().into(),
                 Err(raw) => format!("status-{raw}").into(),
@@ -357,6 +290,7 @@ pub fn substeps_for(dt: f32, max_dt: f32) -> u32 {
 mod tests {
     use super::*;
     use core::time::Duration;
+    use glam::Vec3;
     use sepf_sim::dynamics::QuadrotorParams;
     use std::path::Path;
 

@@ -5,10 +5,11 @@
 //! # Frame
 //! Points are what [`Sensor::scan`] returns: the vehicle **body FLU** frame
 //! (after the sensor's mounting transform), `CloudHeader::frame = 0`. They
-//! are *not* levelled by the vehicle's roll and pitch (the lockstep runner
-//! levels with `sepf_sim::level_cloud` before its filter step; in the stack
-//! that is the consumer's job, with the attitude of `vehicle/state`). For the
-//! point mass, which never tilts, the two are the same bit for bit.
+//! are *not* levelled by the vehicle's roll and pitch: that is the
+//! consumer's job, with the attitude of `vehicle/state` (the filter's
+//! fail-safe layer does it, `sepf_failsafe::filter::tilt_of`, in the stack
+//! and in the lockstep runner alike). For the point mass, which never
+//! tilts, the two are the same bit for bit.
 //!
 //! # Stamp
 //! `stamp_taken_ns` of a cloud is the `stamp_taken_ns` of the vehicle state

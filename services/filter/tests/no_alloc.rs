@@ -1,0 +1,152 @@
+//! The filter's steady-state cycle allocates nothing of its own: the real
+//! loop body ([`FilterLoop::cycle`]) on real iceoryx2 ports, in this
+//! process, with a counting global allocator. Only the cycle is counted (not
+//! the test's own publishing).
+//!
+//! The one allocation left per published reference is iceoryx2's: its
+//! `Publisher::loan_uninit` (0.10) boxes the sample's shared state (an `Rc`
+//! of 48 bytes) for every loan, freed when the sample is sent. Receiving,
+//! the rules, the filter step and building the reference allocate nothing.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use clap::Parser;
+use sepf_filter_service::stats::PerInput;
+use sepf_filter_service::{Args, FilterLoop, FilterPorts};
+use sepf_msgs::{
+    monotonic_ns, CloudHeader, OperatorCommand, Point, ReferenceStatus, VehicleState,
+    COMMAND_FLAG_VALID,
+};
+use sepf_node::testing::TestDomain;
+use sepf_node::NodeContext;
+
+/// Counts allocations made on the thread that switched counting on.
+struct Counting;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counting() -> bool {
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
+
+// SAFETY: every call is forwarded to the system allocator unchanged; the
+// counter is an atomic and the flag a thread-local `Cell` (no allocation).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counting() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: the caller's contract for `alloc` is passed on.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if counting() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: the caller's contract for `realloc` is passed on.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations `f` makes on this thread.
+fn allocations_in<T>(f: impl FnOnce() -> T) -> (T, u64) {
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    let out = f();
+    COUNTING.with(|c| c.set(false));
+    (out, ALLOCATIONS.load(Ordering::Relaxed) - before)
+}
+
+/// A wall of points 1.5 m ahead.
+fn wall() -> Vec<Point> {
+    (-20..=20)
+        .flat_map(|i| (-20..=20).map(move |j| Point::new(1.5, i as f32 * 0.1, j as f32 * 0.1)))
+        .collect()
+}
+
+#[test]
+fn a_steady_state_cycle_allocates_nothing_but_the_iceoryx2_loan() {
+    let domain = TestDomain::new("noalloc");
+    let args = Args::try_parse_from(["sepf-filter", "--domain", &domain.name]).unwrap();
+    let config = args.resolve().unwrap();
+    let ctx = NodeContext::new(&domain.name, "filter").unwrap();
+    let ports = FilterPorts::open(&ctx).unwrap();
+    let peer = NodeContext::new(&domain.name, "peer").unwrap();
+    let clouds = peer.cloud_publisher(10_000).unwrap();
+    let commands = peer.publisher::<OperatorCommand>().unwrap();
+    let states = peer.publisher::<VehicleState>().unwrap();
+    let references = peer.subscriber::<sepf_msgs::VelocityReference>().unwrap();
+    let points = wall();
+    let all = PerInput {
+        cloud: true,
+        command: true,
+        state: true,
+    };
+
+    let mut filter = FilterLoop::new(&config).unwrap();
+    let cycle = |filter: &mut FilterLoop, counted: bool| {
+        let now = monotonic_ns();
+        let header = CloudHeader {
+            stamp_taken_ns: now,
+            ..Default::default()
+        };
+        clouds.publish_from_slice(header, &points).unwrap();
+        commands
+            .publish(OperatorCommand {
+                stamp_taken_ns: now,
+                v_in: [1.0, 0.0, 0.0],
+                flags: COMMAND_FLAG_VALID,
+                ..Default::default()
+            })
+            .unwrap();
+        states
+            .publish(VehicleState {
+                stamp_taken_ns: now,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                velocity_body: [0.5, 0.0, 0.0],
+                ..Default::default()
+            })
+            .unwrap();
+        let (status, n) = if counted {
+            allocations_in(|| filter.cycle(&ports, all))
+        } else {
+            (filter.cycle(&ports, all), 0)
+        };
+        // Drain the references so the subscriber's buffer never fills.
+        references.for_each(|_| {}).unwrap();
+        (status.unwrap(), n)
+    };
+    // Warm-up: the first samples log (first sample, status change) and
+    // buffers grow to their size.
+    for _ in 0..20 {
+        cycle(&mut filter, false);
+    }
+    let published_before = filter.stats().references_published;
+    let mut total = 0;
+    for _ in 0..200 {
+        let (status, n) = cycle(&mut filter, true);
+        assert_eq!(status, ReferenceStatus::Ok);
+        total += n;
+    }
+    let published = filter.stats().references_published - published_before;
+    assert_eq!(published, 200, "one reference per new cloud");
+    assert_eq!(
+        total, published,
+        "allocations in 200 steady-state cycles: only iceoryx2's one per loan"
+    );
+}
