@@ -100,41 +100,54 @@ impl Identity {
     }
 }
 
+/// The identity flags of every service, flattened into its clap arguments
+/// (`#[command(flatten)]`): one definition of `--domain`, `--id` and
+/// `--heartbeat-ms`, their environment fallbacks and one set of rules
+/// ([`Identity::check`]), so no service can start with an id another
+/// refuses.
+#[derive(Debug, Clone, PartialEq, Eq, clap::Args)]
+pub struct IdentityArgs {
+    /// iceoryx2 domain of the stack [default: env SEPF_DOMAIN].
+    #[arg(long)]
+    pub domain: Option<String>,
+    /// Process id in the stack: heartbeats, logs, stats file [default: env
+    /// SEPF_PROCESS_ID, else the service's own].
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Heartbeat period on stack/health, ms.
+    #[arg(long, default_value_t = 100)]
+    pub heartbeat_ms: u64,
+}
+
+impl IdentityArgs {
+    /// [`Identity::resolve`] of these flags, `default_id` when no id is
+    /// given, the environment read through `env`.
+    pub fn resolve(
+        &self,
+        default_id: &str,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Identity, ArgError> {
+        Identity::resolve(
+            self.domain.clone(),
+            self.id.clone(),
+            self.heartbeat_ms,
+            default_id,
+            env,
+        )
+    }
+}
+
+/// The process environment, as [`Identity::resolve`] and [`stats_dir`]
+/// read it.
+pub fn process_env(name: &str) -> Option<String> {
+    std::env::var(name).ok()
+}
+
 /// `SEPF_STATS_DIR` read through `env`, if set and not empty.
 pub fn stats_dir(env: impl Fn(&str) -> Option<String>) -> Option<PathBuf> {
     env("SEPF_STATS_DIR")
         .filter(|d| !d.is_empty())
         .map(PathBuf::from)
-}
-
-/// `--domain` or `--id` refused, worded `<flag> "<value>": <rule>` (the
-/// filter's and the operator's wording; clap has already required both).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum IdentityError {
-    /// `--domain` breaks the domain rule.
-    #[error("--domain {domain:?}: {rule}")]
-    Domain {
-        /// The refused domain.
-        domain: String,
-        /// The rule broken.
-        rule: String,
-    },
-    /// `--id` is empty, longer than 32 bytes or contains a NUL.
-    #[error("--id {0:?}: must be 1..=32 bytes without NUL")]
-    Id(String),
-}
-
-/// Checks `domain` (`sepf_msgs::validate_domain`) and `id` (1..=32 bytes,
-/// no NUL: what a heartbeat can carry).
-pub fn check_domain_and_id(domain: &str, id: &str) -> Result<(), IdentityError> {
-    sepf_msgs::validate_domain(domain).map_err(|e| IdentityError::Domain {
-        domain: domain.to_owned(),
-        rule: e.to_string(),
-    })?;
-    if id.is_empty() || sepf_msgs::encode_process_id(id).is_none() {
-        return Err(IdentityError::Id(id.to_owned()));
-    }
-    Ok(())
 }
 
 /// A service's `run` failed; each kind has its exit status.
@@ -320,15 +333,6 @@ mod tests {
         assert!(err("d", "a/b", 1).starts_with("--id"));
         assert!(err("d", &"x".repeat(33), 1).starts_with("--id"));
         assert_eq!(err("d", "x", 0), "--heartbeat-ms: must be > 0");
-        assert!(check_domain_and_id("a.b", "x")
-            .unwrap_err()
-            .to_string()
-            .starts_with("--domain \"a.b\""));
-        assert_eq!(
-            check_domain_and_id("d", ""),
-            Err(IdentityError::Id(String::new()))
-        );
-        assert!(check_domain_and_id("d", "filter").is_ok());
     }
 
     #[test]

@@ -42,7 +42,9 @@ use hdrhistogram::Histogram;
 use serde_json::{json, Value};
 
 use sepf_msgs::{monotonic_ns, VehicleState, VelocityReference, NO_SEQ};
-use sepf_node::service::{open_node, run_main, stats_dir, write_stats_into, ArgError, Identity};
+use sepf_node::service::{
+    open_node, run_main, stats_dir, write_stats_into, ArgError, Identity, IdentityArgs,
+};
 use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
@@ -70,15 +72,9 @@ pub const MAX_RATE_HZ: f64 = 5_000.0;
     about = "Simulated vehicle: integrates the scenario's model in real time from filter/reference, publishes vehicle/state"
 )]
 pub struct Args {
-    /// iceoryx2 domain of the stack [default: env SEPF_DOMAIN].
-    #[arg(long)]
-    pub domain: Option<String>,
-    /// Process id in the stack [default: env SEPF_PROCESS_ID, else sepf-dynamics].
-    #[arg(long)]
-    pub id: Option<String>,
-    /// Heartbeat period on stack/health, ms.
-    #[arg(long, default_value_t = 100)]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `sepf-dynamics`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// Scenario: a TOML file or builtin:NAME (vehicle start, model, obstacles, filter r_u).
     #[arg(long)]
     pub scenario: String,
@@ -141,7 +137,7 @@ impl Config {
             domain,
             id,
             heartbeat,
-        } = Identity::resolve(args.domain, args.id, args.heartbeat_ms, SERVICE, &env)?;
+        } = args.identity.resolve(SERVICE, &env)?;
         if !(args.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&args.rate_hz)) {
             return Err(ArgError::invalid(
                 "--rate-hz",

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use sepf::{Aggregate, Params};
-use sepf_node::service::{check_domain_and_id, IdentityError};
+use sepf_node::service::{process_env, ArgError, IdentityArgs};
 use serde_json::{json, Value};
 
 use crate::params::{resolve_params, ParamsError};
@@ -27,15 +27,9 @@ pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
 #[derive(Debug, Clone, Parser)]
 #[command(name = "sepf-filter", version, about, long_about = None)]
 pub struct Args {
-    /// iceoryx2 domain (prefix) of the stack.
-    #[arg(long, env = "SEPF_DOMAIN")]
-    pub domain: String,
-    /// This process's id in the stack (heartbeats, logs, stats file).
-    #[arg(long, env = "SEPF_PROCESS_ID", default_value = DEFAULT_ID)]
-    pub id: String,
-    /// Heartbeat period on `stack/health`, ms.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `filter`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// TOML file of filter parameters (names as in docs/specification.md); overrides the
     /// scenario's `[filter]` parameter by parameter.
     #[arg(long, value_name = "FILE")]
@@ -96,9 +90,9 @@ pub struct FilterConfig {
 /// The configuration is unusable (exit status 2).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ConfigError {
-    /// `--domain` or `--id` breaks its rule.
+    /// `--domain`, `--id` or `--heartbeat-ms` breaks its rule.
     #[error(transparent)]
-    Identity(#[from] IdentityError),
+    Identity(#[from] ArgError),
     /// The scenario cannot be loaded (names file and field).
     #[error("--scenario {0}")]
     Scenario(String),
@@ -110,7 +104,7 @@ pub enum ConfigError {
 impl Args {
     /// Loads the scenario and parameter files and checks everything.
     pub fn resolve(&self) -> Result<FilterConfig, ConfigError> {
-        check_domain_and_id(&self.domain, &self.id)?;
+        let identity = self.identity.resolve(DEFAULT_ID, process_env)?;
         let scenario_params = match &self.scenario {
             Some(s) => Some(
                 sepf_scenarios::read_scenario_arg(s)
@@ -135,9 +129,9 @@ impl Args {
             sources.push(format!("--aggregate {a}"));
         }
         Ok(FilterConfig {
-            domain: self.domain.clone(),
-            id: self.id.clone(),
-            heartbeat: Duration::from_millis(self.heartbeat_ms),
+            domain: identity.domain,
+            id: identity.id,
+            heartbeat: identity.heartbeat,
             params,
             timeouts: Timeouts {
                 cloud: Duration::from_millis(self.cloud_timeout_ms),
@@ -218,6 +212,20 @@ mod tests {
         ] {
             let e = parse(args).unwrap_err();
             assert_eq!(e.exit_code(), 2, "{args:?}: {e}");
+        }
+        // The one identity rule of every service: an id that cannot name a
+        // stats file is refused before the service starts.
+        for (args, flag) in [
+            (&["--domain", "d", "--id", "a/b"][..], "--id"),
+            (&["--domain", "a.b"][..], "--domain"),
+            (
+                &["--domain", "d", "--heartbeat-ms", "0"][..],
+                "--heartbeat-ms",
+            ),
+        ] {
+            let e = parse(args).unwrap().resolve().unwrap_err();
+            assert!(matches!(e, ConfigError::Identity(_)), "{args:?}: {e}");
+            assert!(e.to_string().starts_with(flag), "{args:?}: {e}");
         }
         let a = parse(&["--domain", "d", "--scenario", "builtin:nope"]).unwrap();
         let e = a.resolve().unwrap_err().to_string();

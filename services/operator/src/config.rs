@@ -3,7 +3,7 @@
 use core::time::Duration;
 
 use clap::Parser;
-use sepf_node::service::{check_domain_and_id, IdentityError};
+use sepf_node::service::{process_env, ArgError, IdentityArgs};
 use serde_json::{json, Value};
 
 use crate::keyboard::KeyboardOptions;
@@ -21,15 +21,9 @@ pub const DEFAULT_ID: &str = "operator";
 #[derive(Debug, Clone, Parser)]
 #[command(name = "sepf-operator", version, about, long_about = None)]
 pub struct Args {
-    /// iceoryx2 domain (prefix) of the stack.
-    #[arg(long, env = "SEPF_DOMAIN")]
-    pub domain: String,
-    /// This process's id in the stack (heartbeats, logs, stats file).
-    #[arg(long, env = "SEPF_PROCESS_ID", default_value = DEFAULT_ID)]
-    pub id: String,
-    /// Heartbeat period on `stack/health`, ms.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `operator`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// Where the pilot's input comes from.
     #[arg(long, value_enum, default_value_t = SourceKind::Script)]
     pub source: SourceKind,
@@ -87,7 +81,7 @@ fn parse_rate(s: &str) -> Result<f64, String> {
 pub enum ConfigError {
     /// `--domain` or `--id` breaks its rule.
     #[error(transparent)]
-    Identity(#[from] IdentityError),
+    Identity(#[from] ArgError),
     /// The source cannot be built (names the file and field).
     #[error(transparent)]
     Source(#[from] SourceError),
@@ -134,7 +128,7 @@ impl core::fmt::Debug for OperatorConfig {
 impl Args {
     /// Checks the arguments and builds the source.
     pub fn resolve(&self) -> Result<OperatorConfig, ConfigError> {
-        check_domain_and_id(&self.domain, &self.id)?;
+        let identity = self.identity.resolve(DEFAULT_ID, process_env)?;
         let view = match self.source {
             SourceKind::Keyboard => {
                 if !(self.view_range.is_finite() && self.view_range >= 0.5) {
@@ -163,9 +157,9 @@ impl Args {
             gamepad_map: self.gamepad_map.clone(),
         })?;
         Ok(OperatorConfig {
-            domain: self.domain.clone(),
-            id: self.id.clone(),
-            heartbeat: Duration::from_millis(self.heartbeat_ms),
+            domain: identity.domain,
+            id: identity.id,
+            heartbeat: identity.heartbeat,
             source_kind: self.source,
             source,
             period: Duration::from_secs_f64(1.0 / self.rate_hz),

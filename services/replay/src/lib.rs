@@ -44,7 +44,7 @@ use sepf_ingest::timing::{recorded_gaps, TimeUnit};
 use sepf_ingest::transform::{parse_triple, Mount};
 use sepf_ingest::voxel::voxel_downsample;
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, FRAME_BODY_FLU};
-use sepf_node::service::{open_node, run_main, ArgError, Identity};
+use sepf_node::service::{open_node, process_env, run_main, ArgError, Identity, IdentityArgs};
 use sepf_node::{exit_code, EventLoop, Flow, LoopExit};
 
 /// The service's name: the default process id.
@@ -75,15 +75,9 @@ pub enum Timing {
 pub struct Args {
     /// A frame file (looped) or a directory of frames (.pcd, .ply, .png).
     pub source: PathBuf,
-    /// iceoryx2 domain of the stack.
-    #[arg(long, env = "SEPF_DOMAIN")]
-    pub domain: String,
-    /// Process id in the stack (heartbeats, logs).
-    #[arg(long, env = "SEPF_PROCESS_ID", default_value = SERVICE)]
-    pub id: String,
-    /// Heartbeat period on stack/health, ms.
-    #[arg(long, default_value_t = 100)]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `sepf-replay`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// Frames per second with `--timing rate`.
     #[arg(long, allow_hyphen_values = true, default_value_t = 10.0)]
     pub rate_hz: f64,
@@ -178,7 +172,7 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
         domain,
         id,
         heartbeat,
-    } = Identity::check(args.domain.clone(), args.id.clone(), args.heartbeat_ms)?;
+    } = args.identity.resolve(SERVICE, process_env)?;
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= MAX_RATE_HZ) {
         return Err(invalid(
             "--rate-hz",

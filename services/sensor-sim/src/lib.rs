@@ -33,7 +33,9 @@ use clap::Parser;
 use serde_json::json;
 
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, VehicleState, FRAME_BODY_FLU};
-use sepf_node::service::{open_node, run_main, stats_dir, write_stats_into, ArgError, Identity};
+use sepf_node::service::{
+    open_node, run_main, stats_dir, write_stats_into, ArgError, Identity, IdentityArgs,
+};
 use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
@@ -61,15 +63,9 @@ pub const STATE_SILENCE: Duration = Duration::from_secs(1);
     about = "Simulated range sensor: scans the scenario world from the latest vehicle/state, publishes sensor/points"
 )]
 pub struct Args {
-    /// iceoryx2 domain of the stack [default: env SEPF_DOMAIN].
-    #[arg(long)]
-    pub domain: Option<String>,
-    /// Process id in the stack [default: env SEPF_PROCESS_ID, else sepf-sensor-sim].
-    #[arg(long)]
-    pub id: Option<String>,
-    /// Heartbeat period on stack/health, ms.
-    #[arg(long, default_value_t = 100)]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `sepf-sensor-sim`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// Scenario: a TOML file or builtin:NAME (world, [sensor], vehicle start pose).
     #[arg(long)]
     pub scenario: String,
@@ -122,7 +118,7 @@ impl Config {
             domain,
             id,
             heartbeat,
-        } = Identity::resolve(args.domain, args.id, args.heartbeat_ms, SERVICE, &env)?;
+        } = args.identity.resolve(SERVICE, &env)?;
         let scenario = load_scenario_arg(&args.scenario)?;
         let rate_hz = args.rate_hz.unwrap_or(f64::from(scenario.sensor.rate_hz));
         if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ) {
