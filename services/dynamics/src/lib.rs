@@ -4,7 +4,7 @@
 //! [`sepf_sim::VehicleModel::step`] (the function the lockstep runner calls),
 //! applying the latest `filter/reference` and braking to rest when it goes
 //! stale; publishes `vehicle/state` with ground-truth clearance on every
-//! tick. The logic lives in [`core`] (no IPC, unit tested); [`run`] wires it
+//! tick. The logic lives in [`vehicle`] (no IPC, unit tested); [`run`] wires it
 //! to iceoryx2 through `sepf-node`'s `EventLoop`, the only place it waits.
 //!
 //! # Publishing rate
@@ -29,7 +29,7 @@
 //! `references_non_finite`, `end_to_end_us`, `filter_to_dynamics_us`
 //! (`{p50, p90, p99, p999, max, count}`), `trajectory_rows`.
 
-pub mod core;
+pub mod vehicle;
 /// The stats file and latency summaries, shared by every service.
 pub use sepf_node::stats;
 pub mod trajectory;
@@ -42,14 +42,16 @@ use hdrhistogram::Histogram;
 use serde_json::{json, Value};
 
 use sepf_msgs::{monotonic_ns, VehicleState, VelocityReference, NO_SEQ};
-use sepf_node::service::{open_node, run_main, stats_dir, write_stats_into, ArgError, Identity};
+use sepf_node::service::{
+    open_node, run_main, stats_dir, write_stats_into, ArgError, Identity, IdentityArgs,
+};
 use sepf_node::{exit_code, EventLoop, Flow};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::Scenario;
 
-use crate::core::{Dynamics, InputState, ReferenceOutcome, TickEvents};
 use crate::stats::{latency_histogram, record_ns, summary, RateMeter};
 use crate::trajectory::TrajectoryWriter;
+use crate::vehicle::{Dynamics, InputState, ReferenceOutcome, TickEvents};
 
 /// The service's name: the default process id and the stats file's
 /// `service`.
@@ -70,15 +72,9 @@ pub const MAX_RATE_HZ: f64 = 5_000.0;
     about = "Simulated vehicle: integrates the scenario's model in real time from filter/reference, publishes vehicle/state"
 )]
 pub struct Args {
-    /// iceoryx2 domain of the stack [default: env SEPF_DOMAIN].
-    #[arg(long)]
-    pub domain: Option<String>,
-    /// Process id in the stack [default: env SEPF_PROCESS_ID, else sepf-dynamics].
-    #[arg(long)]
-    pub id: Option<String>,
-    /// Heartbeat period on stack/health, ms.
-    #[arg(long, default_value_t = 100)]
-    pub heartbeat_ms: u64,
+    /// `--domain`, `--id` (default `sepf-dynamics`), `--heartbeat-ms`.
+    #[command(flatten)]
+    pub identity: IdentityArgs,
     /// Scenario: a TOML file or builtin:NAME (vehicle start, model, obstacles, filter r_u).
     #[arg(long)]
     pub scenario: String,
@@ -141,7 +137,7 @@ impl Config {
             domain,
             id,
             heartbeat,
-        } = Identity::resolve(args.domain, args.id, args.heartbeat_ms, SERVICE, &env)?;
+        } = args.identity.resolve(SERVICE, &env)?;
         if !(args.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&args.rate_hz)) {
             return Err(ArgError::invalid(
                 "--rate-hz",
@@ -263,7 +259,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
         scenario.vehicle.yaw_deg,
         scenario.filter.r_u,
         config.rate_hz,
-        core::substeps_for(
+        vehicle::substeps_for(
             (1.0 / config.rate_hz) as f32,
             scenario.vehicle.model.max_dt()
         ),
@@ -415,7 +411,7 @@ fn log_events(events: &TickEvents, dynamics: &Dynamics<'_>) {
         eprintln!(
             "stall: {:.0} ms since the last tick, integrated {:.0} ms",
             stall * 1e3,
-            core::MAX_TICK_DT_S * 1e3
+            vehicle::MAX_TICK_DT_S * 1e3
         );
     }
 }
