@@ -211,9 +211,9 @@ impl VehicleState {
 /// Why a [`VelocityReference`] is what it is: [`VelocityReference::status`].
 ///
 /// When several apply, the publisher reports the first in this order:
-/// `InvalidInput`, `NoCloud`, `StaleCloud`, `NoState`, `StaleState`,
-/// `NoCommand`, `Ok`. Every status but `Ok` and `NoCommand` means
-/// `v_ref = 0` (brake).
+/// `SecondProducer`, `InvalidInput`, `NoCloud`, `StaleCloud`, `NoState`,
+/// `StaleState`, `NoCommand`, `Ok`. Every status but `Ok` and `NoCommand`
+/// means `v_ref = 0` (brake).
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ReferenceStatus {
@@ -231,6 +231,11 @@ pub enum ReferenceStatus {
     NoState = 5,
     /// The newest vehicle state is older than its timeout: brake.
     StaleState = 6,
+    /// A single-producer topic (`vehicle/state`, `operator/command`,
+    /// `filter/reference`) has more than one live publisher (a second
+    /// vehicle or filter in the domain): the inputs may come from two
+    /// sources in turn, so brake.
+    SecondProducer = 7,
 }
 
 impl ReferenceStatus {
@@ -249,6 +254,7 @@ impl ReferenceStatus {
             Self::InvalidInput => "invalid-input",
             Self::NoState => "no-state",
             Self::StaleState => "stale-state",
+            Self::SecondProducer => "second-producer",
         }
     }
 }
@@ -266,6 +272,7 @@ impl TryFrom<u32> for ReferenceStatus {
             4 => Self::InvalidInput,
             5 => Self::NoState,
             6 => Self::StaleState,
+            7 => Self::SecondProducer,
             other => return Err(other),
         })
     }

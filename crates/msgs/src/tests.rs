@@ -216,11 +216,11 @@ fn qos_is_consistent() {
 
 #[test]
 fn reference_status_round_trips_and_brakes() {
-    for raw in 0..7u32 {
+    for raw in 0..8u32 {
         let status = ReferenceStatus::try_from(raw).expect("known status");
         assert_eq!(u32::from(status), raw);
     }
-    assert_eq!(ReferenceStatus::try_from(7), Err(7));
+    assert_eq!(ReferenceStatus::try_from(8), Err(8));
     assert!(!ReferenceStatus::Ok.is_braking());
     assert!(!ReferenceStatus::NoCommand.is_braking());
     for s in [
@@ -229,6 +229,7 @@ fn reference_status_round_trips_and_brakes() {
         ReferenceStatus::InvalidInput,
         ReferenceStatus::NoState,
         ReferenceStatus::StaleState,
+        ReferenceStatus::SecondProducer,
     ] {
         assert!(s.is_braking(), "{s:?}");
     }

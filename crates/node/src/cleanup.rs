@@ -8,10 +8,15 @@
 //! domain removes them, with one exception: iceoryx2 keeps a tiny
 //! persistent per-domain node counter,
 //! `/dev/shm/<prefix><hash>_node.<major>_<minor>_<patch>.global_mgmt`, that no
-//! drop removes (by design: it must outlive every node). A SIGKILLed process
-//! leaves its share until a node of the same domain runs dead-node cleanup.
-//! The helpers here are for tests and the supervisor's final sweep, when no
-//! process of the domain is alive: that sweep is what leaves nothing behind.
+//! drop removes (by design: it must outlive every node; sepf's last node of
+//! a domain removes it, see [`crate::census`]). A SIGKILLed process leaves
+//! its share until a node of the same domain runs dead-node cleanup.
+//!
+//! The listing here is what tests check ("a clean shutdown leaves
+//! nothing"); the sweep by prefix is for a test's (or the latency bench's)
+//! own private domain only: it cannot tell a live node's file from a dead
+//! one's. The supervisor and the services remove only what iceoryx2's
+//! dead-node cleanup attributes to a dead node ([`crate::census`]).
 
 use std::fs;
 use std::io;
@@ -70,8 +75,8 @@ pub fn domain_leftovers(domain: &str) -> Result<Vec<PathBuf>, io::Error> {
 /// Removes every file and directory of `domain` (see [`domain_leftovers`]);
 /// returns how many entries were removed. Node directories
 /// (`<root>/nodes/<node id>/`, named without the prefix) that this empties
-/// are removed too. Only safe when no process of the domain runs: it pulls
-/// shared memory from under live ports.
+/// are removed too. Only for a private domain (a test's) where no process
+/// runs: it pulls shared memory from under live ports.
 pub fn remove_domain_leftovers(domain: &str) -> Result<usize, io::Error> {
     let found = domain_leftovers(domain)?;
     let root = root_dir();

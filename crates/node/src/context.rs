@@ -4,9 +4,7 @@ use core::time::Duration;
 
 use iceoryx2::config::Config;
 use iceoryx2::node::{CleanupState, NodeCreationFailure, NodeWaitFailure};
-use iceoryx2::prelude::{
-    FileName, Node, NodeBuilder, NodeName, SemanticString, SignalHandlingMode,
-};
+use iceoryx2::prelude::{Node, NodeBuilder, NodeName, SignalHandlingMode};
 use sepf_msgs::{iceoryx2_prefix, DomainError, PROCESS_ID_LEN};
 
 use crate::Ipc;
@@ -171,7 +169,8 @@ pub(crate) fn restrict_global_mgmt(prefix: &str) {
 /// (`<domain>.`), so two stacks (or two tests) with different domains never
 /// see each other.
 pub struct NodeContext {
-    node: Node<Ipc>,
+    /// Dropped by hand in `Drop`, before the domain's counter is released.
+    node: core::mem::ManuallyDrop<Node<Ipc>>,
     config: Config,
     domain: String,
     process_id: String,
@@ -208,12 +207,12 @@ impl NodeContext {
         let node_name = NodeName::new(process_id).map_err(|_| invalid_id())?;
 
         quiet_iceoryx2_logs();
-        let mut config = Config::global_config().clone();
-        config.global.prefix =
-            FileName::new(prefix.as_bytes()).map_err(|_| NodeContextError::InvalidDomain {
+        let mut config = crate::census::domain_config(domain).map_err(|source| {
+            NodeContextError::InvalidDomain {
                 domain: domain.to_owned(),
-                source: DomainError::InvalidCharacter('?'),
-            })?;
+                source,
+            }
+        })?;
         config.global.node.cleanup_dead_nodes_on_creation = true;
         let root = std::path::PathBuf::from(config.global.root_path().to_string());
         check_domain_files(domain, &prefix, &root)?;
@@ -234,7 +233,7 @@ impl NodeContext {
         }
 
         Ok(Self {
-            node,
+            node: core::mem::ManuallyDrop::new(node),
             config,
             domain: domain.to_owned(),
             process_id: process_id.to_owned(),
@@ -266,5 +265,18 @@ impl NodeContext {
     /// The supervisor calls it before restarting a process.
     pub fn cleanup_dead_nodes(&self) -> CleanupState {
         self.node.try_cleanup_dead_nodes()
+    }
+}
+
+impl Drop for NodeContext {
+    /// Drops the node, then removes the domain's persistent node counter
+    /// when no node of the domain is left (the last process of a domain
+    /// started by hand leaves nothing in `/dev/shm`; see
+    /// [`crate::census`] for why that is safe). Ports still alive keep the
+    /// node listed, so then nothing is removed.
+    fn drop(&mut self) {
+        // SAFETY: `node` is dropped exactly once, here, and never used after.
+        unsafe { core::mem::ManuallyDrop::drop(&mut self.node) };
+        crate::census::remove_counter_if_unused(&self.config);
     }
 }

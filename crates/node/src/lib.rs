@@ -41,6 +41,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod census;
 mod cleanup;
 mod context;
 mod event_loop;
@@ -54,6 +55,10 @@ pub mod stats;
 #[cfg(feature = "testing")]
 pub mod testing;
 
+pub use census::{
+    cleanup_dead_nodes_of, domain_config, domain_nodes, nodes_in_use, release_unused_counter,
+    CensusError, DomainNode, Liveness,
+};
 pub use cleanup::{
     domain_leftovers, is_global_mgmt_segment, remove_domain_leftovers, GLOBAL_MGMT_SUFFIX, SHM_DIR,
 };
@@ -62,7 +67,8 @@ pub use event_loop::{Attachment, EventLoop, Flow, LoopError, LoopExit, Wake};
 pub use heartbeat::HeartbeatPublisher;
 pub use ports::{
     with_event_qos, with_pubsub_qos, CloudPublisher, CloudSample, CloudSubscriber, HasListener,
-    Message, PortError, PortErrorKind, PublishError, Publisher, Received, Subscriber, TakeError,
+    Message, PortError, PortErrorKind, ProducerId, PublishError, Publisher, Received, Subscriber,
+    TakeError,
 };
 pub use seq::{SeqEvent, SeqStats, SeqTracker};
 pub use staleness::{age_ns, exit_code, is_stale};

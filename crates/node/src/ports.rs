@@ -22,6 +22,8 @@ use iceoryx2::service::builder::publish_subscribe::{
     Builder as PubSubBuilder, PublishSubscribeOpenOrCreateError,
 };
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
 use sepf_msgs::{
     monotonic_ns, CloudHeader, EventQos, Heartbeat, OperatorCommand, Point, PubSubQos, Topic,
     VehicleState, VelocityReference, EVENT_ID_SAMPLE, SENSOR_POINTS,
@@ -215,6 +217,7 @@ pub trait HasListener {
 
 /// Publisher of one [`Message`] type plus the notifier of its twin.
 pub struct Publisher<T: Message> {
+    service: PubSubFactory<Ipc, T, ()>,
     publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
     next_seq: Cell<u64>,
@@ -249,10 +252,18 @@ impl<T: Message> Publisher<T> {
                 kind: PortErrorKind::Publisher(e),
             })?;
         Ok(Self {
+            service,
             publisher,
             notifier: notifier_for(ctx, topic)?,
             next_seq: Cell::new(0),
         })
+    }
+
+    /// How many publishers the topic has now, this one included, as the
+    /// service's shared dynamic config counts them (a dead process's port
+    /// counts until its node is cleaned up). No allocation.
+    pub fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
     }
 
     /// Publishes `msg` with the next `seq` and `stamp_published_ns = now`
@@ -290,6 +301,19 @@ pub struct Received<T> {
     pub received_ns: u64,
     /// What its `seq` meant.
     pub seq_event: SeqEvent,
+    /// Which publisher port sent it.
+    pub origin: ProducerId,
+}
+
+/// The iceoryx2 id of a publisher port (unique in the system, new with
+/// every port): what tells two producers of one topic apart.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ProducerId(pub u128);
+
+impl From<UniquePublisherId> for ProducerId {
+    fn from(id: UniquePublisherId) -> Self {
+        ProducerId(id.value())
+    }
 }
 
 /// Tracks seq per publisher across the samples of one subscriber.
@@ -314,6 +338,7 @@ impl StreamState {
 /// Subscriber of one [`Message`] type plus the listener of its twin, with
 /// loss counting.
 pub struct Subscriber<T: Message> {
+    service: PubSubFactory<Ipc, T, ()>,
     subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
     stream: StreamState,
@@ -348,10 +373,33 @@ impl<T: Message> Subscriber<T> {
                 kind: PortErrorKind::Subscriber(e),
             })?;
         Ok(Self {
+            service,
             subscriber,
             listener: listener_for(ctx, topic)?,
             stream: StreamState::default(),
         })
+    }
+
+    /// How many publishers the topic has now, as the service's shared
+    /// dynamic config counts them (a dead process's port counts until its
+    /// node is cleaned up). No allocation.
+    pub fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// The process id of every publisher of the topic whose node details
+    /// are readable, by publisher port (for a monitor that tells its own
+    /// processes' samples from anyone else's; allocates, off hot paths).
+    pub fn publisher_pids(&self, ctx: &NodeContext) -> Vec<(ProducerId, Option<i32>)> {
+        let mut ports = Vec::new();
+        self.service.dynamic_config().list_publishers(|details| {
+            ports.push((ProducerId::from(details.publisher_id), details.node_id));
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
+        ports
+            .into_iter()
+            .map(|(id, node)| (id, crate::census::pid_of_node(ctx.config(), node)))
+            .collect()
     }
 
     /// Receives one sample if there is one (does not drain the listener).
@@ -361,11 +409,13 @@ impl<T: Message> Subscriber<T> {
         };
         let received_ns = monotonic_ns();
         let msg = *sample.payload();
-        let seq_event = self.stream.observe(sample.origin(), msg.seq());
+        let origin = sample.origin();
+        let seq_event = self.stream.observe(origin, msg.seq());
         Ok(Some(Received {
             msg,
             received_ns,
             seq_event,
+            origin: origin.into(),
         }))
     }
 

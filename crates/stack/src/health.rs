@@ -29,12 +29,13 @@ type TickHook = Box<dyn FnMut(&NodeContext)>;
 
 /// Heartbeats of every process of the domain.
 pub struct IpcHealth {
-    ctx: NodeContext,
     beats: Subscriber<Heartbeat>,
     /// Extra work done after each wait (e.g. the `sepf up` monitor draining
     /// its own subscribers); it runs on the supervisor's thread.
     on_tick: Option<TickHook>,
     log: BeatLog,
+    /// Last, so it drops after the ports made from it.
+    ctx: NodeContext,
 }
 
 impl IpcHealth {
@@ -43,10 +44,10 @@ impl IpcHealth {
         let ctx = NodeContext::new(domain, process_id)?;
         let beats = ctx.subscriber::<Heartbeat>()?;
         Ok(IpcHealth {
-            ctx,
             beats,
             on_tick: None,
             log: BeatLog::default(),
+            ctx,
         })
     }
 

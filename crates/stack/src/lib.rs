@@ -2,10 +2,12 @@
 //! file, the field and the rule) and the supervisor as a library. The `sepf`
 //! command's `up` and `validate` are thin layers over this crate.
 
+pub mod claim;
 pub mod config;
 pub mod health;
 pub mod supervisor;
 
+pub use claim::{ClaimError, DomainClaim};
 pub use config::{
     load_stack, machine_cpus, parse_stack, ProcessSpec, Restart, RestartPolicy, Sched, SchedPolicy,
     Stack, StackError,

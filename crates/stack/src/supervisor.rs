@@ -217,6 +217,11 @@ pub struct Report {
     pub restart_to_ready: BTreeMap<String, Vec<Duration>>,
     /// Processes that had to be SIGKILLed at stop (ignored SIGTERM).
     pub killed_at_stop: Vec<String>,
+    /// Critical processes that had been started but were not ready when the
+    /// stop began (starting again, or waiting out a restart backoff): a
+    /// stack whose vehicle-side process kept failing, e.g. because it could
+    /// not open its ports, did not run as asked even if it ran its time.
+    pub not_ready_at_stop: Vec<String>,
     pub elapsed: Duration,
 }
 
@@ -605,6 +610,12 @@ pub fn run<H: HealthSource>(
         }
     }
     let reason = reason.expect("set above");
+    let not_ready_at_stop = procs
+        .iter()
+        .filter(|p| p.spec.critical && p.started_once)
+        .filter(|p| matches!(p.phase, Phase::Starting { .. } | Phase::Backoff { .. }))
+        .map(|p| p.spec.id.clone())
+        .collect();
     on_event(&Event::Stopping {
         reason: reason.to_string(),
     });
@@ -620,6 +631,7 @@ pub fn run<H: HealthSource>(
         restarts,
         restart_to_ready: RESTART_TIMES.with(|t| std::mem::take(&mut *t.borrow_mut())),
         killed_at_stop,
+        not_ready_at_stop,
         elapsed: started.elapsed(),
     })
 }

@@ -60,6 +60,11 @@ pub struct Args {
     /// counted (`points_truncated`).
     #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_POINTS, value_parser = parse_max_points)]
     pub max_points: usize,
+    /// Live publishers `operator/command` may have (a stack with several
+    /// pilots says so); more brake (`SecondProducer`), as a second
+    /// `vehicle/state` or `filter/reference` publisher always does.
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub command_publishers: u64,
 }
 
 fn parse_max_points(s: &str) -> Result<usize, String> {
@@ -89,6 +94,8 @@ pub struct FilterConfig {
     pub timeouts: Timeouts,
     /// Points per step at most.
     pub max_points: usize,
+    /// Live `operator/command` publishers allowed.
+    pub command_publishers: usize,
     /// Where the parameters came from, for the startup line.
     pub params_source: String,
 }
@@ -144,6 +151,7 @@ impl Args {
                 state: Duration::from_millis(self.state_timeout_ms),
             },
             max_points: self.max_points,
+            command_publishers: usize::try_from(self.command_publishers).unwrap_or(usize::MAX),
             params_source: sources.join(" < "),
         })
     }
@@ -172,6 +180,7 @@ impl FilterConfig {
             "refresh_ms": ms(self.refresh_period()),
             "heartbeat_ms": ms(self.heartbeat),
             "max_points": self.max_points,
+            "command_publishers": self.command_publishers,
         })
     }
 }

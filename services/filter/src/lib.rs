@@ -28,6 +28,7 @@
 pub mod config;
 pub mod core;
 pub mod params;
+pub mod producers;
 pub mod service;
 pub mod stats;
 

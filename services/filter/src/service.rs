@@ -21,8 +21,8 @@ use sepf_msgs::{
 };
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContextError,
-    PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext,
+    NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
 };
 use serde_json::{json, Value};
 
@@ -30,6 +30,9 @@ use crate::config::FilterConfig;
 use crate::core::{
     check_stamp, points_as_vec3, Assessment, CloudInfo, EffectiveCommand, FilterCore, StampCheck,
     Timed,
+};
+use crate::producers::{
+    excess, Excess, ProducerAction, ProducerGuard, ProducerLimits, PublisherCounts,
 };
 use crate::stats::{self, FilterStats, CLOUD, COMMAND, INPUT_TOPICS, STATE};
 
@@ -101,7 +104,16 @@ struct Service {
     last: Option<LastPublished>,
     refresh_ns: u64,
     logged: Logged,
+    /// The single-producer rule ([`crate::producers`]).
+    producers: ProducerGuard,
+    producer_limits: ProducerLimits,
+    /// A second live producer, while there is one: every reference brakes.
+    second_producer: Option<Excess>,
 }
+
+/// How often a lasting second producer is re-confirmed through a dead-node
+/// cleanup (its process may have died without removing its port).
+const PRODUCER_RECHECK_NS: u64 = 1_000_000_000;
 
 fn ms(ns: u64) -> f64 {
     ns as f64 / 1e6
@@ -241,6 +253,34 @@ impl Service {
         Ok(())
     }
 
+    /// Applies the single-producer rule to the topics' publisher counts now
+    /// (`count` reads them without allocating; a dead-node cleanup and a
+    /// recount only when a topic is over its limit).
+    fn check_producers(&mut self, ctx: &NodeContext, count: impl Fn() -> PublisherCounts) {
+        let now_ns = monotonic_ns();
+        let action = match self
+            .producers
+            .decide(excess(count(), self.producer_limits), now_ns)
+        {
+            ProducerAction::CleanUpAndRecount => {
+                let _ = ctx.cleanup_dead_nodes();
+                self.producers
+                    .confirm(excess(count(), self.producer_limits), now_ns)
+            }
+            action => action,
+        };
+        let now = match action {
+            ProducerAction::Brake(e) => Some(e),
+            ProducerAction::Fly | ProducerAction::CleanUpAndRecount => None,
+        };
+        match (self.second_producer, now) {
+            (None, Some(e)) => eprintln!("second producer: {e}: braking until it leaves"),
+            (Some(e), None) => eprintln!("second producer gone ({} back to one)", e.topic),
+            _ => {}
+        }
+        self.second_producer = now;
+    }
+
     /// Whether a reference is due at `now_ns` (see the module docs).
     fn due(&self, a: &Assessment, now_ns: u64, new_cloud: bool) -> bool {
         let Some(last) = self.last else {
@@ -295,7 +335,10 @@ impl Service {
         new_cloud: bool,
     ) -> ReferenceStatus {
         let now_ns = monotonic_ns();
-        let a = self.core.assess(now_ns);
+        let mut a = self.core.assess(now_ns);
+        if self.second_producer.is_some() {
+            a.status = ReferenceStatus::SecondProducer;
+        }
         if a.cloud_expired {
             // Release the shared-memory sample: an expired cloud is never
             // used again (its header facts stay for the references).
@@ -305,7 +348,15 @@ impl Service {
             return a.status;
         }
         let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
-        let computed = self.core.compute(now_ns, points);
+        let mut computed = self.core.compute(now_ns, points);
+        if self.second_producer.is_some() {
+            // The inputs may be another vehicle's: a full stop, as for every
+            // brake (see `crate::core`), diagnostics kept.
+            computed.assessment.status = ReferenceStatus::SecondProducer;
+            computed.reference.status = ReferenceStatus::SecondProducer.into();
+            computed.reference.v_ref = [0.0; 3];
+            computed.reference.yaw_rate = 0.0;
+        }
         let status = computed.assessment.status;
         let r = computed.reference;
         self.stats.record_compute(computed.compute_ns);
@@ -402,9 +453,18 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         last: None,
         refresh_ns: u64::try_from(refresh.as_nanos()).unwrap_or(u64::MAX),
         logged: Logged::default(),
+        producers: ProducerGuard::new(PRODUCER_RECHECK_NS),
+        producer_limits: ProducerLimits::with_command_publishers(config.command_publishers),
+        second_producer: None,
+    };
+    let publisher_counts = || PublisherCounts {
+        state: states.publisher_count(),
+        command: commands.publisher_count(),
+        reference: references.publisher_count(),
     };
     event_loop.set_ready();
     eprintln!("ready");
+    svc.check_producers(&ctx, publisher_counts);
     let status = svc.update(&references, false);
     event_loop.set_degraded(status != ReferenceStatus::Ok);
 
@@ -429,6 +489,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         }
         // Missed deadlines and the refresh tick need no handling of their
         // own: every wake-up re-applies the rules at the current time.
+        svc.check_producers(&ctx, publisher_counts);
         let status = svc.update(&references, new_cloud);
         event_loop.set_degraded(status != ReferenceStatus::Ok);
         Flow::Continue

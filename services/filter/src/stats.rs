@@ -9,7 +9,7 @@ use sepf_node::SeqStats;
 use serde_json::{json, Map, Value};
 
 /// Every status, in the contract's numeric order (index = raw value).
-pub const STATUSES: [ReferenceStatus; 7] = [
+pub const STATUSES: [ReferenceStatus; 8] = [
     ReferenceStatus::Ok,
     ReferenceStatus::NoCloud,
     ReferenceStatus::StaleCloud,
@@ -17,6 +17,7 @@ pub const STATUSES: [ReferenceStatus; 7] = [
     ReferenceStatus::InvalidInput,
     ReferenceStatus::NoState,
     ReferenceStatus::StaleState,
+    ReferenceStatus::SecondProducer,
 ];
 
 /// The three inputs, index order of the per-input counters below.
@@ -41,7 +42,7 @@ pub struct FilterStats {
     /// References that failed to publish (loan/send/notify).
     pub publish_errors: u64,
     /// References sent per status (index = raw status).
-    pub statuses: [u64; 7],
+    pub statuses: [u64; STATUSES.len()],
     /// Samples already older than their timeout on arrival, per input.
     pub stale_stamps: [u64; 3],
     /// Samples stamped more than 50 ms ahead of their arrival, per input.
@@ -74,7 +75,7 @@ impl FilterStats {
         Self {
             references_published: 0,
             publish_errors: 0,
-            statuses: [0; 7],
+            statuses: [0; STATUSES.len()],
             stale_stamps: [0; 3],
             future_stamps: [0; 3],
             empty_clouds: 0,

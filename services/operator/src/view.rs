@@ -311,6 +311,7 @@ mod tests {
                 msg: reference,
                 received_ns: 1_002_500_000,
                 seq_event: SeqEvent::First,
+                origin: Default::default(),
             }),
             ..Default::default()
         };

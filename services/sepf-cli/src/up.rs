@@ -9,12 +9,12 @@
 
 use hdrhistogram::Histogram;
 use sepf_msgs::{ReferenceStatus, VehicleState, VelocityReference, NO_SEQ};
-use sepf_node::{NodeContext, Subscriber};
-use sepf_stack::supervisor::{Event, Options, Report};
-use sepf_stack::{BeatLog, IpcHealth, Stack};
+use sepf_node::{Message, NodeContext, ProducerId, Subscriber};
+use sepf_stack::supervisor::{Event, Options, Report, SuperviseError};
+use sepf_stack::{BeatLog, ClaimError, DomainClaim, HealthError, IpcHealth, Stack, StackError};
 use serde_json::{json, Map, Value};
 use std::cell::RefCell;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -132,6 +132,14 @@ struct TrajRow {
     status: u32,
 }
 
+/// The one end-to-end latency `sepf up` shows, on the status line and in
+/// the summary: from the cloud's `stamp_taken_ns` to the filter's
+/// `stamp_published_ns` of the first reference computed on that cloud, read
+/// from the references' own stamps (so the monitor's polling adds nothing).
+/// The dynamics' own figure (to its reception) is in the summary as
+/// `latency_us.at_dynamics`.
+pub const LATENCY_DEFINITION: &str = "cloud taken → reference published, first per cloud";
+
 /// What the monitor saw, fed from the supervisor's thread after each wait.
 struct Monitor {
     states: Subscriber<VehicleState>,
@@ -145,8 +153,17 @@ struct Monitor {
     last_state: Option<VehicleState>,
     last_ref: Option<VelocityReference>,
     statuses: BTreeMap<&'static str, u64>,
-    /// Cloud taken → reference received here, µs.
+    /// [`LATENCY_DEFINITION`], µs.
     e2e_us: Histogram<u64>,
+    last_e2e_cloud: Option<u64>,
+    /// The processes this stack started (every incarnation): only their
+    /// samples count.
+    own_pids: HashSet<i32>,
+    /// Whether a publisher port belongs to this stack, once known.
+    origins: HashMap<ProducerId, bool>,
+    /// Samples from publishers of anyone else, per topic: left out of every
+    /// figure, and the run is not clean.
+    foreign: BTreeMap<&'static str, u64>,
     last_print: Instant,
     restarts: u32,
     tty: bool,
@@ -154,52 +171,116 @@ struct Monitor {
     log: Arc<Mutex<StatusAwareLog>>,
 }
 
+/// Whether `origin` is a publisher of one of `own_pids`: resolved through
+/// the topic's publisher list once per port. A port whose process is gone
+/// before it could be looked up cannot be told: it counts as own (only a
+/// port seen alive in another process is foreign).
+fn is_own<T: Message>(
+    origins: &mut HashMap<ProducerId, bool>,
+    own_pids: &HashSet<i32>,
+    sub: &Subscriber<T>,
+    ctx: &NodeContext,
+    origin: ProducerId,
+) -> bool {
+    if let Some(&own) = origins.get(&origin) {
+        return own;
+    }
+    let pid = sub
+        .publisher_pids(ctx)
+        .into_iter()
+        .find(|(id, _)| *id == origin)
+        .and_then(|(_, pid)| pid);
+    match pid {
+        Some(pid) => *origins.entry(origin).or_insert(own_pids.contains(&pid)),
+        None => true,
+    }
+}
+
 impl Monitor {
-    fn poll(&mut self) {
+    fn poll(&mut self, ctx: &NodeContext) {
         let now_ns = sepf_msgs::monotonic_ns();
-        let _ = self.states.for_each(|r| {
-            let s = r.msg;
-            if s.clearance_m.is_finite() {
-                self.min_clearance = self.min_clearance.min(s.clearance_m);
-                let hit = s.clearance_m <= 0.0;
-                if hit && !self.in_collision {
-                    self.collisions += 1;
-                }
-                self.in_collision = hit;
+        let mut states = Vec::new();
+        let _ = self.states.for_each(|r| states.push(r));
+        for r in states {
+            if !is_own(
+                &mut self.origins,
+                &self.own_pids,
+                &self.states,
+                ctx,
+                r.origin,
+            ) {
+                *self
+                    .foreign
+                    .entry(<VehicleState as Message>::TOPIC.service)
+                    .or_default() += 1;
+                continue;
             }
-            // The trajectory at 20 Hz of state time.
-            if s.stamp_taken_ns >= self.last_row_ns + 50_000_000 || self.rows.is_empty() {
-                self.last_row_ns = s.stamp_taken_ns;
-                let (v_ref, status) = self
-                    .last_ref
-                    .map(|r| (r.v_ref, r.status))
-                    .unwrap_or(([0.0; 3], ReferenceStatus::NoCloud as u32));
-                self.rows.push(TrajRow {
-                    t_s: s.stamp_taken_ns.saturating_sub(self.t0_ns) as f64 * 1e-9,
-                    state: s,
-                    v_ref,
-                    status,
-                });
+            self.on_state(r.msg);
+        }
+        let mut refs = Vec::new();
+        let _ = self.refs.for_each(|r| refs.push(r));
+        for r in refs {
+            if !is_own(&mut self.origins, &self.own_pids, &self.refs, ctx, r.origin) {
+                *self
+                    .foreign
+                    .entry(<VelocityReference as Message>::TOPIC.service)
+                    .or_default() += 1;
+                continue;
             }
-            self.last_state = Some(s);
-        });
-        let _ = self.refs.for_each(|r| {
-            let m = r.msg;
-            if m.cloud_seq != NO_SEQ && r.received_ns >= m.cloud_stamp_taken_ns {
-                let _ = self
-                    .e2e_us
-                    .record(((r.received_ns - m.cloud_stamp_taken_ns) / 1000).max(1));
-            }
-            let name = m.status().map(|s| s.as_str()).unwrap_or("unknown");
-            *self.statuses.entry(name).or_default() += 1;
-            self.last_ref = Some(m);
-        });
+            self.on_reference(r.msg);
+        }
         if !self.quiet && self.last_print.elapsed() >= Duration::from_millis(500) {
             self.last_print = Instant::now();
             let line = self.status_line(now_ns);
             let mut log = self.log.lock().unwrap_or_else(|e| e.into_inner());
             log.status(&line, self.tty);
         }
+    }
+
+    fn on_state(&mut self, s: VehicleState) {
+        if s.clearance_m.is_finite() {
+            self.min_clearance = self.min_clearance.min(s.clearance_m);
+            let hit = s.clearance_m <= 0.0;
+            if hit && !self.in_collision {
+                self.collisions += 1;
+            }
+            self.in_collision = hit;
+        }
+        // The trajectory at 20 Hz of state time.
+        if s.stamp_taken_ns >= self.last_row_ns + 50_000_000 || self.rows.is_empty() {
+            self.last_row_ns = s.stamp_taken_ns;
+            let (v_ref, status) = self
+                .last_ref
+                .map(|r| (r.v_ref, r.status))
+                .unwrap_or(([0.0; 3], ReferenceStatus::NoCloud as u32));
+            self.rows.push(TrajRow {
+                t_s: s.stamp_taken_ns.saturating_sub(self.t0_ns) as f64 * 1e-9,
+                state: s,
+                v_ref,
+                status,
+            });
+        }
+        self.last_state = Some(s);
+    }
+
+    fn on_reference(&mut self, m: VelocityReference) {
+        // Once per cloud: a brake refresh or a command change re-publishes
+        // on the same (older) cloud, which would read as a long latency.
+        let first_on_cloud = m.cloud_seq != NO_SEQ
+            && m.cloud_stamp_taken_ns != 0
+            && self.last_e2e_cloud.replace(m.cloud_seq) != Some(m.cloud_seq);
+        if first_on_cloud && m.stamp_published_ns >= m.cloud_stamp_taken_ns {
+            let _ = self
+                .e2e_us
+                .record(((m.stamp_published_ns - m.cloud_stamp_taken_ns) / 1000).max(1));
+        }
+        let name = m.status().map(|s| s.as_str()).unwrap_or("unknown");
+        *self.statuses.entry(name).or_default() += 1;
+        self.last_ref = Some(m);
+    }
+
+    fn foreign_total(&self) -> u64 {
+        self.foreign.values().sum()
     }
 
     fn status_line(&self, now_ns: u64) -> String {
@@ -227,12 +308,18 @@ impl Monitor {
             );
         }
         if !self.e2e_us.is_empty() {
-            s += &format!(" | e2e p50 {} µs", self.e2e_us.value_at_quantile(0.5));
+            s += &format!(
+                " | latency p50 {} µs ({LATENCY_DEFINITION})",
+                self.e2e_us.value_at_quantile(0.5)
+            );
         }
         s += &format!(
             " | collisions {} | restarts {}",
             self.collisions, self.restarts
         );
+        if self.foreign_total() > 0 {
+            s += &format!(" | {} foreign samples ignored", self.foreign_total());
+        }
         s
     }
 }
@@ -351,15 +438,14 @@ fn summary(
             *lost.entry(t.service.to_string()).or_default() += n;
         }
     }
-    // End-to-end latency as the dynamics measured it (cloud taken →
-    // reference received by dynamics); the monitor's own view otherwise.
-    let dyn_e2e = stats
+    // The dynamics' own figure (cloud taken → reference received there),
+    // as detail; the headline is the monitor's [`LATENCY_DEFINITION`].
+    let at_dynamics = stats
         .iter()
         .filter(|s| s.get("end_to_end_us").is_some())
         .max_by_key(|s| s["end_to_end_us"]["count"].as_u64().unwrap_or(0))
         .map(|s| s["end_to_end_us"].clone());
-    let monitor_e2e = percentiles(&mon.e2e_us);
-    let e2e = dyn_e2e.clone().unwrap_or_else(|| monitor_e2e.clone());
+    let e2e = percentiles(&mon.e2e_us);
     let mut min_clearance = mon.min_clearance;
     let mut collisions = mon.collisions as u64;
     for s in stats {
@@ -390,7 +476,11 @@ fn summary(
         "domain": stack.domain,
         "duration_s": report.elapsed.as_secs_f64(),
         "stop_reason": report.reason.to_string(),
-        "clean": report.reason.is_clean(),
+        "clean": report.reason.is_clean()
+            && mon.foreign_total() == 0
+            && report.not_ready_at_stop.is_empty(),
+        "not_ready_at_stop": report.not_ready_at_stop,
+        "foreign_samples": mon.foreign,
         "collisions": collisions,
         "min_clearance_m": if min_clearance.is_finite() { json!(min_clearance) } else { Value::Null },
         "final_position": mon.last_state.map(|s| json!(s.position)),
@@ -401,8 +491,8 @@ fn summary(
         "latency_us": {
             "end_to_end": {"p50": e2e["p50"], "p99": e2e["p99"], "max": e2e["max"]},
             "end_to_end_detail": e2e,
-            "source": if dyn_e2e.is_some() { "dynamics" } else { "monitor" },
-            "monitor": monitor_e2e,
+            "definition": LATENCY_DEFINITION,
+            "at_dynamics": at_dynamics,
         },
         "references": mon.statuses,
         "states_seen": mon.rows.len(),
@@ -468,8 +558,8 @@ fn print_summary(v: &Value) {
     );
     let e = &v["latency_us"]["end_to_end"];
     println!(
-        "  latency end to end (cloud taken → reference at {}): p50 {}  p99 {}  max {}",
-        v["latency_us"]["source"].as_str().unwrap_or(""),
+        "  latency ({}): p50 {}  p99 {}  max {}",
+        v["latency_us"]["definition"].as_str().unwrap_or(""),
         us(&e["p50"]),
         us(&e["p99"]),
         us(&e["max"])
@@ -487,6 +577,25 @@ fn print_summary(v: &Value) {
     println!("  lost: {}", join(&v["lost"]));
     println!("  restarts: {}", join(&v["restarts"]));
     println!("  references: {}", join(&v["references"]));
+    if v["foreign_samples"]
+        .as_object()
+        .is_some_and(|m| !m.is_empty())
+    {
+        println!(
+            "  foreign samples (another program's publishers, left out above): {}",
+            join(&v["foreign_samples"])
+        );
+    }
+    if let Some(ids) = v["not_ready_at_stop"].as_array().filter(|a| !a.is_empty()) {
+        let ids: Vec<&str> = ids.iter().filter_map(Value::as_str).collect();
+        println!(
+            "  critical processes not ready at the stop: {}",
+            ids.join(", ")
+        );
+    }
+    if v["clean"] == Value::Bool(false) {
+        println!("  clean: false");
+    }
 }
 
 fn describe_event(e: &Event) -> Option<String> {
@@ -532,94 +641,161 @@ fn describe_event(e: &Event) -> Option<String> {
     })
 }
 
-/// `sepf up [STACK]`.
-pub fn up(args: UpArgs) -> ExitCode {
-    let mut stack = match load(args.stack.as_deref()) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("sepf up: error: {e}");
-            return ExitCode::from(2);
+/// Why `sepf up` stopped before or after running the stack.
+#[derive(Debug, thiserror::Error)]
+pub enum UpError {
+    /// The stack file was refused.
+    #[error("{0}")]
+    Stack(#[from] StackError),
+    /// `--domain` breaks the domain rule.
+    #[error("--domain: {0}")]
+    Domain(sepf_msgs::DomainError),
+    /// `--duration` is not a positive number of seconds.
+    #[error("--duration: must be a positive number of seconds")]
+    Duration,
+    /// A directory or file `sepf up` writes could not be made.
+    #[error("cannot create {}: {source}", path.display())]
+    Create {
+        /// What could not be made.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A `tty = true` process needs a terminal `sepf up` does not have.
+    #[error(
+        "{file}: process `{id}` has tty = true, but stdin and stdout of `sepf up` are not \
+         both a terminal: run it in a terminal (over SSH: `ssh -t`)"
+    )]
+    NoTerminal {
+        /// The stack file.
+        file: String,
+        /// The process.
+        id: String,
+    },
+    /// The domain is taken or in use (one domain, one stack).
+    #[error(transparent)]
+    Claim(#[from] ClaimError),
+    /// The supervisor's own node or health port could not be made.
+    #[error("{0}")]
+    Health(#[from] HealthError),
+    /// The monitor's subscribers could not be made.
+    #[error("{0}")]
+    Monitor(#[from] sepf_node::PortError),
+    /// The stack could not be started at all.
+    #[error("{0}")]
+    Supervise(#[from] SuperviseError),
+    /// The report could not be written.
+    #[error("cannot write the report to {}: {source}", dir.display())]
+    Report {
+        /// The report directory.
+        dir: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+impl UpError {
+    /// The exit status: 2 for what the user can fix in the command or the
+    /// stack file (nothing was started), 3 when the node layer failed,
+    /// 1 when the report could not be written after a run.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            UpError::Health(_) | UpError::Monitor(_) => 3,
+            UpError::Report { .. } => 1,
+            _ => 2,
         }
-    };
+    }
+}
+
+/// Where the log goes: stderr, or a file while a `tty = true` process has
+/// the terminal.
+struct LogSink {
+    out: Box<dyn Write + Send>,
+    file: Option<PathBuf>,
+    /// The `tty = true` process, if any (then no status line).
+    tty_id: Option<String>,
+}
+
+/// The stack as the command line asks for it: the file (or the demo), the
+/// `--domain` override, a valid `--duration`.
+fn resolve_stack(args: &UpArgs) -> Result<Stack, UpError> {
+    let mut stack = load(args.stack.as_deref())?;
     if let Some(d) = &args.domain {
-        if let Err(e) = sepf_msgs::validate_domain(d) {
-            eprintln!("sepf up: error: --domain: {e}");
-            return ExitCode::from(2);
-        }
+        sepf_msgs::validate_domain(d).map_err(UpError::Domain)?;
         stack.domain = d.clone();
     }
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
-            eprintln!("sepf up: error: --duration: must be a positive number of seconds");
-            return ExitCode::from(2);
+            return Err(UpError::Duration);
         }
     }
-    let stats_dir = match &args.report {
+    Ok(stack)
+}
+
+/// Where the services write their stats files.
+fn make_stats_dir(args: &UpArgs) -> Result<PathBuf, UpError> {
+    let dir = match &args.report {
         Some(dir) => dir.join("stats"),
         None => std::env::temp_dir().join(format!("sepf-up-{}", std::process::id())),
     };
-    if let Err(e) = std::fs::create_dir_all(&stats_dir) {
-        eprintln!("sepf up: error: cannot create {}: {e}", stats_dir.display());
-        return ExitCode::from(2);
-    }
-    // A `tty = true` process (a TUI) gets the terminal: no live status line,
-    // and while stderr is that terminal the logs go to a file instead.
+    std::fs::create_dir_all(&dir).map_err(|source| UpError::Create {
+        path: dir.clone(),
+        source,
+    })?;
+    Ok(dir)
+}
+
+/// A `tty = true` process (a TUI) gets the terminal: no live status line,
+/// and while stderr is that terminal the logs go to a file instead.
+fn open_log_sink(stack: &Stack, args: &UpArgs) -> Result<LogSink, UpError> {
     let tty_id = stack.tty_process().map(|p| p.id.clone());
-    let mut log_file: Option<PathBuf> = None;
-    let mut log_out: Box<dyn Write + Send> = Box::new(std::io::stderr());
-    if let Some(id) = &tty_id {
-        if !(std::io::stdin().is_terminal() && std::io::stdout().is_terminal()) {
-            eprintln!(
-                "sepf up: error: {}: process `{id}` has tty = true, but stdin and stdout of \
-                 `sepf up` are not both a terminal: run it in a terminal (over SSH: `ssh -t`)",
-                stack.file
-            );
-            return ExitCode::from(2);
-        }
-        if std::io::stderr().is_terminal() {
-            let path = match &args.report {
-                Some(dir) => dir.join("log.txt"),
-                None => std::env::temp_dir().join(format!(
-                    "sepf-up-{}-{}.log",
-                    stack.name,
-                    std::process::id()
-                )),
-            };
-            match std::fs::File::create(&path) {
-                Ok(f) => log_out = Box::new(f),
-                Err(e) => {
-                    eprintln!("sepf up: error: cannot create {}: {e}", path.display());
-                    return ExitCode::from(2);
-                }
-            }
-            eprintln!(
-                "sepf up: `{id}` gets the terminal; the log goes to {}",
-                path.display()
-            );
-            log_file = Some(path);
-        }
+    let mut sink = LogSink {
+        out: Box::new(std::io::stderr()),
+        file: None,
+        tty_id: tty_id.clone(),
+    };
+    let Some(id) = tty_id else {
+        return Ok(sink);
+    };
+    if !(std::io::stdin().is_terminal() && std::io::stdout().is_terminal()) {
+        return Err(UpError::NoTerminal {
+            file: stack.file.clone(),
+            id,
+        });
     }
-    let mut health = match IpcHealth::new(&stack.domain, "supervisor") {
-        Ok(h) => h,
-        Err(e) => {
-            eprintln!("sepf up: error: {e}");
-            return ExitCode::from(3);
-        }
-    };
-    let (states, refs) = match (
-        health.context().subscriber::<VehicleState>(),
-        health.context().subscriber::<VelocityReference>(),
-    ) {
-        (Ok(s), Ok(r)) => (s, r),
-        (Err(e), _) | (_, Err(e)) => {
-            eprintln!("sepf up: error: {e}");
-            return ExitCode::from(3);
-        }
-    };
-    let log = Arc::new(Mutex::new(StatusAwareLog {
-        out: log_out,
-        status_shown: false,
-    }));
+    if std::io::stderr().is_terminal() {
+        let path = match &args.report {
+            Some(dir) => dir.join("log.txt"),
+            None => std::env::temp_dir().join(format!(
+                "sepf-up-{}-{}.log",
+                stack.name,
+                std::process::id()
+            )),
+        };
+        let file = std::fs::File::create(&path).map_err(|source| UpError::Create {
+            path: path.clone(),
+            source,
+        })?;
+        eprintln!(
+            "sepf up: `{id}` gets the terminal; the log goes to {}",
+            path.display()
+        );
+        sink.out = Box::new(file);
+        sink.file = Some(path);
+    }
+    Ok(sink)
+}
+
+/// The supervisor's node and the monitor on it, polled after every wait.
+fn open_monitor(
+    stack: &Stack,
+    args: &UpArgs,
+    log: &Arc<Mutex<StatusAwareLog>>,
+    quiet: bool,
+) -> Result<(IpcHealth, Rc<RefCell<Monitor>>), UpError> {
+    let mut health = IpcHealth::new(&stack.domain, "supervisor")?;
+    let states = health.context().subscriber::<VehicleState>()?;
+    let refs = health.context().subscriber::<VelocityReference>()?;
     let monitor = Rc::new(RefCell::new(Monitor {
         states,
         refs,
@@ -633,27 +809,39 @@ pub fn up(args: UpArgs) -> ExitCode {
         last_ref: None,
         statuses: BTreeMap::new(),
         e2e_us: Histogram::new_with_bounds(1, 60_000_000, 3).expect("histogram bounds"),
+        last_e2e_cloud: None,
+        own_pids: HashSet::new(),
+        origins: HashMap::new(),
+        foreign: BTreeMap::new(),
         last_print: Instant::now(),
         restarts: 0,
         tty: std::io::stderr().is_terminal(),
-        quiet: args.quiet || tty_id.is_some(),
-        log: Arc::clone(&log),
+        quiet: args.quiet || quiet,
+        log: Arc::clone(log),
     }));
-    {
-        let m = Rc::clone(&monitor);
-        health.set_on_tick(move |_ctx: &NodeContext| m.borrow_mut().poll());
-    }
-    let beats = health.beat_log();
+    let m = Rc::clone(&monitor);
+    health.set_on_tick(move |ctx: &NodeContext| m.borrow_mut().poll(ctx));
+    Ok((health, monitor))
+}
+
+/// Runs the stack under the supervisor, the monitor seeing every event.
+fn supervise(
+    stack: &Stack,
+    args: &UpArgs,
+    stats_dir: &Path,
+    health: &mut IpcHealth,
+    monitor: &Rc<RefCell<Monitor>>,
+    log: &Arc<Mutex<StatusAwareLog>>,
+) -> Result<Report, UpError> {
     let mut opts = Options {
         bin_dirs: default_bin_dirs(&args.bin_dirs),
         duration: args.duration.map(Duration::from_secs_f64),
-        log: Arc::new(Mutex::new(SharedLog(Arc::clone(&log)))),
+        log: Arc::new(Mutex::new(SharedLog(Arc::clone(log)))),
         bin_resolver: Some(resolver(&args.bin_dirs)),
         ..Options::default()
     };
     opts.env
         .insert("SEPF_STATS_DIR".into(), stats_dir.display().to_string());
-
     {
         let mut l = log.lock().unwrap_or_else(|e| e.into_inner());
         let _ = writeln!(
@@ -668,11 +856,17 @@ pub fn up(args: UpArgs) -> ExitCode {
                 .unwrap_or_else(|| ", until Ctrl-C".into())
         );
     }
-    let log_events = Arc::clone(&log);
-    let mon_events = Rc::clone(&monitor);
-    let result = sepf_stack::run(&stack, &mut health, &opts, move |e| {
-        if let Event::Restarting { .. } = e {
-            mon_events.borrow_mut().restarts += 1;
+    let log_events = Arc::clone(log);
+    let mon_events = Rc::clone(monitor);
+    let result = sepf_stack::run(stack, health, &opts, move |e| {
+        match e {
+            Event::Restarting { .. } => mon_events.borrow_mut().restarts += 1,
+            Event::Spawned { pid, .. } => {
+                if let Ok(pid) = i32::try_from(*pid) {
+                    mon_events.borrow_mut().own_pids.insert(pid);
+                }
+            }
+            _ => {}
         }
         if let Some(text) = describe_event(e) {
             let mut l = log_events.lock().unwrap_or_else(|e| e.into_inner());
@@ -680,74 +874,134 @@ pub fn up(args: UpArgs) -> ExitCode {
         }
     });
     log.lock().unwrap_or_else(|e| e.into_inner()).clear();
-    let report = match result {
-        Ok(r) => r,
+    Ok(result?)
+}
+
+/// After the stack: what the domain's dead nodes left goes, through
+/// iceoryx2's own dead-node cleanup (a live node's file is never touched:
+/// another program may still run in the domain); anything iceoryx2 cannot
+/// attribute to a dead node is named and left alone.
+fn clean_up_domain(domain: &str) {
+    match sepf_node::cleanup_dead_nodes_of(domain) {
+        Ok(0) => {}
+        Ok(n) => eprintln!(
+            "sepf up: removed what {n} dead iceoryx2 node(s) of domain `{domain}` left \
+             (iceoryx2's dead-node cleanup)"
+        ),
+        Err(e) => eprintln!("sepf up: warning: {e}"),
+    }
+    let live = sepf_node::nodes_in_use(domain).unwrap_or_default();
+    if !live.is_empty() {
+        let names: Vec<String> = live.iter().map(ToString::to_string).collect();
+        eprintln!(
+            "sepf up: {} node(s) not of this stack still live in domain `{domain}` ({}): \
+             their files stay",
+            live.len(),
+            names.join(", ")
+        );
+        return;
+    }
+    let orphans: Vec<PathBuf> = match sepf_node::domain_leftovers(domain) {
+        Ok(found) => found
+            .into_iter()
+            .filter(|p| !sepf_node::is_global_mgmt_segment(p))
+            .collect(),
         Err(e) => {
-            eprintln!("sepf up: error: {e}");
-            return ExitCode::from(2);
+            eprintln!("sepf up: warning: listing the files of domain `{domain}`: {e}");
+            return;
         }
     };
+    // No node left: iceoryx2's per-domain counter may go too.
+    let _ = sepf_node::release_unused_counter(domain);
+    if !orphans.is_empty() {
+        eprintln!(
+            "sepf up: {} file(s) of domain `{domain}` belong to no node iceoryx2 lists; left \
+             in place (first: {})",
+            orphans.len(),
+            orphans[0].display()
+        );
+    }
+}
+
+/// Writes `summary.json` and `trajectory.csv` into `dir`.
+fn write_report(dir: &Path, summary_json: &Value, rows: &[TrajRow]) -> Result<(), UpError> {
+    let write = || -> std::io::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        std::fs::write(
+            dir.join("summary.json"),
+            serde_json::to_string_pretty(summary_json).expect("json") + "\n",
+        )?;
+        write_trajectory(&dir.join("trajectory.csv"), rows)
+    };
+    write().map_err(|source| UpError::Report {
+        dir: dir.to_path_buf(),
+        source,
+    })?;
+    eprintln!(
+        "sepf up: wrote {} and {}",
+        dir.join("summary.json").display(),
+        dir.join("trajectory.csv").display()
+    );
+    Ok(())
+}
+
+/// `sepf up [STACK]`.
+pub fn up(args: UpArgs) -> ExitCode {
+    match run_up(&args) {
+        Ok(clean) if clean => ExitCode::SUCCESS,
+        Ok(_) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("sepf up: error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// The steps of `sepf up`; whether the run was clean.
+fn run_up(args: &UpArgs) -> Result<bool, UpError> {
+    let stack = resolve_stack(args)?;
+    // One domain, one stack: before anything is made or removed.
+    let claim = DomainClaim::acquire(&stack.domain)?;
+    let stats_dir = make_stats_dir(args)?;
+    let sink = open_log_sink(&stack, args)?;
+    let log = Arc::new(Mutex::new(StatusAwareLog {
+        out: sink.out,
+        status_shown: false,
+    }));
+    let (mut health, monitor) = open_monitor(&stack, args, &log, sink.tty_id.is_some())?;
+    let beats = health.beat_log();
+    let report = supervise(&stack, args, &stats_dir, &mut health, &monitor, &log)?;
     // Last samples published before the stop.
-    monitor.borrow_mut().poll();
+    monitor.borrow_mut().poll(health.context());
     let stats = read_stats(&stats_dir);
     let summary_json = summary(&stack, &report, &monitor.borrow(), &stats, &beats);
     let rows = std::mem::take(&mut monitor.borrow_mut().rows);
-    // Everything of the domain goes: our own ports and node first (the
-    // monitor's subscribers live in the closure held by `health` and in
-    // `monitor`), then any file a killed process left behind.
+    // Our own ports and node go first (the monitor's subscribers live in
+    // the closure held by `health` and in `monitor`), then what dead nodes
+    // left; the claim is released last.
     drop(health);
     drop(monitor);
     drop(beats);
-    // iceoryx2 keeps one small per-domain counter file by design; anything
-    // else left here was a killed process's.
-    let leftovers = sepf_node::domain_leftovers(&stack.domain)
-        .map(|v| {
-            v.iter()
-                .filter(|p| !sepf_node::is_global_mgmt_segment(p))
-                .count()
-        })
-        .unwrap_or(0);
-    let _ = sepf_node::remove_domain_leftovers(&stack.domain);
-    if leftovers > 0 {
-        eprintln!(
-            "sepf up: removed {leftovers} leftover iceoryx2 file(s) of domain `{}`",
-            stack.domain
-        );
-    }
+    clean_up_domain(&stack.domain);
+    drop(claim);
     print_summary(&summary_json);
-    if let Some(path) = &log_file {
+    if let Some(path) = &sink.file {
         println!("  log: {}", path.display());
     }
-    if let Some(dir) = &args.report {
-        let write = || -> std::io::Result<()> {
-            std::fs::create_dir_all(dir)?;
-            std::fs::write(
-                dir.join("summary.json"),
-                serde_json::to_string_pretty(&summary_json).expect("json") + "\n",
-            )?;
-            write_trajectory(&dir.join("trajectory.csv"), &rows)
-        };
-        match write() {
-            Ok(()) => eprintln!(
-                "sepf up: wrote {} and {}",
-                dir.join("summary.json").display(),
-                dir.join("trajectory.csv").display()
-            ),
-            Err(e) => {
-                eprintln!(
-                    "sepf up: error: cannot write the report to {}: {e}",
-                    dir.display()
-                );
-                return ExitCode::from(1);
-            }
+    match &args.report {
+        Some(dir) => write_report(dir, &summary_json, &rows)?,
+        None => {
+            let _ = std::fs::remove_dir_all(&stats_dir);
         }
-    } else {
-        let _ = std::fs::remove_dir_all(&stats_dir);
     }
-    if report.reason.is_clean() {
-        ExitCode::SUCCESS
-    } else {
+    let clean = summary_json["clean"] == Value::Bool(true);
+    if !report.reason.is_clean() {
         eprintln!("sepf up: the stack stopped because {}", report.reason);
-        ExitCode::from(1)
+    } else if !clean {
+        eprintln!(
+            "sepf up: the stack ran, but not clean: samples from another program's publishers, \
+             or a critical process not ready at the stop (see the summary)"
+        );
     }
+    Ok(clean)
 }
