@@ -14,5 +14,6 @@ pub use config::{
 };
 pub use health::{BeatLog, HealthError, IpcHealth};
 pub use supervisor::{
-    run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, WaitOutcome,
+    run, Beat, Event, HealthSource, NoHeartbeats, Options, Report, StopReason, Supervisor,
+    WaitOutcome,
 };
