@@ -31,6 +31,7 @@
 
 pub mod config;
 pub mod params;
+pub mod producers;
 pub mod service;
 pub mod stats;
 

@@ -27,6 +27,9 @@ use sepf_failsafe::filter::{
 };
 
 use crate::config::FilterConfig;
+use crate::producers::{
+    excess, Excess, ProducerAction, ProducerGuard, ProducerLimits, PublisherCounts,
+};
 use crate::stats::{self, FilterStats, Input, PerInput};
 
 /// The service could not run.
@@ -94,6 +97,16 @@ pub struct FilterPorts {
 }
 
 impl FilterPorts {
+    /// The live publishers of the single-producer topics now (no
+    /// allocation: iceoryx2's own counts).
+    pub fn publisher_counts(&self) -> PublisherCounts {
+        PublisherCounts {
+            state: self.states.publisher_count(),
+            command: self.commands.publisher_count(),
+            reference: self.references.publisher_count(),
+        }
+    }
+
     /// Opens the four ports on `ctx`.
     pub fn open(ctx: &NodeContext) -> Result<Self, PortError> {
         Ok(Self {
@@ -115,7 +128,16 @@ pub struct FilterLoop {
     held: Option<CloudSample>,
     schedule: PublishSchedule,
     logged: Logged,
+    /// The single-producer rule ([`crate::producers`]).
+    producers: ProducerGuard,
+    producer_limits: ProducerLimits,
+    /// A second live producer, while there is one: every reference brakes.
+    second_producer: Option<Excess>,
 }
+
+/// How often a lasting second producer is re-confirmed through a dead-node
+/// cleanup (its process may have died without removing its port).
+const PRODUCER_RECHECK_NS: u64 = 1_000_000_000;
 
 fn ms(ns: u64) -> f64 {
     ns as f64 / 1e6
@@ -131,6 +153,9 @@ impl FilterLoop {
             held: None,
             schedule: PublishSchedule::new(config.refresh_period()),
             logged: Logged::default(),
+            producers: ProducerGuard::new(PRODUCER_RECHECK_NS),
+            producer_limits: ProducerLimits::with_command_publishers(config.command_publishers),
+            second_producer: None,
         })
     }
 
@@ -138,8 +163,13 @@ impl FilterLoop {
     /// rules at the current time and publishes a reference when one is due;
     /// returns the status in force. Missed deadlines and the refresh tick
     /// need no handling of their own: every wake-up re-applies the rules.
+    ///
+    /// `ctx` is the node the ports belong to: a topic with more live
+    /// publishers than it allows is re-counted after its dead-node cleanup
+    /// ([`crate::producers`]).
     pub fn cycle(
         &mut self,
+        ctx: &NodeContext,
         ports: &FilterPorts,
         fired: PerInput<bool>,
     ) -> Result<ReferenceStatus, TakeError> {
@@ -150,6 +180,7 @@ impl FilterLoop {
         if fired.state {
             self.receive_states(&ports.states)?;
         }
+        self.check_producers(ctx, ports);
         Ok(self.update(&ports.references, new_cloud))
     }
 
@@ -291,6 +322,35 @@ impl FilterLoop {
         Ok(())
     }
 
+    /// Applies the single-producer rule to the topics' publisher counts now
+    /// (`count` reads them without allocating; a dead-node cleanup and a
+    /// recount only when a topic is over its limit).
+    fn check_producers(&mut self, ctx: &NodeContext, ports: &FilterPorts) {
+        let count = || ports.publisher_counts();
+        let now_ns = monotonic_ns();
+        let action = match self
+            .producers
+            .decide(excess(count(), self.producer_limits), now_ns)
+        {
+            ProducerAction::CleanUpAndRecount => {
+                let _ = ctx.cleanup_dead_nodes();
+                self.producers
+                    .confirm(excess(count(), self.producer_limits), now_ns)
+            }
+            action => action,
+        };
+        let now = match action {
+            ProducerAction::Brake(e) => Some(e),
+            ProducerAction::Fly | ProducerAction::CleanUpAndRecount => None,
+        };
+        match (self.second_producer, now) {
+            (None, Some(e)) => eprintln!("second producer: {e}: braking until it leaves"),
+            (Some(e), None) => eprintln!("second producer gone ({} back to one)", e.topic),
+            _ => {}
+        }
+        self.second_producer = now;
+    }
+
     fn describe(&self, now_ns: u64) -> String {
         let i = &self.core.inputs;
         let age = |stamp: u64, received: u64| {
@@ -331,7 +391,10 @@ impl FilterLoop {
         new_cloud: bool,
     ) -> ReferenceStatus {
         let now_ns = monotonic_ns();
-        let a = self.core.assess(now_ns);
+        let mut a = self.core.assess(now_ns);
+        if self.second_producer.is_some() {
+            a.status = ReferenceStatus::SecondProducer;
+        }
         if a.cloud_expired {
             // Release the shared-memory sample: an expired cloud is never
             // used again (its header facts stay for the references).
@@ -341,7 +404,15 @@ impl FilterLoop {
             return a.status;
         }
         let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
-        let computed = self.core.compute(now_ns, points);
+        let mut computed = self.core.compute(now_ns, points);
+        if self.second_producer.is_some() {
+            // The inputs may be another vehicle's: a full stop, as for every
+            // brake (see `sepf_failsafe::filter`), diagnostics kept.
+            computed.assessment.status = ReferenceStatus::SecondProducer;
+            computed.reference.status = ReferenceStatus::SecondProducer.into();
+            computed.reference.v_ref = [0.0; 3];
+            computed.reference.yaw_rate = 0.0;
+        }
         let status = computed.assessment.status;
         let r = computed.reference;
         self.stats.record_compute(computed.compute_ns);
@@ -431,6 +502,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
 
     event_loop.set_ready();
     eprintln!("ready");
+    svc.check_producers(&ctx, &ports);
     let status = svc.update(references, false);
     event_loop.set_degraded(status != ReferenceStatus::Ok);
 
@@ -441,7 +513,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
             command: wake.fired(&command_wake),
             state: wake.fired(&state_wake),
         };
-        match svc.cycle(&ports, fired) {
+        match svc.cycle(&ctx, &ports, fired) {
             Ok(status) => {
                 event_loop.set_degraded(status != ReferenceStatus::Ok);
                 Flow::Continue

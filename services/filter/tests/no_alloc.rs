@@ -123,9 +123,9 @@ fn a_steady_state_cycle_allocates_nothing_but_the_iceoryx2_loan() {
             })
             .unwrap();
         let (status, n) = if counted {
-            allocations_in(|| filter.cycle(&ports, all))
+            allocations_in(|| filter.cycle(&ctx, &ports, all))
         } else {
-            (filter.cycle(&ports, all), 0)
+            (filter.cycle(&ctx, &ports, all), 0)
         };
         // Drain the references so the subscriber's buffer never fills.
         references.for_each(|_| {}).unwrap();
