@@ -1,7 +1,8 @@
 //! The service binaries behind one executable. `sepf` carries the four
-//! services, the recorded-cloud publisher `sepf-replay` and the fault
-//! fixture: for `bin = "sepf-filter"` (and the others) `sepf up` runs
-//! `sepf __service sepf-filter ARGS...`, which calls the very same library
+//! services, the recorded-cloud publisher `sepf-replay`, the flight
+//! recorder `sepf-recorder` and the fault fixture: for `bin =
+//! "sepf-filter"` (and the others) `sepf up` runs `sepf __service
+//! sepf-filter ARGS...`, which calls the very same library
 //! entry the service's own `main` calls; each is still its own process. So
 //! the supervisor always runs services of its own build (never a stale copy
 //! left next to it or on `PATH`), and `cargo run --bin sepf` needs nothing
@@ -15,13 +16,14 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 6] = [
+pub const SERVICES: [&str; 7] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
     "sepf-replay",
     "sepf-fault-fixture",
+    "sepf-recorder",
 ];
 
 /// The program (and leading arguments) that provides `bin`, if this binary
@@ -56,6 +58,7 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
         "sepf-fault-fixture" => {
             sepf_fault_fixture::main_with(sepf_fault_fixture::Args::parse_from(argv))
         }
+        "sepf-recorder" => sepf_recorder::main_with(sepf_recorder::Args::parse_from(argv)),
         other => {
             eprintln!(
                 "sepf: `{other}` is not a service of this binary (have: {})",
