@@ -6,6 +6,7 @@ use std::io::Read;
 use std::process::ExitCode;
 
 mod eval;
+mod flight;
 mod plot;
 mod scenario_cmd;
 mod services;
@@ -50,6 +51,9 @@ enum Command {
     Up(up::UpArgs),
     /// Check a stack file without running it.
     Validate(up::ValidateArgs),
+    /// Recordings of sepf-recorder (MCAP): what a flight holds.
+    #[command(subcommand)]
+    Flight(flight::FlightCmd),
 }
 
 fn main() -> ExitCode {
@@ -98,6 +102,7 @@ fn main() -> ExitCode {
         Command::Plot(cmd) => plot::run(cmd),
         Command::Up(args) => up::up(args),
         Command::Validate(args) => up::validate(args),
+        Command::Flight(cmd) => flight::run(cmd),
     }
 }
 
