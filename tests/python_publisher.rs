@@ -20,7 +20,6 @@ use sepf_node::{remove_domain_leftovers, NodeContext};
 use sepf_system_tests::repo_root;
 
 /// The wheel version the example is written against.
-const WHEEL: &str = "iceoryx2==0.10.0";
 const WHEEL_VERSION: &str = "0.10.0";
 /// The commanded speed, m/s (forward, at the wall).
 const V_CMD: f32 = 2.0;
@@ -29,53 +28,10 @@ const V_NOW: f32 = 1.0;
 /// Wall distance ahead of the vehicle centre, m.
 const WALL_X: f32 = 1.2;
 
-fn run_ok(cmd: &mut Command, what: &str) {
-    let out = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot run {cmd:?}: {e}"));
-    assert!(
-        out.status.success(),
-        "{what} failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
-/// The venv's python with the wheel installed (creating the venv first if
-/// needed).
+/// The venv's python with the wheel installed (the venv made on first use).
 fn venv_python(root: &Path) -> PathBuf {
-    let venv = root.join(".venv");
-    let python = venv.join("bin/python");
-    if !python.exists() {
-        match Command::new("python3").arg("--version").output() {
-            Ok(o) if o.status.success() => {}
-            _ => panic!(
-                "python3 is required by this test (it runs the Python publisher example \
-                 against the iceoryx2 wheel) and was not found on PATH; install Python 3.9+ \
-                 with the venv module"
-            ),
-        }
-        run_ok(
-            Command::new("python3").arg("-m").arg("venv").arg(&venv),
-            "python3 -m venv .venv",
-        );
-    }
-    let installed = Command::new(&python)
-        .args([
-            "-c",
-            "import importlib.metadata as m; print(m.version('iceoryx2'))",
-        ])
-        .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == WHEEL_VERSION)
-        .unwrap_or(false);
-    if !installed {
-        run_ok(
-            Command::new(&python).args(["-m", "pip", "install", "--quiet", WHEEL]),
-            "pip install iceoryx2==0.10.0 into .venv (needs network access to PyPI once)",
-        );
-    }
-    python
+    sepf_node::testing::python_venv(root, &[("iceoryx2", WHEEL_VERSION)])
 }
 
 /// `sepf-filter` next to the test executable (a workspace build puts it

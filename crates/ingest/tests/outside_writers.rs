@@ -52,43 +52,9 @@ fn run_ok(cmd: &mut Command, what: &str) -> Vec<u8> {
     out.stdout
 }
 
-/// The venv's python with `WHEELS` installed (creating the venv first if
-/// needed).
+/// The venv's python with `WHEELS` installed (the venv made on first use).
 fn venv_python(root: &Path) -> PathBuf {
-    let python = root.join(".venv/bin/python");
-    if !python.exists() {
-        match Command::new("python3").arg("--version").output() {
-            Ok(o) if o.status.success() => {}
-            _ => panic!(
-                "python3 is required by this test (it writes clouds with pypcd4 and plyfile) \
-                 and was not found on PATH; install Python 3.9+ with the venv module"
-            ),
-        }
-        run_ok(
-            Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(root.join(".venv")),
-            "python3 -m venv .venv",
-        );
-    }
-    for (name, version) in WHEELS {
-        let installed = Command::new(&python)
-            .args([
-                "-c",
-                &format!("import importlib.metadata as m; print(m.version('{name}'))"),
-            ])
-            .output()
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim() == version)
-            .unwrap_or(false);
-        if !installed {
-            let wheel = format!("{name}=={version}");
-            run_ok(
-                Command::new(&python).args(["-m", "pip", "install", "--quiet", &wheel]),
-                &format!("pip install {wheel} into .venv (needs network access to PyPI once)"),
-            );
-        }
-    }
-    python
+    sepf_node::testing::python_venv(root, &WHEELS)
 }
 
 #[test]

@@ -268,3 +268,80 @@ impl ChildProcess {
         (status, out)
     }
 }
+
+/// The repository's test venv (`ROOT/.venv`) with `packages` (name,
+/// exact version) installed, created on first use; its `python`.
+///
+/// Several test binaries and their parallel tests share the one venv, so the
+/// whole check-create-install runs under an exclusive `flock` on
+/// `ROOT/.venv.lock`: a second caller waits, then finds the work done. A
+/// venv without a working pip (one cut short by a killed run) is made again.
+/// Panics with what is missing (python3, its venv module, PyPI access once).
+pub fn python_venv(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf {
+    use std::os::fd::AsRawFd;
+    let lock_path = root.join(".venv.lock");
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .unwrap_or_else(|e| panic!("cannot open {}: {e}", lock_path.display()));
+    // SAFETY: flock on a descriptor this function owns for the whole call;
+    // the lock is released when `lock` is dropped (closed) at the end.
+    let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+    assert_eq!(rc, 0, "flock {}", lock_path.display());
+
+    let venv = root.join(".venv");
+    let python = venv.join("bin/python");
+    let works = |args: &[&str]| {
+        Command::new(&python)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !works(&["-m", "pip", "--version"]) {
+        let _ = std::fs::remove_dir_all(&venv);
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .output()
+            .unwrap_or_else(|e| {
+                panic!("python3 is required by this test and could not be run: {e}")
+            });
+        assert!(
+            made.status.success(),
+            "python3 -m venv {} failed (python3 with its venv module is required): {}",
+            venv.display(),
+            String::from_utf8_lossy(&made.stderr)
+        );
+    }
+    let missing: Vec<String> = packages
+        .iter()
+        .filter(|(name, version)| {
+            let probe = format!(
+                "import importlib.metadata as m, sys; \
+                 sys.exit(m.version('{name}') != '{version}')"
+            );
+            !works(&["-c", &probe])
+        })
+        .map(|(name, version)| format!("{name}=={version}"))
+        .collect();
+    if !missing.is_empty() {
+        let out = Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet"])
+            .args(&missing)
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run pip in {}: {e}", venv.display()));
+        assert!(
+            out.status.success(),
+            "pip install {} into {} failed (needs access to PyPI once): {}",
+            missing.join(" "),
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    drop(lock);
+    python
+}
