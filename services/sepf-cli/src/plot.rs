@@ -781,51 +781,16 @@ fn is_vertical(run: &Run) -> bool {
     hi - lo > 0.3 || run.trajectory.iter().any(|s| s.v_in.z.abs() > 0.05)
 }
 
-/// Writes the picture of one run of `s` to `path` (SVG).
+/// Writes the picture of one run of `s` to `path` (SVG): a top view, and
+/// under it a side view when the run moves or is commanded vertically.
 pub fn scenario_svg(s: &Scenario, run: &Run, path: &Path) -> Result<(), String> {
-    let tr = &run.trajectory;
-    if tr.is_empty() {
+    if run.trajectory.is_empty() {
         return Err("the run has no trajectory samples".into());
     }
     let start = s.vehicle.start;
     let solids = solids(s);
     let vertical = is_vertical(run);
-    // Trajectory bounds (world), padded.
-    let (mut lo, mut hi) = (start, start);
-    for p in tr.iter().map(|s| s.position) {
-        lo = lo.min(p);
-        hi = hi.max(p);
-    }
-    lo -= Vec3::splat(3.0);
-    hi += Vec3::splat(3.0);
-    // Show what the vehicle flew among: the sections at flight height of
-    // obstacles near the trajectory, up to 6 m beyond it.
-    let near = (lo - Vec3::splat(3.0), hi + Vec3::splat(3.0));
-    let (mut lo2, mut hi2) = (lo, hi);
-    for solid in &solids {
-        let (poly, cut) = outline(
-            solid,
-            View {
-                u: 0,
-                v: 1,
-                w: 2,
-                at: start.z,
-            },
-        );
-        if !cut {
-            continue;
-        }
-        for (x, y) in clip(&poly, (near.0.x, near.1.x), (near.0.y, near.1.y)) {
-            lo2 = lo2.min(Vec3::new(x - 0.5, y - 0.5, lo.z));
-            hi2 = hi2.max(Vec3::new(x + 0.5, y + 0.5, hi.z));
-        }
-    }
-    let (lo, hi) = (lo2, hi2);
-    let widen = |a: f32, b: f32, min: f32| {
-        let c = (a + b) / 2.0;
-        let half = ((b - a) / 2.0).max(min / 2.0);
-        (c - half, c + half)
-    };
+    let (lo, hi) = picture_bounds(s, run, &solids);
 
     let top = View {
         u: 0,
@@ -855,55 +820,84 @@ pub fn scenario_svg(s: &Scenario, run: &Run, path: &Path) -> Result<(), String> 
     };
     let root = SVGBackend::new(path, (width, top_h + side_h)).into_drawing_area();
     root.fill(&WHITE).map_err(pe)?;
+    let top_caption = format!(
+        "{}: top view, obstacles cut at z = {:.2} m",
+        run_title(run),
+        start.z
+    );
+    let picture = Picture {
+        scenario: s,
+        run,
+        solids: &solids,
+    };
+    if vertical {
+        let (a, b) = root.split_vertically(top_h);
+        picture.draw_view(&a, top, (top_xr, top_yr), &top_caption, true)?;
+        let axis = ["x", "y"][side_u];
+        let side_caption = format!(
+            "side view {axis}–z, obstacles cut at {} = {:.2} m",
+            ["x", "y"][1 - side_u],
+            side.at
+        );
+        picture.draw_view(&b, side, (side_xr, side_yr), &side_caption, false)?;
+    } else {
+        picture.draw_view(&root, top, (top_xr, top_yr), &top_caption, true)?;
+    }
+    root.present().map_err(pe)
+}
+
+/// The world box a run's picture shows: its start and trajectory padded by
+/// 3 m, grown to take in the sections at flight height of obstacles near the
+/// trajectory (up to 6 m beyond it), so the picture shows what the vehicle
+/// flew among.
+fn picture_bounds(s: &Scenario, run: &Run, solids: &[Solid]) -> (Vec3, Vec3) {
+    let start = s.vehicle.start;
+    let (mut lo, mut hi) = (start, start);
+    for p in run.trajectory.iter().map(|s| s.position) {
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    lo -= Vec3::splat(3.0);
+    hi += Vec3::splat(3.0);
+    let near = (lo - Vec3::splat(3.0), hi + Vec3::splat(3.0));
+    let (mut lo2, mut hi2) = (lo, hi);
+    let flight_height = View {
+        u: 0,
+        v: 1,
+        w: 2,
+        at: start.z,
+    };
+    for solid in solids {
+        let (poly, cut) = outline(solid, flight_height);
+        if !cut {
+            continue;
+        }
+        for (x, y) in clip(&poly, (near.0.x, near.1.x), (near.0.y, near.1.y)) {
+            lo2 = lo2.min(Vec3::new(x - 0.5, y - 0.5, lo.z));
+            hi2 = hi2.max(Vec3::new(x + 0.5, y + 0.5, hi.z));
+        }
+    }
+    (lo2, hi2)
+}
+
+/// The range `a..b` widened about its centre to at least `min`.
+fn widen(a: f32, b: f32, min: f32) -> (f32, f32) {
+    let c = (a + b) / 2.0;
+    let half = ((b - a) / 2.0).max(min / 2.0);
+    (c - half, c + half)
+}
+
+/// The headline of a run's picture: name, rule, verdict, minimum gap.
+fn run_title(run: &Run) -> String {
     let r = &run.result;
-    let title = format!(
+    format!(
         "{} — rule {} — {}, min gap {:.3} m{}",
         r.name,
         r.aggregate,
         if r.passed { "passed" } else { "FAILED" },
         r.min_clearance_m,
         if r.collided { ", COLLISION" } else { "" }
-    );
-    if vertical {
-        let (a, b) = root.split_vertically(top_h);
-        draw_view(
-            &a,
-            s,
-            run,
-            &solids,
-            top,
-            (top_xr, top_yr),
-            &format!("{title}: top view, obstacles cut at z = {:.2} m", start.z),
-            true,
-        )?;
-        let axis = ["x", "y"][side_u];
-        draw_view(
-            &b,
-            s,
-            run,
-            &solids,
-            side,
-            (side_xr, side_yr),
-            &format!(
-                "side view {axis}–z, obstacles cut at {} = {:.2} m",
-                ["x", "y"][1 - side_u],
-                side.at
-            ),
-            false,
-        )?;
-    } else {
-        draw_view(
-            &root,
-            s,
-            run,
-            &solids,
-            top,
-            (top_xr, top_yr),
-            &format!("{title}: top view, obstacles cut at z = {:.2} m", start.z),
-            true,
-        )?;
-    }
-    root.present().map_err(pe)
+    )
 }
 
 /// The pixel height that gives a `width`-wide panel equal scales, clamped.
@@ -913,19 +907,167 @@ fn panel_height(width: u32, xr: (f32, f32), yr: (f32, f32)) -> u32 {
     (ph as u32 + 24 + 50 + 30).clamp(320, 1100)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn draw_view(
-    area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
-    s: &Scenario,
-    run: &Run,
-    solids: &[Solid],
+/// What one run's picture is drawn from.
+struct Picture<'a> {
+    scenario: &'a Scenario,
+    run: &'a Run,
+    solids: &'a [Solid],
+}
+
+/// A ring of 48 segments about `c` (page units).
+fn ring(c: (f32, f32), r: f32) -> Vec<(f32, f32)> {
+    (0..=48)
+        .map(|k| {
+            let t = k as f32 / 48.0 * std::f32::consts::TAU;
+            (c.0 + r * t.cos(), c.1 + r * t.sin())
+        })
+        .collect()
+}
+
+impl Picture<'_> {
+    /// One panel: axes, obstacles, trajectory, arrows, start/end/contact
+    /// rings and (on the panel with `legend`) the legend.
+    fn draw_view(
+        &self,
+        area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+        view: View,
+        ranges: ((f32, f32), (f32, f32)),
+        caption: &str,
+        legend: bool,
+    ) -> Result<(), String> {
+        let (xr, yr) = equal_aspect(ranges.0, ranges.1, area, 50, 60, 30);
+        let mut chart = view_chart(area, view, xr, yr, caption)?;
+        draw_obstacles(&mut chart, self.solids, view, xr, yr)?;
+        self.draw_trajectory(&mut chart, view, legend)?;
+        self.draw_arrows(&mut chart, view, xr, yr)?;
+        self.draw_rings(&mut chart, view, legend)?;
+        if legend {
+            draw_legend(&mut chart)?;
+        }
+        Ok(())
+    }
+
+    fn draw_trajectory(
+        &self,
+        chart: &mut Chart<'_, '_>,
+        view: View,
+        legend: bool,
+    ) -> Result<(), String> {
+        let pts: Vec<(f32, f32)> = self
+            .run
+            .trajectory
+            .iter()
+            .map(|x| view.project(x.position))
+            .collect();
+        let series = chart
+            .draw_series(LineSeries::new(pts, TRAJ_COLOR.stroke_width(2)))
+            .map_err(pe)?;
+        if legend {
+            series.label("trajectory").legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], TRAJ_COLOR.stroke_width(2))
+            });
+        }
+        Ok(())
+    }
+
+    /// Arrows at intervals (at most ~45 sets over the run), skipping a set
+    /// where the vehicle has barely moved and nothing changed, so a vehicle
+    /// at rest does not pile arrows on one spot.
+    fn draw_arrows(
+        &self,
+        chart: &mut Chart<'_, '_>,
+        view: View,
+        xr: (f32, f32),
+        yr: (f32, f32),
+    ) -> Result<(), String> {
+        let tr = &self.run.trajectory;
+        let duration = tr.last().map_or(0.0, |x| x.t);
+        let mut every = 1.0f64;
+        while duration / every > 45.0 {
+            every *= 2.0;
+        }
+        let mut next = 0.0f64;
+        let mut last: Option<(Vec3, [Vec3; 3])> = None;
+        for x in tr {
+            if x.t + 1e-9 < next {
+                continue;
+            }
+            let heading = Quat::from_rotation_z(x.yaw);
+            let vecs = [heading * x.v_in, heading * -x.v_ca, heading * x.v_ref];
+            if let Some((p, v)) = last {
+                let moved = p.distance(x.position) >= 1.0;
+                let changed = (0..3).any(|k| v[k].distance(vecs[k]) >= 0.25);
+                if !moved && !changed {
+                    continue;
+                }
+            }
+            next = x.t + every;
+            last = Some((x.position, vecs));
+            let base = view.project(x.position);
+            let base = Vec2::new(base.0, base.1);
+            for (vec, color) in vecs.into_iter().zip([CMD_COLOR, CA_COLOR, REF_COLOR]) {
+                let w = view.project(vec * ARROW_S);
+                draw_arrow(chart, base, base + Vec2::new(w.0, w.1), color, xr, yr)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Start, end, and the first contact: rings of radius r_u.
+    fn draw_rings(
+        &self,
+        chart: &mut Chart<'_, '_>,
+        view: View,
+        legend: bool,
+    ) -> Result<(), String> {
+        let (s, tr) = (self.scenario, &self.run.trajectory);
+        let p0 = view.project(s.vehicle.start);
+        let p1 = view.project(tr.last().map_or(s.vehicle.start, |x| x.position));
+        let r_u = sepf_sim::effective_params(s, &sepf_sim::RunOptions::default()).r_u;
+        let start_style = REF_COLOR.stroke_width(3);
+        let start_series = chart
+            .draw_series([PathElement::new(ring(p0, r_u), start_style)])
+            .map_err(pe)?;
+        if legend {
+            start_series
+                .label(format!("start (ring: vehicle sphere r_u = {r_u} m)"))
+                .legend(move |(x, y)| Circle::new((x + 10, y), 5, start_style));
+        }
+        let end_style = RGBColor(130, 40, 160).stroke_width(3);
+        let end_series = chart
+            .draw_series([PathElement::new(ring(p1, r_u), end_style)])
+            .map_err(pe)?;
+        if legend {
+            end_series
+                .label("end")
+                .legend(move |(x, y)| Circle::new((x + 10, y), 5, end_style));
+        }
+        if let Some(t) = self.run.metrics.first_collision_t_s {
+            if let Some(x) = tr
+                .iter()
+                .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
+            {
+                let c = view.project(x.position);
+                chart
+                    .draw_series([Polygon::new(ring(c, r_u), RED.mix(0.6).filled())])
+                    .map_err(pe)?
+                    .label(format!("first contact, t = {t:.2} s"))
+                    .legend(|(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The chart of one panel over `xr` × `yr`, with its caption and mesh.
+fn view_chart<'a, 'b>(
+    area: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
     view: View,
-    ranges: ((f32, f32), (f32, f32)),
+    xr: (f32, f32),
+    yr: (f32, f32),
     caption: &str,
-    legend: bool,
-) -> Result<(), String> {
+) -> Result<Chart<'a, 'b>, String> {
     let names = ["x east (m)", "y north (m)", "z up (m)"];
-    let (xr, yr) = equal_aspect(ranges.0, ranges.1, area, 50, 60, 30);
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 15))
         .margin(12)
@@ -940,8 +1082,17 @@ fn draw_view(
         .light_line_style(RGBColor(248, 248, 248))
         .draw()
         .map_err(pe)?;
+    Ok(chart)
+}
 
-    // Obstacles: silhouettes light, sections darker with an outline.
+/// Obstacles: silhouettes light, sections darker with an outline.
+fn draw_obstacles(
+    chart: &mut Chart<'_, '_>,
+    solids: &[Solid],
+    view: View,
+    xr: (f32, f32),
+    yr: (f32, f32),
+) -> Result<(), String> {
     for solid in solids {
         let (poly, cut) = outline(solid, view);
         let poly = clip(&poly, xr, yr);
@@ -962,116 +1113,32 @@ fn draw_view(
             ])
             .map_err(pe)?;
     }
+    Ok(())
+}
 
-    let tr = &run.trajectory;
-    let pts: Vec<(f32, f32)> = tr.iter().map(|x| view.project(x.position)).collect();
-    let series = chart
-        .draw_series(LineSeries::new(pts, TRAJ_COLOR.stroke_width(2)))
-        .map_err(pe)?;
-    if legend {
-        series.label("trajectory").legend(|(x, y)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], TRAJ_COLOR.stroke_width(2))
-        });
-    }
-
-    // Arrows at intervals (at most ~45 sets over the run), skipping a set
-    // where the vehicle has barely moved and nothing changed, so a vehicle
-    // at rest does not pile arrows on one spot.
-    let duration = tr.last().map_or(0.0, |x| x.t);
-    let mut every = 1.0f64;
-    while duration / every > 45.0 {
-        every *= 2.0;
-    }
-    let mut next = 0.0f64;
-    let mut last: Option<(Vec3, [Vec3; 3])> = None;
-    for x in tr {
-        if x.t + 1e-9 < next {
-            continue;
-        }
-        let heading = Quat::from_rotation_z(x.yaw);
-        let vecs = [heading * x.v_in, heading * -x.v_ca, heading * x.v_ref];
-        if let Some((p, v)) = last {
-            let moved = p.distance(x.position) >= 1.0;
-            let changed = (0..3).any(|k| v[k].distance(vecs[k]) >= 0.25);
-            if !moved && !changed {
-                continue;
-            }
-        }
-        next = x.t + every;
-        last = Some((x.position, vecs));
-        let base = view.project(x.position);
-        let base = Vec2::new(base.0, base.1);
-        for (vec, color) in vecs.into_iter().zip([CMD_COLOR, CA_COLOR, REF_COLOR]) {
-            let w = view.project(vec * ARROW_S);
-            draw_arrow(&mut chart, base, base + Vec2::new(w.0, w.1), color, xr, yr)?;
-        }
-    }
-    // Start, end, and the first contact: rings of radius r_u.
-    let p0 = view.project(s.vehicle.start);
-    let p1 = view.project(tr.last().map_or(s.vehicle.start, |x| x.position));
-    let r_u = sepf_sim::effective_params(s, &sepf_sim::RunOptions::default()).r_u;
-    let ring = |c: (f32, f32), r: f32| -> Vec<(f32, f32)> {
-        (0..=48)
-            .map(|k| {
-                let t = k as f32 / 48.0 * std::f32::consts::TAU;
-                (c.0 + r * t.cos(), c.1 + r * t.sin())
-            })
-            .collect()
-    };
-    let start_style = REF_COLOR.stroke_width(3);
-    let start_series = chart
-        .draw_series([PathElement::new(ring(p0, r_u), start_style)])
-        .map_err(pe)?;
-    if legend {
-        start_series
-            .label(format!("start (ring: vehicle sphere r_u = {r_u} m)"))
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, start_style));
-    }
-    let end_style = RGBColor(130, 40, 160).stroke_width(3);
-    let end_series = chart
-        .draw_series([PathElement::new(ring(p1, r_u), end_style)])
-        .map_err(pe)?;
-    if legend {
-        end_series
-            .label("end")
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, end_style));
-    }
-    if let Some(t) = run.metrics.first_collision_t_s {
-        if let Some(x) = tr
-            .iter()
-            .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
-        {
-            let c = view.project(x.position);
-            chart
-                .draw_series([Polygon::new(ring(c, r_u), RED.mix(0.6).filled())])
-                .map_err(pe)?
-                .label(format!("first contact, t = {t:.2} s"))
-                .legend(|(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
-        }
-    }
-    if legend {
-        for (name, color) in [
-            ("command v_in (arrows: 0.5 m per m/s)", CMD_COLOR),
-            ("avoidance −v_ca", CA_COLOR),
-            ("reference v_ref = v_in − v_ca", REF_COLOR),
-        ] {
-            chart
-                .draw_series(std::iter::empty::<PathElement<(f32, f32)>>())
-                .map_err(pe)?
-                .label(name)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
+/// The arrow colours' entries, then the legend box, upper left.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<(), String> {
+    for (name, color) in [
+        ("command v_in (arrows: 0.5 m per m/s)", CMD_COLOR),
+        ("avoidance −v_ca", CA_COLOR),
+        ("reference v_ref = v_in − v_ca", REF_COLOR),
+    ] {
         chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(pe)?;
+            .draw_series(std::iter::empty::<PathElement<(f32, f32)>>())
+            .map_err(pe)?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(pe)?;
     Ok(())
 }
 
