@@ -155,15 +155,16 @@ impl Params {
     /// plus the few this implementation needs to stay finite (marked
     /// "extension" below). Names the first one broken.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let err = |param: &'static str, rule: &'static str, value: f32| {
-            Err(ParamError {
-                param,
-                rule,
-                value: value.to_string(),
-            })
-        };
         let b_i = self.inner_width();
         let c_i = self.inner_height();
+        self.check_finite(b_i, c_i)?;
+        self.check_magnitudes(b_i, c_i)?;
+        self.check_signs(b_i, c_i)?;
+        self.check_nesting(b_i, c_i)
+    }
+
+    /// Every parameter, and the inner widths derived from them, is finite.
+    fn check_finite(&self, b_i: f32, c_i: f32) -> Result<(), ParamError> {
         let all = [
             ("r_u", self.r_u),
             ("d_s", self.d_s),
@@ -180,23 +181,28 @@ impl Params {
         ];
         for (name, v) in all {
             if !v.is_finite() {
-                return err(name, "must be finite", v);
+                return broken(name, "must be finite", v);
             }
         }
+        Ok(())
+    }
+
+    /// The exponent and the lengths stay where f32 holds the powers.
+    fn check_magnitudes(&self, b_i: f32, c_i: f32) -> Result<(), ParamError> {
         if self.n < 2.0 {
-            return err("n", "must be >= 2", self.n);
+            return broken("n", "must be >= 2", self.n);
         }
         // Extension: beyond 12 the f32 powers of the fast paths lose the
         // 1e-5 agreement with the reference (fuzzing found 0.7% at n = 17.9),
         // and the shape is already within a few % of its box.
         if self.n > MAX_N {
-            return err("n", "must be <= 12", self.n);
+            return broken("n", "must be <= 12", self.n);
         }
         if self.r_u <= 0.0 {
-            return err("r_u", "must be > 0", self.r_u);
+            return broken("r_u", "must be > 0", self.r_u);
         }
         if self.a_max <= 0.0 {
-            return err("a_max", "must be > 0", self.a_max);
+            return broken("a_max", "must be > 0", self.a_max);
         }
         // Extensions: lengths between 1 mm and 1 km. With n up to 12 the
         // powers (1/len)^n then stay inside f32 (1e-36..1e36); outside it,
@@ -204,7 +210,7 @@ impl Params {
         // 3.7e20 m outer width made the outer radius infinite and the
         // reference's ramp inf/inf (F7). Found by fuzzing.
         if self.a_max < MIN_SIZE {
-            return err("a_max", "must be >= 1e-6", self.a_max);
+            return broken("a_max", "must be >= 1e-6", self.a_max);
         }
         for (name, v) in [
             ("r_u", self.r_u),
@@ -213,58 +219,69 @@ impl Params {
             ("margin", self.margin),
         ] {
             if v > 0.0 && v < MIN_LENGTH {
-                return err(name, "must be >= 1e-3", v);
+                return broken(name, "must be >= 1e-3", v);
             }
         }
         for (name, v) in [("r_s", self.r_s), ("b_o", self.b_o), ("c_o", self.c_o)] {
             if v > MAX_LENGTH {
-                return err(name, "must be <= 1000", v);
+                return broken(name, "must be <= 1000", v);
             }
         }
+        Ok(())
+    }
+
+    /// Signs (and the least speed) the formulas rely on.
+    fn check_signs(&self, b_i: f32, c_i: f32) -> Result<(), ParamError> {
         // Extensions: signs the formulas rely on.
         if self.d_s < 0.0 {
-            return err("d_s", "must be >= 0", self.d_s);
+            return broken("d_s", "must be >= 0", self.d_s);
         }
         if self.v_max <= 0.0 {
-            return err("v_max", "must be > 0", self.v_max);
+            return broken("v_max", "must be > 0", self.v_max);
         }
         // Extension: below the 1 mm/s at which a command counts as given
         // (`EPS_SPEED`) no command could ever be flown, and a v_max of
         // 1e-22 m/s clamped to lengths f32 cannot square (fuzzing, F5).
         if self.v_max < crate::EPS_SPEED {
-            return err("v_max", "must be >= 1e-3", self.v_max);
+            return broken("v_max", "must be >= 1e-3", self.v_max);
         }
         if self.margin <= 0.0 {
-            return err("margin", "must be > 0", self.margin);
+            return broken("margin", "must be > 0", self.margin);
         }
         if self.t_delay < 0.0 {
-            return err("t_delay", "must be >= 0", self.t_delay);
+            return broken("t_delay", "must be >= 0", self.t_delay);
         }
         if b_i <= 0.0 {
-            return err("b_i", "must be > 0", b_i);
+            return broken("b_i", "must be > 0", b_i);
         }
         if c_i <= 0.0 {
-            return err("c_i", "must be > 0", c_i);
+            return broken("c_i", "must be > 0", c_i);
         }
+        Ok(())
+    }
+
+    /// The shapes nest: inner inside outer, the vehicle and its margins
+    /// inside the sensing range and the outer shape.
+    fn check_nesting(&self, b_i: f32, c_i: f32) -> Result<(), ParamError> {
         if b_i >= self.b_o {
-            return err("b_i", "must be < b_o", b_i);
+            return broken("b_i", "must be < b_o", b_i);
         }
         if c_i >= self.c_o {
-            return err("c_i", "must be < c_o", c_i);
+            return broken("c_i", "must be < c_o", c_i);
         }
         if self.r_u + self.d_s + self.margin >= self.r_s {
-            return err("r_s", "must be > r_u + d_s + margin", self.r_s);
+            return broken("r_s", "must be > r_u + d_s + margin", self.r_s);
         }
         if self.b_o < 2.0 * self.r_u {
-            return err("b_o", "must be >= 2 r_u", self.b_o);
+            return broken("b_o", "must be >= 2 r_u", self.b_o);
         }
         if self.c_o < 2.0 * self.r_u {
-            return err("c_o", "must be >= 2 r_u", self.c_o);
+            return broken("c_o", "must be >= 2 r_u", self.c_o);
         }
         // Extension: with no command the motion SEPF's outer front length is
         // b_o, and its inner front length min(.., b_o - margin) must stay > 0.
         if self.margin >= self.b_o {
-            return err("margin", "must be < b_o", self.margin);
+            return broken("margin", "must be < b_o", self.margin);
         }
         Ok(())
     }
@@ -274,6 +291,15 @@ impl Params {
     pub fn braking_distance(&self, speed: f32) -> f32 {
         speed * speed / (2.0 * self.a_max) + speed * self.t_delay
     }
+}
+
+/// The error for `param` breaking `rule` with `value`.
+fn broken(param: &'static str, rule: &'static str, value: f32) -> Result<(), ParamError> {
+    Err(ParamError {
+        param,
+        rule,
+        value: value.to_string(),
+    })
 }
 
 #[cfg(test)]
