@@ -242,13 +242,25 @@ fn window_check(name: String, what: &str, unit: &str, w: &WindowRange, values: V
 /// that started at `start` (world ENU, m).
 pub fn evaluate(x: &Expectations, m: &Metrics, trajectory: &[Sample], start: Vec3) -> Vec<Check> {
     let mut out = Vec::new();
-    let mut push = |name: &str, passed: bool, detail: String| {
-        out.push(Check {
-            name: name.to_string(),
-            passed,
-            detail,
-        })
-    };
+    safety_checks(x, m, &mut out);
+    end_state_checks(x, m, start, &mut out);
+    motion_checks(x, m, &mut out);
+    window_checks(x, trajectory, &mut out);
+    out
+}
+
+/// One check's verdict.
+fn check(name: &str, passed: bool, detail: String) -> Check {
+    Check {
+        name: name.to_string(),
+        passed,
+        detail,
+    }
+}
+
+/// No collision, and the least clearance.
+fn safety_checks(x: &Expectations, m: &Metrics, out: &mut Vec<Check>) {
+    let mut push = |name: &str, passed: bool, detail: String| out.push(check(name, passed, detail));
     if x.no_collision {
         let detail = match m.first_collision_t_s {
             Some(t) => format!(
@@ -272,6 +284,11 @@ pub fn evaluate(x: &Expectations, m: &Metrics, trajectory: &[Sample], start: Vec
             ),
         );
     }
+}
+
+/// Where and how fast the run ended, and how far it went from `start`.
+fn end_state_checks(x: &Expectations, m: &Metrics, start: Vec3, out: &mut Vec<Check>) {
+    let mut push = |name: &str, passed: bool, detail: String| out.push(check(name, passed, detail));
     if let Some(req) = x.final_speed_below_mps {
         push(
             "final_speed_below_mps",
@@ -316,6 +333,11 @@ pub fn evaluate(x: &Expectations, m: &Metrics, trajectory: &[Sample], start: Vec
             ),
         );
     }
+}
+
+/// Top speed, tracking in free space, deviation of the reference.
+fn motion_checks(x: &Expectations, m: &Metrics, out: &mut Vec<Check>) {
+    let mut push = |name: &str, passed: bool, detail: String| out.push(check(name, passed, detail));
     if let Some(req) = x.max_speed_mps {
         push(
             "max_speed_mps",
@@ -346,6 +368,10 @@ pub fn evaluate(x: &Expectations, m: &Metrics, trajectory: &[Sample], start: Vec
             ),
         );
     }
+}
+
+/// Speed and clearance over the expectation's time windows.
+fn window_checks(x: &Expectations, trajectory: &[Sample], out: &mut Vec<Check>) {
     for (i, w) in x.speed_window.iter().enumerate() {
         let v: Vec<f32> = window(trajectory, w).map(|s| s.velocity.length()).collect();
         out.push(window_check(
@@ -366,7 +392,6 @@ pub fn evaluate(x: &Expectations, m: &Metrics, trajectory: &[Sample], start: Vec
             v,
         ));
     }
-    out
 }
 
 #[cfg(test)]
