@@ -264,137 +264,155 @@ fn make_feature(
     arena: f32,
     min_dist: f32,
 ) -> Vec<ObstacleSpec> {
-    let z0 = start.z;
     match kind {
-        "box" => {
-            let half = Vec3::new(
-                rng.random_range(0.2..2.0),
-                rng.random_range(0.2..2.0),
-                rng.random_range(0.5..3.0),
-            );
-            let zc = rng.random_range(z0 - 1.5..z0 + 1.5);
-            let c = around(rng, start, arena, zc);
-            let tilted = rng.random_bool(0.25);
-            let (roll, pitch) = if tilted {
-                (rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0))
-            } else {
-                (0.0, 0.0)
-            };
-            let yaw = rng.random_range(-180.0..180.0);
-            vec![boxed(c, half, [roll, pitch, yaw])]
-        }
-        "cylinder" => {
-            let radius = if rng.random_bool(0.5) {
-                rng.random_range(0.15..0.35)
-            } else {
-                rng.random_range(0.35..1.0)
-            };
-            let half_height = rng.random_range(1.5..4.0);
-            let zc = z0 + rng.random_range(-1.0..1.0);
-            let c = around(rng, start, arena, zc);
-            vec![ObstacleSpec {
-                shape: ShapeKind::Cylinder,
-                center: v3(c),
-                half_extents: None,
-                radius: Some(round4(radius)),
-                half_height: Some(round4(half_height)),
-                rotation_deg: [0.0; 3],
-                file: None,
-                scale: None,
-            }]
-        }
-        "ball" => {
-            let radius = rng.random_range(0.3..1.5);
-            let zc = z0 + rng.random_range(-1.5..1.5);
-            let c = around(rng, start, arena, zc);
-            vec![ObstacleSpec {
-                shape: ShapeKind::Ball,
-                center: v3(c),
-                half_extents: None,
-                radius: Some(round4(radius)),
-                half_height: None,
-                rotation_deg: [0.0; 3],
-                file: None,
-                scale: None,
-            }]
-        }
-        "corridor" => {
-            let width = rng.random_range(2.6..5.0);
-            let length = rng.random_range(8.0..16.0);
-            let thick = rng.random_range(0.1..0.3);
-            let axis_angle = rng.random_range(0.0..std::f32::consts::TAU);
-            let axis = horizontal(axis_angle);
-            let side = Vec3::new(-axis.y, axis.x, 0.0);
-            // The start sits on the centre line (within what the spawn rule
-            // allows), somewhere from 3 m before the entrance to the middle.
-            let lateral_room = (width / 2.0 - min_dist).max(0.0);
-            let lateral = if lateral_room > 0.0 {
-                rng.random_range(-lateral_room..=lateral_room)
-            } else {
-                0.0
-            };
-            let along = rng.random_range(-3.0..length / 2.0);
-            // Corridor entrance at `start - along * axis`, running along +axis.
-            let entrance = start - axis * along - side * lateral;
-            let mid = entrance + axis * (length / 2.0);
-            let half_h = rng.random_range(2.0..4.0);
-            let yaw = axis_angle.to_degrees();
-            let mut parts = Vec::new();
-            for s in [-1.0f32, 1.0] {
-                let c = mid + side * s * (width / 2.0 + thick);
-                parts.push(boxed(
-                    c,
-                    Vec3::new(length / 2.0, thick, half_h),
-                    [0.0, 0.0, yaw],
-                ));
-            }
-            if rng.random_bool(0.5) {
-                let c = entrance + axis * (length + thick);
-                parts.push(boxed(
-                    c,
-                    Vec3::new(thick, width / 2.0 + 2.0 * thick, half_h),
-                    [0.0, 0.0, yaw],
-                ));
-            }
-            parts
-        }
-        "doorway" => {
-            let dist = rng.random_range(3.0..8.0);
-            let dir_angle = rng.random_range(0.0..std::f32::consts::TAU);
-            let normal = horizontal(dir_angle);
-            let side = Vec3::new(-normal.y, normal.x, 0.0);
-            let door = rng.random_range(1.0..3.5);
-            let offset = rng.random_range(-1.5..1.5);
-            let wall_half_len = rng.random_range(5.0..10.0);
-            let thick = rng.random_range(0.1..0.3);
-            let bottom = z0 - 3.0;
-            let top = z0 + rng.random_range(2.5..4.0);
-            let door_top = z0 + rng.random_range(0.8..2.0);
-            let centre_line = start + normal * (dist + thick);
-            let door_c = centre_line + side * offset;
-            let yaw = dir_angle.to_degrees();
-            let zc = (bottom + top) / 2.0;
-            let hz = (top - bottom) / 2.0;
-            let mut parts = Vec::new();
-            // Left and right pieces, from the door's edges outwards.
-            for s in [-1.0f32, 1.0] {
-                let inner_edge = offset + s * door / 2.0;
-                let outer_edge = s * wall_half_len;
-                let len = (outer_edge - inner_edge).abs();
-                if len > 0.1 {
-                    let mid = (inner_edge + outer_edge) / 2.0;
-                    let c = centre_line + side * mid + Vec3::Z * (zc - centre_line.z);
-                    parts.push(boxed(c, Vec3::new(thick, len / 2.0, hz), [0.0, 0.0, yaw]));
-                }
-            }
-            // Lintel above the opening.
-            let lh = (top - door_top) / 2.0;
-            let c = door_c + Vec3::Z * (door_top + lh - door_c.z);
-            parts.push(boxed(c, Vec3::new(thick, door / 2.0, lh), [0.0, 0.0, yaw]));
-            parts
-        }
+        "box" => random_box(rng, start, arena),
+        "cylinder" => random_cylinder(rng, start, arena),
+        "ball" => random_ball(rng, start, arena),
+        "corridor" => random_corridor(rng, start, min_dist),
+        "doorway" => random_doorway(rng, start),
         other => unreachable!("unknown feature {other}"),
     }
+}
+
+/// A box of random size and yaw (a quarter of them tilted) near the start.
+fn random_box(rng: &mut StdRng, start: Vec3, arena: f32) -> Vec<ObstacleSpec> {
+    let z0 = start.z;
+    let half = Vec3::new(
+        rng.random_range(0.2..2.0),
+        rng.random_range(0.2..2.0),
+        rng.random_range(0.5..3.0),
+    );
+    let zc = rng.random_range(z0 - 1.5..z0 + 1.5);
+    let c = around(rng, start, arena, zc);
+    let tilted = rng.random_bool(0.25);
+    let (roll, pitch) = if tilted {
+        (rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0))
+    } else {
+        (0.0, 0.0)
+    };
+    let yaw = rng.random_range(-180.0..180.0);
+    vec![boxed(c, half, [roll, pitch, yaw])]
+}
+
+/// An upright cylinder, thin (a pole) or thick, near the start.
+fn random_cylinder(rng: &mut StdRng, start: Vec3, arena: f32) -> Vec<ObstacleSpec> {
+    let z0 = start.z;
+    let radius = if rng.random_bool(0.5) {
+        rng.random_range(0.15..0.35)
+    } else {
+        rng.random_range(0.35..1.0)
+    };
+    let half_height = rng.random_range(1.5..4.0);
+    let zc = z0 + rng.random_range(-1.0..1.0);
+    let c = around(rng, start, arena, zc);
+    vec![ObstacleSpec {
+        shape: ShapeKind::Cylinder,
+        center: v3(c),
+        half_extents: None,
+        radius: Some(round4(radius)),
+        half_height: Some(round4(half_height)),
+        rotation_deg: [0.0; 3],
+        file: None,
+        scale: None,
+    }]
+}
+
+/// A ball near the start.
+fn random_ball(rng: &mut StdRng, start: Vec3, arena: f32) -> Vec<ObstacleSpec> {
+    let z0 = start.z;
+    let radius = rng.random_range(0.3..1.5);
+    let zc = z0 + rng.random_range(-1.5..1.5);
+    let c = around(rng, start, arena, zc);
+    vec![ObstacleSpec {
+        shape: ShapeKind::Ball,
+        center: v3(c),
+        half_extents: None,
+        radius: Some(round4(radius)),
+        half_height: None,
+        rotation_deg: [0.0; 3],
+        file: None,
+        scale: None,
+    }]
+}
+
+/// Two walls with the start on their centre line, half of them closed at the far end.
+fn random_corridor(rng: &mut StdRng, start: Vec3, min_dist: f32) -> Vec<ObstacleSpec> {
+    let width = rng.random_range(2.6..5.0);
+    let length = rng.random_range(8.0..16.0);
+    let thick = rng.random_range(0.1..0.3);
+    let axis_angle = rng.random_range(0.0..std::f32::consts::TAU);
+    let axis = horizontal(axis_angle);
+    let side = Vec3::new(-axis.y, axis.x, 0.0);
+    // The start sits on the centre line (within what the spawn rule
+    // allows), somewhere from 3 m before the entrance to the middle.
+    let lateral_room = (width / 2.0 - min_dist).max(0.0);
+    let lateral = if lateral_room > 0.0 {
+        rng.random_range(-lateral_room..=lateral_room)
+    } else {
+        0.0
+    };
+    let along = rng.random_range(-3.0..length / 2.0);
+    // Corridor entrance at `start - along * axis`, running along +axis.
+    let entrance = start - axis * along - side * lateral;
+    let mid = entrance + axis * (length / 2.0);
+    let half_h = rng.random_range(2.0..4.0);
+    let yaw = axis_angle.to_degrees();
+    let mut parts = Vec::new();
+    for s in [-1.0f32, 1.0] {
+        let c = mid + side * s * (width / 2.0 + thick);
+        parts.push(boxed(
+            c,
+            Vec3::new(length / 2.0, thick, half_h),
+            [0.0, 0.0, yaw],
+        ));
+    }
+    if rng.random_bool(0.5) {
+        let c = entrance + axis * (length + thick);
+        parts.push(boxed(
+            c,
+            Vec3::new(thick, width / 2.0 + 2.0 * thick, half_h),
+            [0.0, 0.0, yaw],
+        ));
+    }
+    parts
+}
+
+/// A wall 3-8 m from the start with a door in it (two pieces and a lintel).
+fn random_doorway(rng: &mut StdRng, start: Vec3) -> Vec<ObstacleSpec> {
+    let z0 = start.z;
+    let dist = rng.random_range(3.0..8.0);
+    let dir_angle = rng.random_range(0.0..std::f32::consts::TAU);
+    let normal = horizontal(dir_angle);
+    let side = Vec3::new(-normal.y, normal.x, 0.0);
+    let door = rng.random_range(1.0..3.5);
+    let offset = rng.random_range(-1.5..1.5);
+    let wall_half_len = rng.random_range(5.0..10.0);
+    let thick = rng.random_range(0.1..0.3);
+    let bottom = z0 - 3.0;
+    let top = z0 + rng.random_range(2.5..4.0);
+    let door_top = z0 + rng.random_range(0.8..2.0);
+    let centre_line = start + normal * (dist + thick);
+    let door_c = centre_line + side * offset;
+    let yaw = dir_angle.to_degrees();
+    let zc = (bottom + top) / 2.0;
+    let hz = (top - bottom) / 2.0;
+    let mut parts = Vec::new();
+    // Left and right pieces, from the door's edges outwards.
+    for s in [-1.0f32, 1.0] {
+        let inner_edge = offset + s * door / 2.0;
+        let outer_edge = s * wall_half_len;
+        let len = (outer_edge - inner_edge).abs();
+        if len > 0.1 {
+            let mid = (inner_edge + outer_edge) / 2.0;
+            let c = centre_line + side * mid + Vec3::Z * (zc - centre_line.z);
+            parts.push(boxed(c, Vec3::new(thick, len / 2.0, hz), [0.0, 0.0, yaw]));
+        }
+    }
+    // Lintel above the opening.
+    let lh = (top - door_top) / 2.0;
+    let c = door_c + Vec3::Z * (door_top + lh - door_c.z);
+    parts.push(boxed(c, Vec3::new(thick, door / 2.0, lh), [0.0, 0.0, yaw]));
+    parts
 }
 
 /// A point inside obstacle `spec` to aim at from `start`: its centre moved
