@@ -28,7 +28,6 @@ const V_NOW: f32 = 1.0;
 /// Wall distance ahead of the vehicle centre, m.
 const WALL_X: f32 = 1.2;
 
-
 /// The venv's python with the wheel installed (the venv made on first use).
 fn venv_python(root: &Path) -> PathBuf {
     sepf_node::testing::python_venv(root, &[("iceoryx2", WHEEL_VERSION)])
