@@ -531,6 +531,23 @@ fn occurrence<T>(list: Option<&Vec<T>>, log_time: impl Fn(&T) -> u64, at_ns: u64
         .or_else(|| list.first())
 }
 
+/// The input a reference names by `seq` (`NO_SEQ`: it named none, `Ok(None)`),
+/// as recorded at or before `at_ns` ([`occurrence`]); `Err` when the
+/// recording does not hold it.
+fn named<T>(
+    seq: u64,
+    recorded: &BTreeMap<u64, Vec<T>>,
+    log_time: impl Fn(&T) -> u64,
+    at_ns: u64,
+) -> Result<Option<&T>, ()> {
+    if seq == NO_SEQ {
+        return Ok(None);
+    }
+    occurrence(recorded.get(&seq), log_time, at_ns)
+        .map(Some)
+        .ok_or(())
+}
+
 /// How one replayed step compares with the recorded reference.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepDiff {
@@ -606,41 +623,21 @@ pub fn replay(
             status: [recorded.status, u32::MAX],
             nearest_m: [recorded.nearest_distance_m, f32::NAN],
         };
-        let cloud = if recorded.cloud_seq == NO_SEQ {
-            None
-        } else {
-            match occurrence(rec.clouds.get(&recorded.cloud_seq), |c| c.0, *log_time) {
-                Some(c) => Some(c),
-                None => {
-                    step.missing = Some("sensor/points");
-                    steps.push(step);
-                    continue;
-                }
-            }
-        };
-        let command = if recorded.command_seq == NO_SEQ {
-            None
-        } else {
-            match occurrence(rec.commands.get(&recorded.command_seq), |c| c.0, *log_time) {
-                Some(c) => Some(c),
-                None => {
-                    step.missing = Some("operator/command");
-                    steps.push(step);
-                    continue;
-                }
-            }
-        };
-        let state = if recorded.state_seq == NO_SEQ {
-            None
-        } else {
-            match occurrence(rec.states.get(&recorded.state_seq), |s| s.0, *log_time) {
-                Some(s) => Some(s),
-                None => {
-                    step.missing = Some("vehicle/state");
-                    steps.push(step);
-                    continue;
-                }
-            }
+        let cloud = named(recorded.cloud_seq, &rec.clouds, |c| c.0, *log_time);
+        let command = named(recorded.command_seq, &rec.commands, |c| c.0, *log_time);
+        let state = named(recorded.state_seq, &rec.states, |s| s.0, *log_time);
+        // The first input (in this order) the recording lacks marks the step.
+        let missing = [
+            (cloud.is_err(), "sensor/points"),
+            (command.is_err(), "operator/command"),
+            (state.is_err(), "vehicle/state"),
+        ]
+        .into_iter()
+        .find_map(|(lacking, topic)| lacking.then_some(topic));
+        let (Ok(cloud), Ok(command), Ok(state)) = (cloud, command, state) else {
+            step.missing = missing;
+            steps.push(step);
+            continue;
         };
         core.inputs.cloud = cloud.map(|(_, h, points)| CloudInfo {
             seq: h.seq,
