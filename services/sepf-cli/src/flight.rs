@@ -323,8 +323,8 @@ fn publisher_key(topic: &str, data: &[u8]) -> Vec<u8> {
     }
 }
 
-/// Reads `path` as `sepf flight info` reports it.
-pub fn info(path: &Path) -> Result<FlightInfo, FlightError> {
+/// The bytes of `path`, refused unless they start with the MCAP magic.
+fn read_mcap_bytes(path: &Path) -> Result<Vec<u8>, FlightError> {
     let fail = |message: String| FlightError {
         file: path.display().to_string(),
         message,
@@ -335,6 +335,16 @@ pub fn info(path: &Path) -> Result<FlightInfo, FlightError> {
             "not an MCAP file (no MCAP magic at its start)".to_owned(),
         ));
     }
+    Ok(bytes)
+}
+
+/// Reads `path` as `sepf flight info` reports it.
+pub fn info(path: &Path) -> Result<FlightInfo, FlightError> {
+    let fail = |message: String| FlightError {
+        file: path.display().to_string(),
+        message,
+    };
+    let bytes = read_mcap_bytes(path)?;
     let options = mcap::read::Options::IgnoreEndMagic.into();
     let mut result = FlightInfo {
         file: path.display().to_string(),
@@ -479,12 +489,7 @@ pub fn read_recorded(path: &Path) -> Result<Recorded, FlightError> {
         file: path.display().to_string(),
         message,
     };
-    let bytes = std::fs::read(path).map_err(|e| fail(format!("cannot be read: {e}")))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(fail(
-            "not an MCAP file (no MCAP magic at its start)".to_owned(),
-        ));
-    }
+    let bytes = read_mcap_bytes(path)?;
     let options = mcap::read::Options::IgnoreEndMagic.into();
     let messages = mcap::MessageStream::new_with_options(&bytes, options)
         .map_err(|e| fail(format!("not an MCAP file: {e}")))?;
