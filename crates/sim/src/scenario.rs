@@ -246,14 +246,8 @@ impl Scenario {
     /// Reads, parses and validates `path`; mesh paths resolve against its
     /// directory.
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
-            file: file.clone(),
-            field: String::new(),
-            rule: format!("cannot be read: {e}"),
-        })?;
-        let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
-        Scenario::from_toml_str(&text, &file, &base)
+        let read = sepf_scenarios::read_scenario_file(path)?;
+        Scenario::from_toml_str(&read.text, &read.file, &read.base_dir)
     }
 
     /// Parses and validates scenario text; `file` names it in errors and
