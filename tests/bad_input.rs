@@ -492,3 +492,46 @@ fn malformed_files_are_refused_naming_file_field_and_rule() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// One identity rule for every service, checked before it starts: an id
+/// with a '/' cannot name a stats file, so each service refuses it with
+/// exit status 2 and a message naming the flag, the value and the rule,
+/// and opens nothing in the domain (it never got as far as iceoryx2).
+#[test]
+fn every_service_refuses_an_id_with_a_slash_at_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("out.mcap");
+    let recording = recording.to_str().unwrap();
+    let cases: [(&str, &[&str]); 6] = [
+        ("sepf-filter", &[]),
+        ("sepf-dynamics", &["--scenario", "builtin:head_on"]),
+        ("sepf-sensor-sim", &["--scenario", "builtin:head_on"]),
+        ("sepf-operator", &["--scenario", "builtin:head_on"]),
+        ("sepf-replay", &["/no/such/frames"]),
+        ("sepf-recorder", &["--output", recording]),
+    ];
+    for (bin, extra) in cases {
+        let domain = Domain::new("idslash");
+        let out = service(bin)
+            .args(extra)
+            .args(["--domain", &domain.name, "--id", "a/b"])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bin}: {stderr}");
+        assert!(
+            stderr.contains(r#"--id: "a/b": 1..=32 bytes, no NUL or '/'"#),
+            "{bin} names the flag, the value and the rule: {stderr}"
+        );
+        assert!(
+            !stderr.contains("started"),
+            "{bin} refused before it started: {stderr}"
+        );
+        domain.assert_nothing_left();
+    }
+    assert!(
+        !std::path::Path::new(recording).exists(),
+        "the recorder refused before creating its output"
+    );
+}

@@ -108,8 +108,11 @@ fn stream(points: &[Vec3]) -> f32 {
 }
 
 fn bytemuck_floats(points: &[Vec3]) -> &[f32] {
-    // SAFETY: glam's Vec3 is three f32 with no padding (size 12, align 4).
+    // glam's Vec3 is three f32 with no padding (size 12, align 4): checked
+    // at compile time.
     const _: () = assert!(std::mem::size_of::<Vec3>() == 12);
+    // SAFETY: `points` is `len` Vec3s, i.e. `3 * len` contiguous, aligned
+    // f32s, borrowed for the lifetime of the returned slice.
     unsafe { std::slice::from_raw_parts(points.as_ptr() as *const f32, points.len() * 3) }
 }
 

@@ -389,12 +389,43 @@ fn run_in(
         load.pids()
     );
     std::thread::sleep(Duration::from_millis(300));
-
     let baseline_s = args.baseline_s.unwrap_or(args.duration_s.min(10.0));
+    let baseline = run_baseline(args, exe, domain, baseline_s)?;
+    let run = run_stack(args, exe, services, domain, work)?;
+    let measured = measure(args, &run)?;
+    let kernel_us = run_kernel(args)?;
+    drop(load);
+
+    let analysis = measured.analysis;
+    let end_to_end = measured.end_to_end;
+    let lost = analysis.counts.clouds_without_reference
+        + analysis.counts.references_lost_by_dynamics.unwrap_or(0);
+    let targets = targets(&analysis.counts, lost, &baseline, kernel_us, end_to_end);
+    let config = run_config(args, services, baseline_s, &run.report);
+    Ok(LatencyReport {
+        samples: end_to_end.map_or(0, |e| e.count),
+        lost,
+        end_to_end_us: end_to_end,
+        hops: analysis.hops,
+        kernel_us,
+        baseline,
+        counts: analysis.counts,
+        targets,
+        config,
+    })
+}
+
+/// Step 1: raw iceoryx2 ping-pong for `baseline_s` with the same payload.
+/// With --rt-prio the baseline runs at the stack's priority (the echo sets
+/// its own), and this thread goes back to SCHED_OTHER before the
+/// supervisor spawns anything.
+fn run_baseline(
+    args: &LatencyArgs,
+    exe: &Path,
+    domain: &str,
+    baseline_s: f64,
+) -> Result<latency_baseline::BaselineReport> {
     tracing::info!("latency: baseline ping-pong for {baseline_s} s ...");
-    // With --rt-prio the baseline runs at the stack's priority (the echo
-    // sets its own), and this thread goes back to SCHED_OTHER before the
-    // supervisor spawns anything.
     if let Some(prio) = args.rt_prio {
         crate::latency_ipc::set_fifo(0, prio)?;
     }
@@ -416,16 +447,26 @@ fn run_in(
         baseline.rounds,
         baseline.lost
     );
+    Ok(baseline)
+}
 
-    // The stack.
-    let text = stack_toml(args, domain, exe);
-    std::fs::write(work.join("stack.toml"), &text)?;
-    let stack = sepf_stack::parse_stack(&text, "<latency bench stack>", work)
-        .map_err(|e| anyhow!("generated stack: {e}"))?;
-    let stats_dir = work.join("stats");
-    std::fs::create_dir_all(&stats_dir)?;
+/// What the stack run left: the supervisor's report, the references the
+/// monitor saw, the stats files' directory.
+struct StackRun {
+    report: sepf_stack::Report,
+    observed: crate::latency_monitor::Observed,
+    stats_dir: PathBuf,
+}
+
+/// The supervisor's options for the generated stack: its bin dirs (or the
+/// multi-call `sepf`), its duration, its log file, the stats directory.
+fn stack_options(
+    args: &LatencyArgs,
+    services: &Services,
+    work: &Path,
+    stats_dir: &Path,
+) -> Result<Options> {
     let log = std::fs::File::create(work.join("stack.log"))?;
-    let multi_call = services.multi_call.clone();
     let mut opts = Options {
         bin_dirs: services.bin_dirs.clone(),
         duration: Some(Duration::from_secs_f64(
@@ -436,13 +477,33 @@ fn run_in(
     };
     opts.env
         .insert("SEPF_STATS_DIR".into(), stats_dir.display().to_string());
-    if let Some(sepf) = multi_call {
+    if let Some(sepf) = services.multi_call.clone() {
         opts.bin_fallback = Some(Arc::new(move |bin: &str| {
             SERVICES
                 .contains(&bin)
                 .then(|| (sepf.clone(), vec!["__service".to_string(), bin.to_string()]))
         }));
     }
+    Ok(opts)
+}
+
+/// Step 2: the real stack under the supervisor, watched by the monitor;
+/// with --rt-prio every spawned process gets the priority, with --pin-cpu
+/// their threads are pinned once the sensor is ready.
+fn run_stack(
+    args: &LatencyArgs,
+    exe: &Path,
+    services: &Services,
+    domain: &str,
+    work: &Path,
+) -> Result<StackRun> {
+    let text = stack_toml(args, domain, exe);
+    std::fs::write(work.join("stack.toml"), &text)?;
+    let stack = sepf_stack::parse_stack(&text, "<latency bench stack>", work)
+        .map_err(|e| anyhow!("generated stack: {e}"))?;
+    let stats_dir = work.join("stats");
+    std::fs::create_dir_all(&stats_dir)?;
+    let opts = stack_options(args, services, work, &stats_dir)?;
     let monitor = Monitor::start(domain, Duration::from_millis(5))?;
     let mut health = IpcHealth::new(domain, "supervisor").map_err(|e| anyhow!("{e}"))?;
     tracing::info!("latency: starting the stack ...");
@@ -465,15 +526,7 @@ fn run_in(
                 started.elapsed().as_secs_f64()
             );
             if let (Some(cpu), "sensor") = (args.pin_cpu, id.as_str()) {
-                let pids = pids.clone();
-                std::thread::spawn(move || {
-                    std::thread::sleep(Duration::from_millis(500));
-                    for pid in pids {
-                        if let Err(e) = crate::latency_ipc::pin_thread(pid, cpu) {
-                            tracing::warn!("latency: --pin-cpu: {e}");
-                        }
-                    }
-                });
+                pin_later(pids.clone(), cpu);
             }
         }
         Event::Exited { id, status, .. } => {
@@ -498,15 +551,45 @@ fn run_in(
             report.killed_at_stop
         ));
     }
-    let sensor = stats_of(&stats_dir, "sensor")
+    Ok(StackRun {
+        report,
+        observed,
+        stats_dir,
+    })
+}
+
+/// Pins every thread of `pids` to `cpu`, half a second from now (once the
+/// processes have started their threads).
+fn pin_later(pids: Vec<u32>, cpu: usize) {
+    std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(500));
+        for pid in pids {
+            if let Err(e) = crate::latency_ipc::pin_thread(pid, cpu) {
+                tracing::warn!("latency: --pin-cpu: {e}");
+            }
+        }
+    });
+}
+
+/// What the stack run measured: the per-hop analysis (with the dynamics'
+/// and filter's counts) and the dynamics' end-to-end latency.
+struct Measured {
+    analysis: Analysis,
+    end_to_end: Option<Summary>,
+}
+
+/// Step 3: the hops from the monitor's references and the stats files.
+fn measure(args: &LatencyArgs, run: &StackRun) -> Result<Measured> {
+    let stats_dir = &run.stats_dir;
+    let sensor = stats_of(stats_dir, "sensor")
         .ok_or_else(|| anyhow!("no stats file from the sensor in {}", stats_dir.display()))?;
-    let dynamics = stats_of(&stats_dir, "dynamics")
+    let dynamics = stats_of(stats_dir, "dynamics")
         .ok_or_else(|| anyhow!("no stats file from the dynamics in {}", stats_dir.display()))?;
-    let filter = stats_of(&stats_dir, "filter");
+    let filter = stats_of(stats_dir, "filter");
 
     let mut analysis = analyse(
-        &observed.references,
-        observed.missed,
+        &run.observed.references,
+        run.observed.missed,
         &sensor,
         args.warmup_s,
     )?;
@@ -525,33 +608,57 @@ fn run_in(
     if let Ok(s) = serde_json::from_value::<Summary>(sensor["late_us"].clone()) {
         analysis.hops.entry("sensor_send_delay".into()).or_insert(s);
     }
+    Ok(Measured {
+        analysis,
+        end_to_end,
+    })
+}
 
+/// Step 4: the filter step on the same cloud in this process (with
+/// --rt-prio at the stack's priority, the rayon workers too: the filter's
+/// inherit its priority).
+fn run_kernel(args: &LatencyArgs) -> Result<Option<Summary>> {
     let kernel_rounds = ((3.0 * args.rate_hz).ceil() as u64).clamp(30, 300);
     tracing::info!("latency: kernel in-process, {kernel_rounds} steps ...");
     if let Some(prio) = args.rt_prio {
         crate::latency_ipc::set_fifo(0, prio)?;
-        // The rayon workers too (the filter's inherit its priority).
         rayon::broadcast(|_| crate::latency_ipc::set_fifo(0, prio))
             .into_iter()
             .collect::<Result<Vec<()>>>()?;
     }
-    let kernel_us = kernel(args.points, args.rate_hz, 1.0, kernel_rounds)?;
-    drop(load);
+    kernel(args.points, args.rate_hz, 1.0, kernel_rounds)
+}
 
-    let lost = analysis.counts.clouds_without_reference
-        + analysis.counts.references_lost_by_dynamics.unwrap_or(0);
+/// The pass/fail targets: no loss, p50 within twice the one-way baseline
+/// plus the kernel plus 10 µs, p99.9 within 3 ms.
+fn targets(
+    counts: &Counts,
+    lost: u64,
+    baseline: &latency_baseline::BaselineReport,
+    kernel_us: Option<Summary>,
+    end_to_end: Option<Summary>,
+) -> Targets {
     let p50_bound = match (baseline.one_way_us, kernel_us) {
         (Some(b), Some(k)) => Some(2.0 * b.p50 + k.p50 + 10.0),
         _ => None,
     };
-    let targets = Targets {
-        zero_loss: lost == 0 && analysis.counts.clouds_with_reference > 0,
+    Targets {
+        zero_loss: lost == 0 && counts.clouds_with_reference > 0,
         p50_bound_us: p50_bound,
         p50_ok: p50_bound.zip(end_to_end).map(|(b, e)| e.p50 <= b),
         p999_bound_us: 3000.0,
         p999_ok: end_to_end.map(|e| e.p999 <= 3000.0),
-    };
-    let config = json!({
+    }
+}
+
+/// The report's `config`: what was asked and where it ran.
+fn run_config(
+    args: &LatencyArgs,
+    services: &Services,
+    baseline_s: f64,
+    report: &sepf_stack::Report,
+) -> Value {
+    json!({
         "points": args.points,
         "rate_hz": args.rate_hz,
         "duration_s": args.duration_s,
@@ -568,17 +675,6 @@ fn run_in(
         "machine": crate::kernel::machine(),
         "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string()),
         "stack_elapsed_s": report.elapsed.as_secs_f64(),
-    });
-    Ok(LatencyReport {
-        samples: end_to_end.map_or(0, |e| e.count),
-        lost,
-        end_to_end_us: end_to_end,
-        hops: analysis.hops,
-        kernel_us,
-        baseline,
-        counts: analysis.counts,
-        targets,
-        config,
     })
 }
 

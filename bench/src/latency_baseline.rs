@@ -17,7 +17,7 @@ use anyhow::{anyhow, Result};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use iceoryx2::sample_mut::SampleMut;
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::{WaitSet, WaitSetRunResult};
 use sepf_msgs::{monotonic_ns, CloudHeader, Point, SENSOR_POINTS};
 use sepf_node::{Ipc, NodeContext};
 use serde::Serialize;
@@ -185,10 +185,55 @@ pub fn run(
 ) -> Result<BaselineReport> {
     latency_ipc::tight_timer_slack();
     let ctx = NodeContext::new(domain, "bench-ping").map_err(|e| anyhow!("{e}"))?;
-    let pongs = latency_ipc::cloud_subscriber(&ctx, PONG, &SENSOR_POINTS)?;
-    let pong_listener = latency_ipc::listener(&ctx, PONG_EVENT, &SENSOR_POINTS)?;
-    let pings = latency_ipc::cloud_publisher(&ctx, PING, &SENSOR_POINTS, points)?;
-    let ping_event = latency_ipc::notifier(&ctx, PING_EVENT, &SENSOR_POINTS)?;
+    let ports = PingPorts {
+        pongs: latency_ipc::cloud_subscriber(&ctx, PONG, &SENSOR_POINTS)?,
+        pong_listener: latency_ipc::listener(&ctx, PONG_EVENT, &SENSOR_POINTS)?,
+        pings: latency_ipc::cloud_publisher(&ctx, PING, &SENSOR_POINTS, points)?,
+        ping_event: latency_ipc::notifier(&ctx, PING_EVENT, &SENSOR_POINTS)?,
+        cloud: crate::cloud::room_scan(points)
+            .into_iter()
+            .map(Point::from)
+            .collect(),
+    };
+    let _echo = spawn_echo(exe, domain, points, rate_hz, rt_prio)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&ports.pong_listener)
+        .map_err(|e| anyhow!("attach: {e:?}"))?;
+    handshake(&waitset, &ports)?;
+    let rounds = ((seconds * rate_hz).ceil() as u64).max(1);
+    let timed = timed_rounds(&waitset, &ports, rate_hz, rounds)?;
+    Ok(BaselineReport {
+        one_way_us: Summary::of_ns(&timed.one_way),
+        rtt_half_us: Summary::of_ns(&timed.rtt_half),
+        ping_to_echo_us: Summary::of_ns(&timed.there),
+        echo_to_ping_us: Summary::of_ns(&timed.back),
+        rounds,
+        lost: timed.lost,
+        points,
+        rate_hz,
+    })
+}
+
+/// The ping side's ports and the cloud it sends.
+struct PingPorts {
+    pongs: latency_ipc::CloudSubPort,
+    pong_listener: iceoryx2::port::listener::Listener<Ipc>,
+    pings: latency_ipc::CloudPort,
+    ping_event: iceoryx2::port::notifier::Notifier<Ipc>,
+    cloud: Vec<Point>,
+}
+
+/// The echo process (`sepf-bench pingpong-echo`), killed on drop.
+fn spawn_echo(
+    exe: &Path,
+    domain: &str,
+    points: usize,
+    rate_hz: f64,
+    rt_prio: Option<i32>,
+) -> Result<EchoChild> {
     let mut echo = Command::new(exe);
     echo.args(["pingpong-echo", "--domain", domain, "--points"])
         .arg(points.to_string())
@@ -197,107 +242,119 @@ pub fn run(
     if let Some(prio) = rt_prio {
         echo.arg("--rt-prio").arg(prio.to_string());
     }
-    let _echo = EchoChild(
-        echo.stdin(Stdio::null())
-            .spawn()
-            .map_err(|e| anyhow!("cannot start the echo process: {e}"))?,
-    );
-    let cloud: Vec<Point> = crate::cloud::room_scan(points)
-        .into_iter()
-        .map(Point::from)
-        .collect();
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _guard = waitset
-        .attach_notification(&pong_listener)
-        .map_err(|e| anyhow!("attach: {e:?}"))?;
+    Ok(EchoChild(echo.stdin(Stdio::null()).spawn().map_err(
+        |e| anyhow!("cannot start the echo process: {e}"),
+    )?))
+}
 
-    // Waits up to `timeout` for the pong of `seq`; its header and receive time.
-    let await_pong = |seq: u64, timeout: Duration| -> Result<Option<(CloudHeader, u64)>> {
-        let until = monotonic_ns() + timeout.as_nanos() as u64;
-        loop {
-            let left = until.saturating_sub(monotonic_ns());
-            if left == 0 {
-                return Ok(None);
-            }
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Stop,
-                    Duration::from_nanos(left),
-                )
-                .map_err(|e| anyhow!("wait: {e:?}"))?;
-            let _ = pong_listener.try_wait(|_| {});
-            while let Some(s) = pongs.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
-                let received = monotonic_ns();
-                let h = *s.user_header();
-                if h.seq == seq {
-                    return Ok(Some((h, received)));
-                }
+/// Waits up to `timeout` for the pong of `seq`; its header and receive time.
+fn await_pong(
+    waitset: &WaitSet<Ipc>,
+    ports: &PingPorts,
+    seq: u64,
+    timeout: Duration,
+) -> Result<Option<(CloudHeader, u64)>> {
+    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    loop {
+        let left = until.saturating_sub(monotonic_ns());
+        if left == 0 {
+            return Ok(None);
+        }
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Stop,
+                Duration::from_nanos(left),
+            )
+            .map_err(|e| anyhow!("wait: {e:?}"))?;
+        let _ = ports.pong_listener.try_wait(|_| {});
+        while let Some(s) = ports
+            .pongs
+            .receive()
+            .map_err(|e| anyhow!("receive: {e:?}"))?
+        {
+            let received = monotonic_ns();
+            let h = *s.user_header();
+            if h.seq == seq {
+                return Ok(Some((h, received)));
             }
         }
-    };
+    }
+}
 
-    // Handshake: until the echo answers (it connects after it started).
-    let mut connected = false;
+/// Pings until the echo answers (it connects after it started): 200 tries
+/// of 50 ms.
+fn handshake(waitset: &WaitSet<Ipc>, ports: &PingPorts) -> Result<()> {
     for i in 0..200u64 {
-        let s = prefill(&pings, &cloud)?;
+        let s = prefill(&ports.pings, &ports.cloud)?;
         let header = CloudHeader {
             seq: u64::MAX - i,
             flags: HANDSHAKE,
-            num_points: cloud.len() as u32,
+            num_points: ports.cloud.len() as u32,
             ..Default::default()
         };
-        stamp_and_send(s, header, &ping_event)?;
-        if await_pong(u64::MAX - i, Duration::from_millis(50))?.is_some() {
-            connected = true;
-            break;
+        stamp_and_send(s, header, &ports.ping_event)?;
+        if await_pong(waitset, ports, u64::MAX - i, Duration::from_millis(50))?.is_some() {
+            return Ok(());
         }
     }
-    if !connected {
-        return Err(anyhow!("baseline: the echo process did not answer in 10 s"));
-    }
+    Err(anyhow!("baseline: the echo process did not answer in 10 s"))
+}
 
+/// What the timed rounds measured, ns.
+struct Timed {
+    /// Both one-way hops of every round.
+    one_way: Histogram<u64>,
+    /// Half of every round trip.
+    rtt_half: Histogram<u64>,
+    /// Ping sent → echo received.
+    there: Histogram<u64>,
+    /// Echo sent → pong received.
+    back: Histogram<u64>,
+    /// Rounds without a pong in time.
+    lost: u64,
+}
+
+/// `rounds` pings at `rate_hz`, each written half a period before it is
+/// due and sent at its due time, each waiting for its pong.
+fn timed_rounds(
+    waitset: &WaitSet<Ipc>,
+    ports: &PingPorts,
+    rate_hz: f64,
+    rounds: u64,
+) -> Result<Timed> {
     let period_ns = (1e9 / rate_hz).round() as u64;
-    let rounds = ((seconds * rate_hz).ceil() as u64).max(1);
-    let mut one_way: Histogram<u64> = ns_histogram();
-    let mut rtt_half: Histogram<u64> = ns_histogram();
-    let mut there: Histogram<u64> = ns_histogram();
-    let mut back: Histogram<u64> = ns_histogram();
-    let mut lost = 0;
+    let mut t = Timed {
+        one_way: ns_histogram(),
+        rtt_half: ns_histogram(),
+        there: ns_histogram(),
+        back: ns_histogram(),
+        lost: 0,
+    };
     let t0 = monotonic_ns() + 10_000_000;
     for k in 0..rounds {
         let due = t0 + k * period_ns;
         sleep_until(due.saturating_sub(period_ns / 2), 0);
-        let s = prefill(&pings, &cloud)?;
+        let s = prefill(&ports.pings, &ports.cloud)?;
         sleep_until(due, 0);
         let header = CloudHeader {
             seq: k,
             stamp_taken_ns: due,
-            num_points: cloud.len() as u32,
+            num_points: ports.cloud.len() as u32,
             ..Default::default()
         };
-        let sent = stamp_and_send(s, header, &ping_event)?;
+        let sent = stamp_and_send(s, header, &ports.ping_event)?;
         let timeout = Duration::from_nanos(period_ns.max(100_000_000));
-        match await_pong(k, timeout)? {
+        match await_pong(waitset, ports, k, timeout)? {
             Some((pong, received)) => {
-                record_diff(&mut one_way, pong.stamp_taken_ns, sent);
-                record_diff(&mut one_way, received, pong.stamp_published_ns);
-                record_diff(&mut there, pong.stamp_taken_ns, sent);
-                record_diff(&mut back, received, pong.stamp_published_ns);
-                rtt_half.saturating_record(received.saturating_sub(sent) / 2);
+                record_diff(&mut t.one_way, pong.stamp_taken_ns, sent);
+                record_diff(&mut t.one_way, received, pong.stamp_published_ns);
+                record_diff(&mut t.there, pong.stamp_taken_ns, sent);
+                record_diff(&mut t.back, received, pong.stamp_published_ns);
+                t.rtt_half
+                    .saturating_record(received.saturating_sub(sent) / 2);
             }
-            None => lost += 1,
+            None => t.lost += 1,
         }
     }
-    Ok(BaselineReport {
-        one_way_us: Summary::of_ns(&one_way),
-        rtt_half_us: Summary::of_ns(&rtt_half),
-        ping_to_echo_us: Summary::of_ns(&there),
-        echo_to_ping_us: Summary::of_ns(&back),
-        rounds,
-        lost,
-        points,
-        rate_hz,
-    })
+    Ok(t)
 }

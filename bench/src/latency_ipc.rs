@@ -20,6 +20,8 @@ use serde::Serialize;
 pub type CloudPort = Publisher<Ipc, [Point], CloudHeader>;
 /// The cloud subscriber port type.
 pub type CloudSubPort = Subscriber<Ipc, [Point], CloudHeader>;
+/// A loaned cloud sample, written, not yet sent.
+pub type CloudSample = iceoryx2::sample_mut::SampleMut<Ipc, [Point], CloudHeader>;
 
 fn name(s: &str) -> Result<ServiceName> {
     ServiceName::new(s).map_err(|e| anyhow!("service name {s:?}: {e:?}"))

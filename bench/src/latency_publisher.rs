@@ -62,58 +62,133 @@ pub fn run(args: &PublishArgs) -> Result<()> {
     let domain = env("SEPF_DOMAIN")?;
     let id = std::env::var("SEPF_PROCESS_ID").unwrap_or_else(|_| "sensor".into());
     let ctx = NodeContext::new(&domain, &id).map_err(|e| anyhow!("node: {e}"))?;
-    let clouds =
-        latency_ipc::cloud_publisher(&ctx, SENSOR_POINTS.service, &SENSOR_POINTS, args.points)?;
-    let cloud_event = latency_ipc::notifier(&ctx, SENSOR_POINTS.event_service, &SENSOR_POINTS)?;
-    let commands = ctx
-        .publisher::<OperatorCommand>()
+    let mut publisher = CloudSchedule::open(&ctx, args)?;
+    publisher.publish_command()?;
+    publisher
+        .heartbeat
+        .set_state(sepf_msgs::HeartbeatState::Ready);
+    publisher
+        .heartbeat
+        .beat_now(publisher.loops)
         .map_err(|e| anyhow!("{e}"))?;
-    let heartbeat = HeartbeatPublisher::new(&ctx).map_err(|e| anyhow!("{e}"))?;
-    let points: Vec<Point> = crate::cloud::room_scan(args.points)
-        .into_iter()
-        .map(Point::from)
-        .collect();
+    publisher.next_beat = monotonic_ns() + publisher.beat_ns;
 
-    let period_ns = (1e9 / args.rate_hz).round() as u64;
-    let beat_ns = args.heartbeat_ms.max(1) * 1_000_000;
-    let spin_ns = args.spin_us * 1_000;
-    let command = OperatorCommand {
-        v_in: [args.command_v, 0.0, 0.0],
-        flags: COMMAND_FLAG_VALID,
-        ..Default::default()
-    };
-    let publish_command = || {
-        let now = monotonic_ns();
-        commands.publish(OperatorCommand {
-            stamp_taken_ns: now,
-            ..command
+    // Leave time to write the first cloud.
+    let t0 = monotonic_ns() + 20_000_000;
+    let command_every = (args.rate_hz / 10.0).ceil().max(1.0) as u64;
+    for k in 0u64.. {
+        let due = t0 + k * publisher.period_ns;
+        if !publisher.send_cloud(k, due)? {
+            break;
+        }
+        // The command goes out half a period later, between two clouds.
+        if k % command_every == 0 {
+            if !publisher.wait(due + publisher.period_ns / 2, 0)? {
+                break;
+            }
+            publisher.publish_command()?;
+        }
+    }
+    publisher
+        .heartbeat
+        .set_state(sepf_msgs::HeartbeatState::Stopping);
+    let _ = publisher.heartbeat.beat_now(publisher.loops);
+    publisher.write_stats(&id, t0)
+}
+
+/// The publisher's ports and the cloud it sends on a fixed schedule, with
+/// what it counted.
+struct CloudSchedule<'c, 'a> {
+    ctx: &'c NodeContext,
+    args: &'a PublishArgs,
+    clouds: latency_ipc::CloudPort,
+    cloud_event: iceoryx2::port::notifier::Notifier<sepf_node::Ipc>,
+    commands: sepf_node::Publisher<OperatorCommand>,
+    heartbeat: HeartbeatPublisher,
+    points: Vec<Point>,
+    command: OperatorCommand,
+    period_ns: u64,
+    beat_ns: u64,
+    spin_ns: u64,
+    next_beat: u64,
+    loops: u64,
+    late: hdrhistogram::Histogram<u64>,
+    sent: u64,
+    send_errors: u64,
+}
+
+impl<'c, 'a> CloudSchedule<'c, 'a> {
+    /// The ports on `ctx` and the cloud (a room scan of `--points`).
+    fn open(ctx: &'c NodeContext, args: &'a PublishArgs) -> Result<Self> {
+        let clouds =
+            latency_ipc::cloud_publisher(ctx, SENSOR_POINTS.service, &SENSOR_POINTS, args.points)?;
+        let cloud_event = latency_ipc::notifier(ctx, SENSOR_POINTS.event_service, &SENSOR_POINTS)?;
+        let commands = ctx
+            .publisher::<OperatorCommand>()
+            .map_err(|e| anyhow!("{e}"))?;
+        let heartbeat = HeartbeatPublisher::new(ctx).map_err(|e| anyhow!("{e}"))?;
+        let points: Vec<Point> = crate::cloud::room_scan(args.points)
+            .into_iter()
+            .map(Point::from)
+            .collect();
+        Ok(Self {
+            ctx,
+            args,
+            clouds,
+            cloud_event,
+            commands,
+            heartbeat,
+            points,
+            command: OperatorCommand {
+                v_in: [args.command_v, 0.0, 0.0],
+                flags: COMMAND_FLAG_VALID,
+                ..Default::default()
+            },
+            period_ns: (1e9 / args.rate_hz).round() as u64,
+            beat_ns: args.heartbeat_ms.max(1) * 1_000_000,
+            spin_ns: args.spin_us * 1_000,
+            next_beat: 0,
+            loops: 0,
+            late: ns_histogram(),
+            sent: 0,
+            send_errors: 0,
         })
-    };
-    publish_command().map_err(|e| anyhow!("operator/command: {e}"))?;
-    heartbeat.set_state(sepf_msgs::HeartbeatState::Ready);
-    let mut loops = 0u64;
-    heartbeat.beat_now(loops).map_err(|e| anyhow!("{e}"))?;
-    let mut next_beat = monotonic_ns() + beat_ns;
+    }
 
-    // Checks for SIGINT/SIGTERM (iceoryx2 remembers them) and beats while
-    // waiting for `until`, in slices no longer than the heartbeat period.
-    let mut wait = |until: u64, spin: u64, loops: u64| -> Result<bool> {
+    /// The command, stamped now.
+    fn publish_command(&self) -> Result<()> {
+        let now = monotonic_ns();
+        self.commands
+            .publish(OperatorCommand {
+                stamp_taken_ns: now,
+                ..self.command
+            })
+            .map(|_| ())
+            .map_err(|e| anyhow!("operator/command: {e}"))
+    }
+
+    /// Waits for `until` (busy the last `spin` ns), beating in slices no
+    /// longer than the heartbeat period and checking for SIGINT/SIGTERM
+    /// (iceoryx2 remembers them): `false` once one came.
+    fn wait(&mut self, until: u64, spin: u64) -> Result<bool> {
         loop {
             if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
-                ctx.node().wait(Duration::ZERO)
+                self.ctx.node().wait(Duration::ZERO)
             {
                 return Ok(false);
             }
             let now = monotonic_ns();
-            if now >= next_beat {
-                heartbeat.beat(loops, now).map_err(|e| anyhow!("{e}"))?;
-                next_beat = now + beat_ns;
+            if now >= self.next_beat {
+                self.heartbeat
+                    .beat(self.loops, now)
+                    .map_err(|e| anyhow!("{e}"))?;
+                self.next_beat = now + self.beat_ns;
             }
             if now >= until {
                 return Ok(true);
             }
-            if next_beat < until {
-                sleep_until(next_beat, 0);
+            if self.next_beat < until {
+                sleep_until(self.next_beat, 0);
             } else {
                 sleep_until(until, spin);
                 if monotonic_ns() >= until {
@@ -121,96 +196,90 @@ pub fn run(args: &PublishArgs) -> Result<()> {
                 }
             }
         }
-    };
+    }
 
-    let mut late = ns_histogram();
-    let mut sent = 0u64;
-    let mut send_errors = 0u64;
-    // Leave time to write the first cloud.
-    let t0 = monotonic_ns() + 20_000_000;
-    'run: for k in 0u64.. {
-        let due = t0 + k * period_ns;
+    /// Cloud `k`, due at `due`: written a little before it is due (half a
+    /// period ahead at most, never before the previous cloud went out), or
+    /// with --write-at-schedule after, then sent at `due`; `false` once a
+    /// stop was requested.
+    fn send_cloud(&mut self, k: u64, due: u64) -> Result<bool> {
         let header = CloudHeader {
             seq: k,
             stamp_taken_ns: due,
-            num_points: points.len() as u32,
+            num_points: self.points.len() as u32,
             frame: FRAME_BODY_FLU,
             ..Default::default()
         };
-        let sample = if args.write_at_schedule {
-            if !wait(due, spin_ns, loops)? {
-                break 'run;
+        let early = if self.args.write_at_schedule {
+            if !self.wait(due, self.spin_ns)? {
+                return Ok(false);
             }
             None
         } else {
-            // Fill the sample a little before it is due: half a period
-            // ahead at most (never before the previous cloud went out).
-            if !wait(due.saturating_sub(period_ns / 2), 0, loops)? {
-                break 'run;
+            if !self.wait(due.saturating_sub(self.period_ns / 2), 0)? {
+                return Ok(false);
             }
-            let mut s = clouds
-                .loan_slice_uninit(points.len())
-                .map_err(|e| anyhow!("loan: {e:?}"))?;
-            *s.user_header_mut() = header;
-            let s = s.write_from_slice(&points);
-            if !wait(due, spin_ns, loops)? {
-                break 'run;
+            let sample = self.write_cloud(header)?;
+            if !self.wait(due, self.spin_ns)? {
+                return Ok(false);
             }
-            Some(s)
+            Some(sample)
         };
-        let mut sample = match sample {
+        let mut sample = match early {
             Some(s) => s,
-            None => {
-                let mut s = clouds
-                    .loan_slice_uninit(points.len())
-                    .map_err(|e| anyhow!("loan: {e:?}"))?;
-                *s.user_header_mut() = header;
-                s.write_from_slice(&points)
-            }
+            None => self.write_cloud(header)?,
         };
         let now = monotonic_ns();
         sample.user_header_mut().stamp_published_ns = now;
         match sample.send() {
             Ok(_) => {
-                if cloud_event.notify().is_err() {
-                    send_errors += 1;
+                if self.cloud_event.notify().is_err() {
+                    self.send_errors += 1;
                 }
-                sent += 1;
-                record_diff(&mut late, now, due);
+                self.sent += 1;
+                record_diff(&mut self.late, now, due);
             }
-            Err(_) => send_errors += 1,
+            Err(_) => self.send_errors += 1,
         }
-        loops += 1;
-        // The command goes out half a period later, between two clouds.
-        if k % (args.rate_hz / 10.0).ceil().max(1.0) as u64 == 0 {
-            if !wait(due + period_ns / 2, 0, loops)? {
-                break 'run;
-            }
-            publish_command().map_err(|e| anyhow!("operator/command: {e}"))?;
+        self.loops += 1;
+        Ok(true)
+    }
+
+    /// A loaned sample with `header` and the cloud written into it.
+    fn write_cloud(&self, header: CloudHeader) -> Result<latency_ipc::CloudSample> {
+        let mut s = self
+            .clouds
+            .loan_slice_uninit(self.points.len())
+            .map_err(|e| anyhow!("loan: {e:?}"))?;
+        *s.user_header_mut() = header;
+        Ok(s.write_from_slice(&self.points))
+    }
+
+    /// The stats file (`$SEPF_STATS_DIR/<id>.<pid>.json`) the bench reads
+    /// the schedule and the send delays from.
+    fn write_stats(&self, id: &str, t0: u64) -> Result<()> {
+        let (sent, send_errors) = (self.sent, self.send_errors);
+        let doc = json!({
+            "id": id,
+            "pid": std::process::id(),
+            "service": "sepf-bench publish-clouds",
+            "points": self.args.points,
+            "rate_hz": self.args.rate_hz,
+            "sent": sent,
+            "send_errors": send_errors,
+            "t0_ns": t0,
+            "period_ns": self.period_ns,
+            "write_at_schedule": self.args.write_at_schedule,
+            "late_us": Summary::of_ns(&self.late),
+        });
+        tracing::info!("stopping: {sent} clouds sent, {send_errors} send errors");
+        if let Ok(dir) = std::env::var("SEPF_STATS_DIR") {
+            let path = std::path::Path::new(&dir).join(format!("{id}.{}.json", std::process::id()));
+            let tmp = path.with_extension("tmp");
+            std::fs::write(&tmp, serde_json::to_vec_pretty(&doc)?)
+                .and_then(|()| std::fs::rename(&tmp, &path))
+                .with_context(|| format!("stats file {}", path.display()))?;
         }
+        Ok(())
     }
-    heartbeat.set_state(sepf_msgs::HeartbeatState::Stopping);
-    let _ = heartbeat.beat_now(loops);
-    let doc = json!({
-        "id": id,
-        "pid": std::process::id(),
-        "service": "sepf-bench publish-clouds",
-        "points": args.points,
-        "rate_hz": args.rate_hz,
-        "sent": sent,
-        "send_errors": send_errors,
-        "t0_ns": t0,
-        "period_ns": period_ns,
-        "write_at_schedule": args.write_at_schedule,
-        "late_us": Summary::of_ns(&late),
-    });
-    tracing::info!("stopping: {sent} clouds sent, {send_errors} send errors");
-    if let Ok(dir) = std::env::var("SEPF_STATS_DIR") {
-        let path = std::path::Path::new(&dir).join(format!("{id}.{}.json", std::process::id()));
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, serde_json::to_vec_pretty(&doc)?)
-            .and_then(|()| std::fs::rename(&tmp, &path))
-            .with_context(|| format!("stats file {}", path.display()))?;
-    }
-    Ok(())
 }

@@ -90,13 +90,14 @@ pub enum Mode {
 
 /// Runs `args`; returns the exit status.
 pub fn main_with(args: Args) -> i32 {
+    sepf_node::logging::init();
     let result = match &args.mode {
         Mode::Beat => beating(&args, false, |_| Step::Beat),
         Mode::CrashAfter { beats } => {
             let n = *beats;
             beating(&args, false, move |k| {
                 if k >= n {
-                    eprintln!("sepf-fault-fixture: crashing after {n} beats");
+                    tracing::warn!("sepf-fault-fixture: crashing after {n} beats");
                     Step::Exit(1)
                 } else {
                     Step::Beat
@@ -148,7 +149,7 @@ pub fn main_with(args: Args) -> i32 {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("sepf-fault-fixture: {e}");
+            tracing::error!("sepf-fault-fixture: {e}");
             exit_code::SETUP
         }
     }
@@ -182,7 +183,7 @@ fn beating(
     let event_loop = EventLoop::with_heartbeat(&ctx, period)?;
     let tick = event_loop.attach_interval(period)?;
     event_loop.set_ready();
-    eprintln!(
+    tracing::info!(
         "sepf-fault-fixture: {} ready (pid {})",
         args.id,
         std::process::id()
@@ -198,7 +199,7 @@ fn beating(
             match each(k) {
                 Step::Beat => Flow::Continue,
                 Step::Hang => {
-                    eprintln!("sepf-fault-fixture: main loop hangs now");
+                    tracing::warn!("sepf-fault-fixture: main loop hangs now");
                     loop {
                         std::thread::sleep(Duration::from_secs(3600));
                     }
@@ -210,7 +211,7 @@ fn beating(
             }
         })?;
         if ignore_term && exit == LoopExit::TerminationRequested {
-            eprintln!("sepf-fault-fixture: termination requested: ignored");
+            tracing::warn!("sepf-fault-fixture: termination requested: ignored");
             continue;
         }
         break exit;
@@ -223,7 +224,7 @@ fn beating(
 
 fn hang_before_ready(args: &Args) -> Result<i32, BoxError> {
     let _ctx = NodeContext::new(&args.domain, &args.id)?;
-    eprintln!("sepf-fault-fixture: node up, never ready");
+    tracing::warn!("sepf-fault-fixture: node up, never ready");
     loop {
         std::thread::sleep(Duration::from_secs(3600));
     }
@@ -367,7 +368,7 @@ fn wrong_payload(args: &Args, layout: bool) -> i32 {
     let ctx = match NodeContext::new(&args.domain, &args.id) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("sepf-fault-fixture: {e}");
+            tracing::error!("sepf-fault-fixture: {e}");
             return exit_code::SETUP;
         }
     };
@@ -394,14 +395,14 @@ fn wrong_payload(args: &Args, layout: bool) -> i32 {
     };
     match result {
         Err(e) => {
-            eprintln!(
+            tracing::error!(
                 "sepf-fault-fixture: iceoryx2 refused to open {} as {what}: {e:?}",
                 SENSOR_POINTS.service
             );
             3
         }
         Ok(()) => {
-            eprintln!(
+            tracing::warn!(
                 "sepf-fault-fixture: ACCEPTED: opened {} as {what}",
                 SENSOR_POINTS.service
             );

@@ -108,6 +108,9 @@ fn build_sepf() -> PathBuf {
         .expect("cargo reported no `sepf` executable")
 }
 
+/// The `sepf` binary under test as a command, without the `SEPF_DOMAIN`,
+/// `SEPF_STATS_DIR` and `SEPF_PROCESS_ID` the test's own environment may
+/// carry.
 pub fn sepf() -> Command {
     let mut c = Command::new(sepf_bin());
     c.env_remove("SEPF_DOMAIN")
@@ -144,10 +147,13 @@ pub fn service(bin: &str) -> Command {
 
 /// A domain no other test uses; its files are removed on drop.
 pub struct Domain {
+    /// The domain (`rel_<tag>_<12 hex digits>`).
     pub name: String,
 }
 
 impl Domain {
+    /// A new domain named after `tag` (keep it short: a domain has at most
+    /// `sepf_msgs::DOMAIN_MAX_LEN` bytes).
     pub fn new(tag: &str) -> Domain {
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -166,6 +172,7 @@ impl Domain {
         leftovers(&self.name)
     }
 
+    /// Fails the test, naming them, if the domain has files left.
     pub fn assert_nothing_left(&self) {
         let left = self.leftovers();
         assert!(
@@ -189,6 +196,7 @@ impl Drop for Domain {
     }
 }
 
+/// Whether `pid` exists and is not a zombie.
 pub fn alive(pid: i32) -> bool {
     // SAFETY: signal 0 only checks existence.
     let r = unsafe { libc::kill(pid, 0) };
@@ -198,6 +206,7 @@ pub fn alive(pid: i32) -> bool {
             .unwrap_or(false)
 }
 
+/// Sends `sig` to `pid` (its result ignored: the process may be gone).
 pub fn kill(pid: i32, sig: libc::c_int) {
     // SAFETY: kill(2) of a pid this test started (directly or through the
     // supervisor it started).
@@ -222,11 +231,14 @@ pub fn parse_ready(line: &str) -> Option<String> {
 
 /// A running `sepf up`, its stderr read line by line.
 pub struct LiveUp {
+    /// The `sepf up` process.
     pub child: Child,
     lines: Receiver<String>,
+    /// Its stderr so far.
     pub log: Arc<Mutex<String>>,
     /// Every pid the supervisor reported starting, with its id.
     pub started: Vec<(String, i32)>,
+    /// The `--report` directory (summary.json, trajectory.csv).
     pub report: PathBuf,
 }
 
@@ -277,6 +289,7 @@ impl LiveUp {
         }
     }
 
+    /// A copy of its stderr so far.
     pub fn log(&self) -> String {
         self.log.lock().unwrap().clone()
     }
@@ -333,6 +346,8 @@ impl LiveUp {
         self.wait_exit(Duration::from_secs(30))
     }
 
+    /// Its exit code once it exits (-1 for a signal); panics with the log
+    /// after `timeout`.
     pub fn wait_exit(&mut self, timeout: Duration) -> i32 {
         let deadline = Instant::now() + timeout;
         loop {
@@ -354,6 +369,7 @@ impl LiveUp {
         }
     }
 
+    /// The report's summary.json (`Null` when missing or not JSON).
     pub fn summary(&self) -> Value {
         std::fs::read_to_string(self.report.join("summary.json"))
             .ok()

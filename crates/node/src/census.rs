@@ -192,7 +192,7 @@ pub(crate) fn remove_counter_if_unused(config: &Config) -> bool {
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(config) }.unwrap_or(false)
 }
 
-/// [`remove_counter_if_unused`] for `domain`: what the last process of a
+/// `remove_counter_if_unused` for `domain`: what the last process of a
 /// domain calls once every port and node of its own is gone.
 pub fn release_unused_counter(domain: &str) -> Result<bool, CensusError> {
     Ok(remove_counter_if_unused(&config_for(domain)?))

@@ -274,7 +274,7 @@ impl Drop for NodeContext {
     /// Drops the node, then removes the domain's persistent node counter
     /// when no node of the domain is left (the last process of a domain
     /// started by hand leaves nothing in `/dev/shm`; see
-    /// [`crate::census`] for why that is safe). Ports still alive keep the
+    /// the `census` module for why that is safe). Ports still alive keep the
     /// node listed, so then nothing is removed.
     fn drop(&mut self) {
         // SAFETY: `node` is dropped exactly once, here, and never used after.

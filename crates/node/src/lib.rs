@@ -41,6 +41,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+#[cfg(feature = "testing")]
+pub mod alloc_counter;
 mod census;
 mod cleanup;
 mod context;

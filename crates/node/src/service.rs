@@ -15,7 +15,10 @@ use std::time::Duration;
 use serde_json::Value;
 
 use crate::stats::write_stats;
-use crate::{exit_code, LoopExit, NodeContext, NodeContextError};
+use crate::{
+    exit_code, LoopError, LoopExit, NodeContext, NodeContextError, PortError, PublishError,
+    TakeError,
+};
 
 /// A bad argument (exit status 2), worded `<flag>: <rule>`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -182,6 +185,86 @@ impl RunError {
     }
 }
 
+/// A service's iceoryx2 setup failed (exit 3, [`exit_code::SETUP`]):
+/// the node, a port, the event loop. One type for every service, so the
+/// message names the part the same way everywhere.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// The iceoryx2 node could not be created.
+    #[error("setup: {0}")]
+    Node(#[source] NodeContextError),
+    /// A port could not be opened, e.g. a peer made the topic with another
+    /// contract.
+    #[error("setup: {topic}: {source}")]
+    Port {
+        /// The topic.
+        topic: &'static str,
+        /// Why.
+        #[source]
+        source: PortError,
+    },
+    /// The event loop or one of its attachments could not be set up.
+    #[error("setup: {what}: {source}")]
+    EventLoop {
+        /// The part of the loop (`event loop`, `attach interval`, ...).
+        what: &'static str,
+        /// Why.
+        #[source]
+        source: LoopError,
+    },
+}
+
+impl SetupError {
+    /// A `map_err` for opening the port of `topic`.
+    pub fn port(topic: &'static str) -> impl Fn(PortError) -> Self {
+        move |source| Self::Port { topic, source }
+    }
+
+    /// A `map_err` for setting up `what` of the event loop.
+    pub fn event_loop(what: &'static str) -> impl Fn(LoopError) -> Self {
+        move |source| Self::EventLoop { what, source }
+    }
+}
+
+/// A service's loop failed while running (exit 1, [`exit_code::FAILURE`]):
+/// taking from or publishing on a topic, or the event loop itself.
+#[derive(Debug, thiserror::Error)]
+pub enum LoopFailure {
+    /// Taking samples of `topic` failed.
+    #[error("runtime: {topic}: {source}")]
+    Receive {
+        /// The topic.
+        topic: &'static str,
+        /// Why.
+        #[source]
+        source: TakeError,
+    },
+    /// Publishing on `topic` failed.
+    #[error("runtime: {topic}: {source}")]
+    Publish {
+        /// The topic.
+        topic: &'static str,
+        /// Why.
+        #[source]
+        source: PublishError,
+    },
+    /// The event loop failed.
+    #[error("runtime: {0}")]
+    Loop(#[source] LoopError),
+}
+
+impl LoopFailure {
+    /// A `map_err` for taking samples of `topic`.
+    pub fn receive(topic: &'static str) -> impl Fn(TakeError) -> Self {
+        move |source| Self::Receive { topic, source }
+    }
+
+    /// A `map_err` for publishing on `topic`.
+    pub fn publish(topic: &'static str) -> impl Fn(PublishError) -> Self {
+        move |source| Self::Publish { topic, source }
+    }
+}
+
 /// An error that ends a service with its own exit status.
 pub trait ServiceFailure: Display {
     /// The process exit status.
@@ -218,7 +301,7 @@ impl Report {
     /// [`Report::setup_interrupted`] with the stats naming the process
     /// (`id`, `pid`, `service`), said on stderr.
     pub fn terminated_during_setup(id: &str, service: &str) -> Self {
-        eprintln!("terminated during setup");
+        tracing::info!("terminated during setup");
         Self::setup_interrupted(
             serde_json::json!({"id": id, "pid": std::process::id(), "service": service}),
         )
@@ -259,11 +342,11 @@ pub fn write_stats_file_logged(id: &str, stats: &Value) -> Option<PathBuf> {
         .and_then(|()| write_stats(&dir, id, std::process::id(), stats));
     match written {
         Ok(path) => {
-            eprintln!("stats written to {}", path.display());
+            tracing::info!("stats written to {}", path.display());
             Some(path)
         }
         Err(e) => {
-            eprintln!("cannot write the stats file: {e}");
+            tracing::error!("cannot write the stats file: {e}");
             None
         }
     }
@@ -272,16 +355,21 @@ pub fn write_stats_file_logged(id: &str, stats: &Value) -> Option<PathBuf> {
 /// What `main` does with parsed arguments, for every service: a bad
 /// configuration is printed and exits with [`exit_code::USAGE`]; otherwise
 /// `run` runs; a failure is printed and exits with its own status, a clean
-/// run goes to `done` for the status. Messages go to stderr after `prefix`.
+/// run goes to `done` for the status. Installs the log subscriber
+/// ([`crate::logging::init`]) first, so every service logs the same way;
+/// messages go to stderr after `prefix`.
 pub fn run_main<C, R, F: ServiceFailure>(
     prefix: &str,
     config: Result<C, impl Display>,
     run: impl FnOnce(C) -> Result<R, F>,
     done: impl FnOnce(R) -> i32,
 ) -> i32 {
+    crate::logging::init();
     let config = match config {
         Ok(config) => config,
         Err(e) => {
+            // A usage error is the answer to the command line, not a log
+            // event: plain on stderr, whatever the log filter.
             eprintln!("{prefix}{e}");
             return exit_code::USAGE;
         }
@@ -289,7 +377,7 @@ pub fn run_main<C, R, F: ServiceFailure>(
     match run(config) {
         Ok(outcome) => done(outcome),
         Err(e) => {
-            eprintln!("{prefix}{e}");
+            tracing::error!("{prefix}{e}");
             e.exit_code()
         }
     }

@@ -36,8 +36,11 @@ pub fn pinch_weight(s_i: f32, ahead_cos: f32) -> f32 {
 /// vertical) and `e1 = e2 × d`. Equals body `(x, y, z)` when `d` is body `x`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Frame {
+    /// The axis (unit), the SEPF's forward direction.
     pub d: Vec3,
+    /// The lateral unit vector, `e2 × d`.
     pub e1: Vec3,
+    /// The "up" unit vector: body `z` made orthogonal to `d`.
     pub e2: Vec3,
 }
 
@@ -120,11 +123,15 @@ pub enum SepfKind {
 /// One SEPF, fully set up for a step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sepf {
+    /// Which SEPF this is (command or motion).
     pub kind: SepfKind,
+    /// Its frame, axis along the command or the velocity.
     pub frame: Frame,
     /// Maximum magnitude of a point's vector (`|v_in|` or `|v|`), m/s.
     pub magnitude: f32,
+    /// The outer super-ellipsoid: where a point starts to count, m.
     pub outer: SuperEllipsoid,
+    /// The inner super-ellipsoid: where a point counts in full, m.
     pub inner: SuperEllipsoid,
     /// True when `a_fi` was limited to `a_fo - margin`.
     pub clamped: bool,

@@ -123,5 +123,6 @@ pub struct StepOutput {
     pub v_ref: Vec3,
     /// The command after clamping to `v_max`, m/s.
     pub v_in: Vec3,
+    /// What the step saw and did: points used and skipped, SEPFs, clamps.
     pub diagnostics: Diagnostics,
 }

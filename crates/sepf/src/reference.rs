@@ -20,8 +20,13 @@ pub const ORIGIN_LIMIT_M: f32 = 1.0e-6;
 /// Why a point was left out of the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Skip {
+    /// A coordinate is NaN or infinite (`skipped_nonfinite`).
     NonFinite,
+    /// Within [`ORIGIN_LIMIT_M`] of the vehicle centre: no direction
+    /// (`skipped_origin`).
     Origin,
+    /// Outside every outer super-ellipsoid: it cannot contribute
+    /// (`skipped_far`).
     Far,
 }
 

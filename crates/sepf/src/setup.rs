@@ -11,15 +11,26 @@ use glam::Vec3;
 /// Everything about a step that does not depend on the points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepSetup {
+    /// The parameters of the step (validated).
     pub params: Params,
     /// Current velocity, body frame.
     pub v: Vec3,
     /// Command after clamping to `v_max`.
     pub v_in: Vec3,
+    /// The command was longer than `v_max` and was clamped.
     pub command_clamped: bool,
+    /// `v` or `v_in` was non-finite (or overflowed): both are taken as zero
+    /// and the step yields `v_ref = 0`.
     pub invalid_input: bool,
+    /// Braking distance at the current speed, `|v|² / (2 a_max) + |v|
+    /// t_delay`, m: it lengthens the inner super-ellipsoids so the vehicle
+    /// can stop before a point in full effect.
     pub d_min: f32,
+    /// The SEPF along the command, when there is one (`|v_in|` above
+    /// `EPS_SPEED`).
     pub command: Option<Sepf>,
+    /// The SEPF along the velocity, when the vehicle moves (`|v|` above
+    /// `EPS_SPEED`).
     pub motion: Option<Sepf>,
 }
 

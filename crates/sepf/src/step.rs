@@ -70,6 +70,7 @@ impl Filter {
         self
     }
 
+    /// The parameters this filter runs with (validated at construction).
     pub fn params(&self) -> &Params {
         &self.params
     }

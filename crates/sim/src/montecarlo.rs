@@ -101,7 +101,12 @@ impl Default for MonteCarloConfig {
 pub enum Intent {
     /// Fly at obstacle `index` (index into `Scenario::obstacles`), aiming at
     /// `point` (world ENU, m, inside the obstacle) from the start.
-    Aim { index: usize, point: Vec3 },
+    Aim {
+        /// Index into `Scenario::obstacles`.
+        index: usize,
+        /// The aim point, world ENU, m.
+        point: Vec3,
+    },
     /// Full stick in a random horizontal direction.
     RandomHeading,
     /// A random direction above or below the horizontal.

@@ -35,9 +35,12 @@ pub enum RestartPolicy {
 /// Restart settings of one process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Restart {
+    /// When an ended process is started again.
     pub policy: RestartPolicy,
     /// Most restarts within `window_s`; one more and the process gives up.
     pub max: u32,
+    /// The sliding window `max` counts restarts in, s: a process that
+    /// ran well for longer has its earlier restarts forgiven.
     pub window_s: u64,
     /// First and largest delay before a restart (doubling in between), ms.
     pub backoff_ms: [u64; 2],
@@ -72,6 +75,7 @@ pub const SCHED_PRIORITY_MAX: i64 = 99;
 /// The scheduling a process is given before exec (`sched = {...}`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Sched {
+    /// The policy set with `sched_setscheduler(2)`.
     pub policy: SchedPolicy,
     /// 1 to 99 for `Fifo` and `Rr`, 0 for `Other`.
     pub priority: i32,
@@ -80,10 +84,15 @@ pub struct Sched {
 /// One process of a validated stack.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProcessSpec {
+    /// The process id in the stack (`SEPF_PROCESS_ID`): its heartbeats,
+    /// its log prefix, its stats file.
     pub id: String,
     /// The program as written in the file.
     pub bin: String,
+    /// Its arguments, passed as written (no shell).
     pub args: Vec<String>,
+    /// Environment variables set on top of the supervisor's (and the
+    /// `SEPF_*` ones the supervisor sets).
     pub env: BTreeMap<String, String>,
     /// Working directory (default: the stack file's directory).
     pub cwd: PathBuf,
@@ -101,7 +110,9 @@ pub struct ProcessSpec {
     /// forwarded with the prefix. Its clean exit (exit 0: the user quit)
     /// stops the stack. At most one process per stack.
     pub tty: bool,
+    /// When and how often it is restarted.
     pub restart: Restart,
+    /// How long it may take to be ready, stay silent, and stop.
     pub health: Health,
     /// Scheduling set in the child before exec (`sched = {...}`); `None`:
     /// inherited from the supervisor.
@@ -121,6 +132,7 @@ impl Stack {
 /// A validated stack: what the supervisor runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stack {
+    /// The stack's name (`name =`), for the log and the summary.
     pub name: String,
     /// iceoryx2 domain (prefix) of every process of the stack.
     pub domain: String,

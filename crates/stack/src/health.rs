@@ -18,8 +18,11 @@ pub type BeatLog = Rc<RefCell<BTreeMap<(String, u32), Heartbeat>>>;
 /// Why the supervisor's health port could not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum HealthError {
+    /// The supervisor's iceoryx2 node could not be created.
     #[error(transparent)]
     Node(#[from] NodeContextError),
+    /// `stack/health` could not be subscribed to (e.g. a peer that made it
+    /// with another contract).
     #[error("cannot subscribe to stack/health: {0}")]
     Port(#[from] PortError),
 }

@@ -196,7 +196,7 @@ impl FilterLoop {
             StampCheck::Stale => {
                 self.stats.stale_stamps[input] += 1;
                 if !std::mem::replace(&mut self.logged.stale[input], true) {
-                    eprintln!(
+                    tracing::warn!(
                         "{topic}: sample already {:.1} ms old on arrival (timeout {} ms): stale \
                          (further ones counted in stale_stamps)",
                         ms(age_ns(received_ns, taken_ns)),
@@ -207,7 +207,7 @@ impl FilterLoop {
             StampCheck::Future => {
                 self.stats.future_stamps[input] += 1;
                 if !std::mem::replace(&mut self.logged.future[input], true) {
-                    eprintln!(
+                    tracing::warn!(
                         "{topic}: stamp {:.1} ms ahead of arrival: used, aged from its arrival \
                          (further ones counted in future_stamps)",
                         ms(taken_ns - received_ns)
@@ -221,10 +221,12 @@ impl FilterLoop {
         let topic = input.topic();
         match event {
             SeqEvent::First if !std::mem::replace(&mut self.logged.first[input], true) => {
-                eprintln!("{topic}: first sample, seq {seq}");
+                tracing::info!("{topic}: first sample, seq {seq}");
             }
             SeqEvent::First => {}
-            SeqEvent::Restart => eprintln!("{topic}: publisher restarted or replaced (seq {seq})"),
+            SeqEvent::Restart => {
+                tracing::warn!("{topic}: publisher restarted or replaced (seq {seq})")
+            }
             SeqEvent::InOrder | SeqEvent::Gap { .. } | SeqEvent::OutOfOrder => {}
         }
     }
@@ -248,20 +250,22 @@ impl FilterLoop {
             if header.num_points as usize != len {
                 self.stats.header_mismatch += 1;
                 if !std::mem::replace(&mut self.logged.mismatch, true) {
-                    eprintln!(
+                    tracing::warn!(
                         "sensor/points seq {}: header num_points {} but {len} points: using the \
                          slice (further ones counted in header_mismatch)",
-                        header.seq, header.num_points
+                        header.seq,
+                        header.num_points
                     );
                 }
             }
             if header.frame != FRAME_BODY_FLU {
                 self.stats.unknown_frame += 1;
                 if !std::mem::replace(&mut self.logged.frame, true) {
-                    eprintln!(
+                    tracing::warn!(
                         "sensor/points seq {}: unknown frame {}: refused, braking \
                          (further ones counted in unknown_frame)",
-                        header.seq, header.frame
+                        header.seq,
+                        header.frame
                     );
                 }
             }
@@ -344,8 +348,8 @@ impl FilterLoop {
             ProducerAction::Fly | ProducerAction::CleanUpAndRecount => None,
         };
         match (self.second_producer, now) {
-            (None, Some(e)) => eprintln!("second producer: {e}: braking until it leaves"),
-            (Some(e), None) => eprintln!("second producer gone ({} back to one)", e.topic),
+            (None, Some(e)) => tracing::warn!("second producer: {e}: braking until it leaves"),
+            (Some(e), None) => tracing::info!("second producer gone ({} back to one)", e.topic),
             _ => {}
         }
         self.second_producer = now;
@@ -421,7 +425,7 @@ impl FilterLoop {
         }
         let previous = self.schedule.last().map(|l| l.status);
         if previous != Some(status) {
-            eprintln!(
+            tracing::info!(
                 "status {} -> {} ({})",
                 previous.map_or("start", ReferenceStatus::as_str),
                 status.as_str(),
@@ -436,7 +440,7 @@ impl FilterLoop {
             Err(e) => {
                 self.stats.publish_errors += 1;
                 if !std::mem::replace(&mut self.logged.publish_error, true) {
-                    eprintln!(
+                    tracing::error!(
                         "filter/reference: publish failed: {e} (further ones counted in \
                          publish_errors)"
                     );
@@ -451,7 +455,7 @@ impl FilterLoop {
         self.stats.points_truncated += u64::from(r.points_truncated);
         self.stats.points_nonfinite += u64::from(r.skipped_nonfinite);
         if r.points_truncated > 0 && !std::mem::replace(&mut self.logged.truncated, true) {
-            eprintln!(
+            tracing::warn!(
                 "sensor/points seq {}: {} points beyond --max-points {} ignored (further ones \
                  counted in points_truncated)",
                 r.cloud_seq,
@@ -460,10 +464,11 @@ impl FilterLoop {
             );
         }
         if r.skipped_nonfinite > 0 && !std::mem::replace(&mut self.logged.nonfinite, true) {
-            eprintln!(
+            tracing::warn!(
                 "sensor/points seq {}: {} non-finite points skipped (further ones counted in \
                  points_nonfinite)",
-                r.cloud_seq, r.skipped_nonfinite
+                r.cloud_seq,
+                r.skipped_nonfinite
             );
         }
     }
@@ -473,13 +478,13 @@ impl FilterLoop {
 /// the stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
 pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
     let mut svc = FilterLoop::new(config)?;
-    eprintln!(
+    tracing::info!(
         "sepf-filter {}: config {}",
         env!("CARGO_PKG_VERSION"),
         config.to_json()
     );
     let Some(ctx) = open_node(&config.domain, &config.id).map_err(ServiceError::Node)? else {
-        eprintln!("termination requested during setup");
+        tracing::info!("termination requested during setup");
         return Ok(Report::setup_interrupted(Value::Null));
     };
     let ports = FilterPorts::open(&ctx)?;
@@ -501,7 +506,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
     let _refresh_tick = event_loop.attach_interval(config.refresh_period())?;
 
     event_loop.set_ready();
-    eprintln!("ready");
+    tracing::info!("ready");
     svc.check_producers(&ctx, &ports);
     let status = svc.update(references, false);
     event_loop.set_degraded(status != ReferenceStatus::Ok);
@@ -540,7 +545,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
             "config": config.to_json(),
         }),
     );
-    eprintln!(
+    tracing::info!(
         "stopping: {} references ({}), received {}",
         svc.stats.references_published,
         compact_statuses(&svc.stats),

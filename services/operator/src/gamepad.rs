@@ -627,8 +627,8 @@ impl<D: FnMut() -> PadReading> CommandSource for GamepadSource<D> {
         if name != self.connected || !self.told {
             self.told = true;
             match &name {
-                Some(n) => eprintln!("gamepad connected: {n}"),
-                None => eprintln!(
+                Some(n) => tracing::info!("gamepad connected: {n}"),
+                None => tracing::warn!(
                     "no gamepad connected: publishing v_in = 0 with the deadman released until \
                      one appears (plug one in; on Linux the user needs read access to \
                      /dev/input/event*)"
@@ -718,7 +718,7 @@ mod device {
         let mut gilrs = match Gilrs::new() {
             Ok(g) => g,
             Err(gilrs::Error::NotImplemented(g)) => {
-                eprintln!("gamepad: no gamepad backend on this platform: no pad will appear");
+                tracing::warn!("gamepad: no gamepad backend on this platform: no pad will appear");
                 g
             }
             Err(e) => return Err(format!("cannot open the gamepad subsystem: {e}")),

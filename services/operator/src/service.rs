@@ -97,7 +97,7 @@ const LOG_KEEP: usize = 12;
 impl Log {
     fn line(&self, text: String) {
         if !self.capture {
-            eprintln!("{text}");
+            tracing::info!("{text}");
             return;
         }
         let mut kept = self.kept.borrow_mut();
@@ -116,10 +116,10 @@ impl Log {
     fn flush(&self) {
         let dropped = std::mem::take(&mut *self.dropped.borrow_mut());
         if dropped > 0 {
-            eprintln!("({dropped} earlier log lines of the teleop session not shown)");
+            tracing::info!("({dropped} earlier log lines of the teleop session not shown)");
         }
         for l in self.kept.borrow_mut().drain(..) {
-            eprintln!("{l}");
+            tracing::info!("{l}");
         }
     }
 }
@@ -236,13 +236,13 @@ impl LiveView {
 /// {"operator/command": n}, "publish_errors", "changes", "elapsed_s",
 /// "loop_count", "config"}`.
 pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
-    eprintln!(
+    tracing::info!(
         "sepf-operator {}: config {}",
         env!("CARGO_PKG_VERSION"),
         config.to_json()
     );
     let Some(ctx) = open_node(&config.domain, &config.id).map_err(ServiceError::Node)? else {
-        eprintln!("termination requested during setup");
+        tracing::info!("termination requested during setup");
         return Ok(Report::setup_interrupted(Value::Null));
     };
     let publisher = ctx.publisher::<OperatorCommand>()?;
@@ -324,7 +324,7 @@ pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
     drop(live);
     log.flush();
     if quit {
-        eprintln!("the pilot quit (Esc / Ctrl-C)");
+        tracing::info!("the pilot quit (Esc / Ctrl-C)");
     }
     let elapsed_s = (monotonic_ns().saturating_sub(poller.start_ns)) as f64 / 1e9;
     let doc = json!({
@@ -339,7 +339,7 @@ pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
         "loop_count": event_loop.loop_count(),
         "config": config.to_json(),
     });
-    eprintln!(
+    tracing::info!(
         "stopping: {} commands published over {elapsed_s:.1} s",
         poller.published
     );

@@ -116,8 +116,8 @@ fn publishes_the_script_then_hands_off_and_exits_0_on_sigterm() {
         );
     }
 
-    // SAFETY: plain kill(2) of our own child's pid.
     let pid = libc::pid_t::try_from(child.id()).unwrap();
+    // SAFETY: plain kill(2) of our own child's pid.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
     let deadline = Instant::now() + Duration::from_secs(10);
     let status = loop {

@@ -1,4 +1,5 @@
 use std::path::Path;
+use std::time::Duration;
 
 use clap::Parser;
 use sepf_ingest::depth::{encode_depth_png, DepthImage};

@@ -25,11 +25,16 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// One filter step: a JSON request on stdin, the JSON response on stdout.
-    ///
-    /// Request: {"points": [[x,y,z],...], "v": [x,y,z], "v_in": [x,y,z],
-    /// "params": {...}} (body FLU, SI units; params optional, names as in
-    /// docs/specification.md; a null coordinate stands for NaN).
+    /// One filter step: a JSON request on stdin, the JSON response on
+    /// stdout (the help text, which shows the request's shape, is given
+    /// verbatim below: it is plain text, not Markdown).
+    #[command(
+        about = "One filter step: a JSON request on stdin, the JSON response on stdout",
+        long_about = "One filter step: a JSON request on stdin, the JSON response on stdout.\n\n\
+                      Request: {\"points\": [[x,y,z],...], \"v\": [x,y,z], \"v_in\": [x,y,z], \
+                      \"params\": {...}} (body FLU, SI units; params optional, names as in \
+                      docs/specification.md; a null coordinate stands for NaN)."
+    )]
     Eval {
         /// TOML file of parameters (request params override it).
         #[arg(long, value_name = "FILE")]
@@ -69,6 +74,9 @@ fn main() -> ExitCode {
         let code = services::run_service(&bin, argv.collect());
         return ExitCode::from(code.clamp(0, 255) as u8);
     }
+    // Diagnostics (`sepf up`'s cleanup notes, ...) go through the log; a
+    // command's own output and usage errors stay plain.
+    sepf_node::logging::init();
     match Cli::parse().command {
         Command::Eval {
             params,

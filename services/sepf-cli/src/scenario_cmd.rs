@@ -742,6 +742,26 @@ struct CompareRow {
     monte_carlo: MonteCarloSummary,
 }
 
+/// One run of `scenario compare`: a built-in scenario or a Monte Carlo
+/// episode, under one rule.
+enum CompareTarget<'a> {
+    Suite(&'a Scenario),
+    Episode(&'a montecarlo::Episode),
+}
+
+impl CompareTarget<'_> {
+    fn name(&self) -> &str {
+        match self {
+            CompareTarget::Suite(s) => s.name.as_str(),
+            CompareTarget::Episode(e) => e.scenario.name.as_str(),
+        }
+    }
+}
+
+/// What one compare run gives: a suite result and its free-tracking figure,
+/// or an episode outcome.
+type CompareRun = (Option<ScenarioResult>, Option<EpisodeOutcome>, Option<f32>);
+
 fn run_compare(a: CompareArgs) -> ExitCode {
     if let Err(e) = check_duration(a.duration) {
         return fail(&e);
@@ -752,90 +772,17 @@ fn run_compare(a: CompareArgs) -> ExitCode {
     };
     let t0 = Instant::now();
     let episodes = generate_episodes(a.count, a.seed, a.model, a.duration);
-    // One job per (rule, scenario) and (rule, episode), so the pool stays
-    // busy; results come back in this order.
-    enum Target<'a> {
-        Suite(&'a Scenario),
-        Episode(&'a montecarlo::Episode),
-    }
-    let mut jobs = Vec::new();
-    for rule in Rule::ALL {
-        for s in &suite {
-            jobs.push((rule, Target::Suite(s)));
-        }
-        for e in &episodes {
-            jobs.push((rule, Target::Episode(e)));
-        }
-    }
-    let every = progress_every(jobs.len());
-    let runs: Vec<(Option<ScenarioResult>, Option<EpisodeOutcome>, Option<f32>)> = par_run(
-        &jobs,
-        |(rule, target)| {
-            let opts = Rule::options(Some(*rule), None);
-            match target {
-                Target::Suite(s) => {
-                    let run = simulate(s, &opts);
-                    (Some(run.result), None, run.metrics.tracking_free)
-                }
-                Target::Episode(e) => {
-                    let mut run = simulate(&e.scenario, &opts);
-                    run.trajectory = Vec::new();
-                    (None, Some(outcome(e, &run)), None)
-                }
-            }
-        },
-        |k, n, (rule, target), _r, secs| {
-            if k % every == 0 || k == n {
-                let name = match target {
-                    Target::Suite(s) => s.name.as_str(),
-                    Target::Episode(e) => e.scenario.name.as_str(),
-                };
-                eprintln!("[{k}/{n}] {} {name} ({secs:.1} s)", rule.name());
-            }
-        },
-    );
+    let jobs = compare_jobs(&suite, &episodes);
+    let runs = run_compare_jobs(&jobs);
     let per_rule = suite.len() + episodes.len();
-    let mut rows = Vec::new();
-    for (ri, rule) in Rule::ALL.into_iter().enumerate() {
-        let chunk = &runs[ri * per_rule..(ri + 1) * per_rule];
-        let (suite_part, mc_part) = chunk.split_at(suite.len());
-        let results: Vec<&ScenarioResult> =
-            suite_part.iter().filter_map(|r| r.0.as_ref()).collect();
-        let tf: Vec<f64> = suite_part
-            .iter()
-            .filter_map(|r| r.2)
-            .map(f64::from)
-            .collect();
-        let outcomes: Vec<EpisodeOutcome> = mc_part.iter().filter_map(|r| r.1.clone()).collect();
-        rows.push(CompareRow {
-            rule: rule.name(),
-            suite: SuiteFigures {
-                total: results.len(),
-                passed: results.iter().filter(|r| r.passed).count(),
-                collisions: results.iter().filter(|r| r.collided).count(),
-                min_clearance_m: results
-                    .iter()
-                    .map(|r| r.min_clearance_m)
-                    .fold(f32::INFINITY, f32::min),
-                failed: results
-                    .iter()
-                    .filter(|r| !r.passed)
-                    .map(|r| r.name.clone())
-                    .collect(),
-                collided: results
-                    .iter()
-                    .filter(|r| r.collided)
-                    .map(|r| r.name.clone())
-                    .collect(),
-                tracking_free: Tracking {
-                    mean: (!tf.is_empty())
-                        .then(|| (tf.iter().sum::<f64>() / tf.len() as f64) as f32),
-                    episodes: tf.len(),
-                },
-            },
-            monte_carlo: summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes),
-        });
-    }
+    let rows: Vec<CompareRow> = Rule::ALL
+        .into_iter()
+        .enumerate()
+        .map(|(ri, rule)| {
+            let chunk = &runs[ri * per_rule..(ri + 1) * per_rule];
+            compare_row(rule, chunk, suite.len(), &a)
+        })
+        .collect();
     eprintln!(
         "{} runs in {:.1} s of wall time",
         runs.len(),
@@ -852,6 +799,94 @@ fn run_compare(a: CompareArgs) -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// One job per (rule, scenario) and (rule, episode), so the pool stays
+/// busy; results come back in this order: per rule, the suite, then the
+/// episodes.
+fn compare_jobs<'a>(
+    suite: &'a [Scenario],
+    episodes: &'a [montecarlo::Episode],
+) -> Vec<(Rule, CompareTarget<'a>)> {
+    let mut jobs = Vec::new();
+    for rule in Rule::ALL {
+        jobs.extend(suite.iter().map(|s| (rule, CompareTarget::Suite(s))));
+        jobs.extend(episodes.iter().map(|e| (rule, CompareTarget::Episode(e))));
+    }
+    jobs
+}
+
+/// Runs every job on the pool, progress on stderr.
+fn run_compare_jobs(jobs: &[(Rule, CompareTarget<'_>)]) -> Vec<CompareRun> {
+    let every = progress_every(jobs.len());
+    par_run(
+        jobs,
+        |(rule, target)| {
+            let opts = Rule::options(Some(*rule), None);
+            match target {
+                CompareTarget::Suite(s) => {
+                    let run = simulate(s, &opts);
+                    (Some(run.result), None, run.metrics.tracking_free)
+                }
+                CompareTarget::Episode(e) => {
+                    let mut run = simulate(&e.scenario, &opts);
+                    run.trajectory = Vec::new();
+                    (None, Some(outcome(e, &run)), None)
+                }
+            }
+        },
+        |k, n, (rule, target), _r, secs| {
+            if k % every == 0 || k == n {
+                eprintln!("[{k}/{n}] {} {} ({secs:.1} s)", rule.name(), target.name());
+            }
+        },
+    )
+}
+
+/// The row of `rule` from its runs (`suite_len` suite runs, then the
+/// episodes).
+fn compare_row(rule: Rule, runs: &[CompareRun], suite_len: usize, a: &CompareArgs) -> CompareRow {
+    let (suite_part, mc_part) = runs.split_at(suite_len);
+    let outcomes: Vec<EpisodeOutcome> = mc_part.iter().filter_map(|r| r.1.clone()).collect();
+    CompareRow {
+        rule: rule.name(),
+        suite: suite_figures(suite_part),
+        monte_carlo: summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes),
+    }
+}
+
+/// The suite columns of a row: passes, collisions, the least clearance,
+/// the names that failed or collided, the mean free-tracking figure.
+fn suite_figures(suite_part: &[CompareRun]) -> SuiteFigures {
+    let results: Vec<&ScenarioResult> = suite_part.iter().filter_map(|r| r.0.as_ref()).collect();
+    let tf: Vec<f64> = suite_part
+        .iter()
+        .filter_map(|r| r.2)
+        .map(f64::from)
+        .collect();
+    SuiteFigures {
+        total: results.len(),
+        passed: results.iter().filter(|r| r.passed).count(),
+        collisions: results.iter().filter(|r| r.collided).count(),
+        min_clearance_m: results
+            .iter()
+            .map(|r| r.min_clearance_m)
+            .fold(f32::INFINITY, f32::min),
+        failed: results
+            .iter()
+            .filter(|r| !r.passed)
+            .map(|r| r.name.clone())
+            .collect(),
+        collided: results
+            .iter()
+            .filter(|r| r.collided)
+            .map(|r| r.name.clone())
+            .collect(),
+        tracking_free: Tracking {
+            mean: (!tf.is_empty()).then(|| (tf.iter().sum::<f64>() / tf.len() as f64) as f32),
+            episodes: tf.len(),
+        },
+    }
 }
 
 fn compare_table(rows: &[CompareRow], count: u64, seed: u64, model: ModelArg, dur: f64) -> String {

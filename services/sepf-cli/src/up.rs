@@ -776,7 +776,7 @@ fn open_log_sink(stack: &Stack, args: &UpArgs) -> Result<LogSink, UpError> {
             path: path.clone(),
             source,
         })?;
-        eprintln!(
+        tracing::info!(
             "sepf up: `{id}` gets the terminal; the log goes to {}",
             path.display()
         );
@@ -884,16 +884,16 @@ fn supervise(
 fn clean_up_domain(domain: &str) {
     match sepf_node::cleanup_dead_nodes_of(domain) {
         Ok(0) => {}
-        Ok(n) => eprintln!(
+        Ok(n) => tracing::info!(
             "sepf up: removed what {n} dead iceoryx2 node(s) of domain `{domain}` left \
              (iceoryx2's dead-node cleanup)"
         ),
-        Err(e) => eprintln!("sepf up: warning: {e}"),
+        Err(e) => tracing::warn!("sepf up: warning: {e}"),
     }
     let live = sepf_node::nodes_in_use(domain).unwrap_or_default();
     if !live.is_empty() {
         let names: Vec<String> = live.iter().map(ToString::to_string).collect();
-        eprintln!(
+        tracing::warn!(
             "sepf up: {} node(s) not of this stack still live in domain `{domain}` ({}): \
              their files stay",
             live.len(),
@@ -907,14 +907,14 @@ fn clean_up_domain(domain: &str) {
             .filter(|p| !sepf_node::is_global_mgmt_segment(p))
             .collect(),
         Err(e) => {
-            eprintln!("sepf up: warning: listing the files of domain `{domain}`: {e}");
+            tracing::warn!("sepf up: warning: listing the files of domain `{domain}`: {e}");
             return;
         }
     };
     // No node left: iceoryx2's per-domain counter may go too.
     let _ = sepf_node::release_unused_counter(domain);
     if !orphans.is_empty() {
-        eprintln!(
+        tracing::warn!(
             "sepf up: {} file(s) of domain `{domain}` belong to no node iceoryx2 lists; left \
              in place (first: {})",
             orphans.len(),
@@ -937,7 +937,7 @@ fn write_report(dir: &Path, summary_json: &Value, rows: &[TrajRow]) -> Result<()
         dir: dir.to_path_buf(),
         source,
     })?;
-    eprintln!(
+    tracing::info!(
         "sepf up: wrote {} and {}",
         dir.join("summary.json").display(),
         dir.join("trajectory.csv").display()

@@ -22,9 +22,9 @@
 //! too low, CPUs not available), the start fails like an exec failure would,
 //! and the log says which process, what was asked, the errno and what to do.
 //!
-//! Parts: [`spawn`] starts one process (command, `pre_exec`, sched and
-//! affinity, why a start failed), [`terminal`] hands the terminal to a
-//! `tty = true` process and takes it back, [`restart`] is the restart
+//! Parts: `spawn` starts one process (command, `pre_exec`, sched and
+//! affinity, why a start failed), `terminal` hands the terminal to a
+//! `tty = true` process and takes it back, `restart` is the restart
 //! policy; [`Supervisor`] here holds the processes and runs the rounds.
 //!
 //! Liveness comes from a [`HealthSource`]: the iceoryx2 heartbeat subscriber
@@ -48,7 +48,9 @@ use std::time::{Duration, Instant};
 /// A heartbeat as the supervisor needs it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Beat {
+    /// The process id the heartbeat names (`SEPF_PROCESS_ID`).
     pub process_id: String,
+    /// The OS pid that sent it (a restarted process has a new one).
     pub pid: u32,
     /// The process says it is ready (not starting, not stopping).
     pub ready: bool,
@@ -121,40 +123,70 @@ impl Default for Options {
 /// What happened, as it happened (for status lines, logs and tests).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
+    /// A process was started.
     Spawned {
+        /// Its process id in the stack.
         id: String,
+        /// Its OS pid.
         pid: u32,
     },
+    /// A process sent its first ready heartbeat.
     Ready {
+        /// Its process id in the stack.
         id: String,
+        /// Time from its spawn.
         after: Duration,
     },
+    /// A process ended.
     Exited {
+        /// Its process id in the stack.
         id: String,
+        /// How, as the log says it (`exit code 3 (failure)`, `signal 9`).
         status: String,
+        /// Whether it failed (anything but exit 0).
         failure: bool,
     },
+    /// A ready process stopped beating for longer than its heartbeat
+    /// timeout (it is killed and handled as a failure).
     Hung {
+        /// Its process id in the stack.
         id: String,
+        /// Time since its last heartbeat.
         silent_for: Duration,
     },
+    /// A process was not ready within its startup timeout (it is killed
+    /// and handled as a failure).
     StartTimeout {
+        /// Its process id in the stack.
         id: String,
     },
+    /// A failed process will be started again after a backoff.
     Restarting {
+        /// Its process id in the stack.
         id: String,
+        /// Restarts of this process so far, this one included.
         attempt: u32,
+        /// The backoff before the spawn.
         delay: Duration,
     },
+    /// A process exceeded its restart limit and stays down.
     GaveUp {
+        /// Its process id in the stack.
         id: String,
+        /// Whether it was critical (the stack stops, non-zero).
         critical: bool,
     },
+    /// The stack is being stopped.
     Stopping {
+        /// Why, as [`StopReason`]'s text.
         reason: String,
     },
+    /// A process ended during the stop.
     Stopped {
+        /// Its process id in the stack.
         id: String,
+        /// Whether it had to be SIGKILLed (it ignored SIGTERM for its stop
+        /// grace).
         killed: bool,
     },
 }
@@ -176,7 +208,12 @@ pub enum StopReason {
     /// A critical process could not be started for a reason a retry does not
     /// change (its `sched` or `cpus` refused, its program or interpreter
     /// missing or not executable): `why` says which, as the log did.
-    CriticalCannotStart { id: String, why: String },
+    CriticalCannotStart {
+        /// The process id.
+        id: String,
+        /// What was refused, as the log said it.
+        why: String,
+    },
     /// The process that had the terminal (`tty = true`) exited 0: the user
     /// quit it.
     TtyExited(String),
@@ -219,6 +256,7 @@ impl std::fmt::Display for StopReason {
 /// The outcome of a run.
 #[derive(Debug, Clone)]
 pub struct Report {
+    /// Why the stack stopped.
     pub reason: StopReason,
     /// Restarts per process id.
     pub restarts: BTreeMap<String, u32>,
@@ -231,17 +269,24 @@ pub struct Report {
     /// stack whose vehicle-side process kept failing, e.g. because it could
     /// not open its ports, did not run as asked even if it ran its time.
     pub not_ready_at_stop: Vec<String>,
+    /// Time from the start of the run to the end of the stop.
     pub elapsed: Duration,
 }
 
 /// Errors that keep a stack from starting at all.
 #[derive(Debug, thiserror::Error)]
 pub enum SuperviseError {
+    /// A process's program is not where the stack file says, nor in the
+    /// directories searched.
     #[error("{file}: process[{index}].bin: `{bin}` not found ({searched})")]
     BinNotFound {
+        /// The stack file.
         file: String,
+        /// The process's index in it.
         index: usize,
+        /// The program as written.
         bin: String,
+        /// Where it was looked for.
         searched: String,
     },
 }
