@@ -293,7 +293,8 @@ fn a_hand_started_dynamics_makes_the_filter_brake_until_it_leaves() {
         .unwrap();
     let (_intruder_lines, intruder_stderr) = collect(intruder.stderr.take().unwrap());
     stack.wait_for(
-        "[filter] second producer: vehicle/state has 2 live publishers",
+        // The supervisor's prefix, then the event's level and message.
+        "[filter]  WARN second producer: vehicle/state has 2 live publishers",
         1,
     );
     // The intruder's states reached the stack (the monitor saw them).
@@ -313,7 +314,7 @@ fn a_hand_started_dynamics_makes_the_filter_brake_until_it_leaves() {
         intruder_stderr.lock().unwrap()
     );
     stack.wait_for(
-        "[filter] second producer gone (vehicle/state back to one)",
+        "[filter]  INFO second producer gone (vehicle/state back to one)",
         1,
     );
     // The intruder's clean exit removed its own files only.
