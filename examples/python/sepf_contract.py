@@ -150,7 +150,7 @@ assert VelocityReference.v_ref.offset == 72 and VelocityReference.limiting_sepf.
 # history, subscriber max borrowed, max publishers, max subscribers, max nodes,
 # publisher max loaned samples.
 QOS = {
-    "sensor/points": (True, 1, 0, 2, 2, 3, 8, 1),
+    "sensor/points": (True, 1, 0, 2, 8, 3, 12, 1),
     "operator/command": (True, 8, 0, 2, 2, 4, 8, 2),
     "vehicle/state": (True, 8, 1, 2, 2, 4, 8, 2),
     "filter/reference": (True, 8, 0, 2, 2, 4, 8, 2),

@@ -190,7 +190,7 @@ pub struct Assessment {
     pub v: Vec3,
 }
 
-fn fresh(stamp_taken_ns: u64, received_ns: u64, now_ns: u64, timeout: Duration) -> bool {
+pub(crate) fn fresh(stamp_taken_ns: u64, received_ns: u64, now_ns: u64, timeout: Duration) -> bool {
     !is_stale(
         now_ns,
         effective_stamp(stamp_taken_ns, received_ns),

@@ -5,6 +5,10 @@
 //! - [`filter`]: what the filter's newest inputs mean at an instant (fresh,
 //!   stale, invalid → a status; every status but `Ok` and `NoCommand`
 //!   brakes), the reference one step produces, and when one is due.
+//! - [`sensors`]: several sensors in front of one filter (the union of
+//!   their newest fresh clouds, per-sensor staleness and counters, the
+//!   field-of-view policy, the body box), with [`coverage`] (what a sensor
+//!   sees) and [`stray`] (the stray-return debounce).
 //! - [`vehicle`]: how the vehicle holds a reference (zero-order hold while
 //!   fresh, brake before the first and once it is stale).
 //!
@@ -26,5 +30,8 @@
 //! assert_eq!(computed.reference.v_ref, [0.0; 3]);
 //! ```
 
+pub mod coverage;
 pub mod filter;
+pub mod sensors;
+pub mod stray;
 pub mod vehicle;

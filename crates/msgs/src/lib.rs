@@ -30,8 +30,8 @@ mod stamps;
 pub use domain::{iceoryx2_prefix, validate_domain, DomainError, DOMAIN_MAX_LEN, DOMAIN_SEPARATOR};
 pub use qos::{
     EventQos, PubSubQos, Topic, TopicId, CLOUD_SUBSCRIBER_MAX_BORROWED, EVENT_ID_NOTIFIER_DEAD,
-    EVENT_ID_SAMPLE, FILTER_REFERENCE, OPERATOR_COMMAND, SENSOR_POINTS, STACK_HEALTH, TOPICS,
-    VEHICLE_STATE,
+    EVENT_ID_SAMPLE, FILTER_REFERENCE, MAX_SENSORS, OPERATOR_COMMAND, SENSOR_POINTS, STACK_HEALTH,
+    TOPICS, VEHICLE_STATE,
 };
 pub use stamps::{age_ns, is_stale};
 
@@ -311,6 +311,16 @@ pub const REFERENCE_FLAG_REFERENCE_CLAMPED: u32 = 1 << 2;
 pub const REFERENCE_FLAG_COMMAND_ACTIVE: u32 = 1 << 3;
 /// [`VelocityReference::flags`]: the motion SEPF existed.
 pub const REFERENCE_FLAG_MOTION_ACTIVE: u32 = 1 << 4;
+
+/// [`VelocityReference::flags`]: the reference pointed into space no fresh
+/// sensor with declared coverage covers (whatever the policy did).
+pub const REFERENCE_FLAG_UNCOVERED: u32 = 1 << 5;
+/// [`VelocityReference::flags`]: the uncovered-space policy (`block`,
+/// `slow`) reduced `v_ref`.
+pub const REFERENCE_FLAG_UNCOVERED_LIMITED: u32 = 1 << 6;
+/// [`VelocityReference::flags`]: a sensor with declared coverage is stale or
+/// has not published yet: its space counts as uncovered.
+pub const REFERENCE_FLAG_SENSOR_MISSING: u32 = 1 << 7;
 
 /// [`VelocityReference::limiting_sepf`]: no point limited the motion.
 pub const LIMITING_NONE: u32 = 0;

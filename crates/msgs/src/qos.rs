@@ -15,6 +15,10 @@ pub const EVENT_ID_NOTIFIER_DEAD: usize = 1;
 /// the cloud it is working on plus the next one being received.
 pub const CLOUD_SUBSCRIBER_MAX_BORROWED: usize = 2;
 
+/// Sensors (distinct `CloudHeader::sensor_id`s, one publisher each) one
+/// filter takes on `sensor/points`: sizes that topic's publisher slots.
+pub const MAX_SENSORS: usize = 4;
+
 /// Publish-subscribe QoS of one topic.
 ///
 /// The publisher's shared-memory data segment holds
@@ -129,11 +133,16 @@ const fn event_qos(max_notifiers: usize, max_listeners: usize, max_nodes: usize)
     }
 }
 
-/// `sensor/points`: slice of `Point` with a `CloudHeader`, latest wins.
+/// `sensor/points`: slice of `Point` with a `CloudHeader`, latest wins per
+/// sensor.
 ///
-/// Buffer 1 with safe overflow: the filter only ever wants the newest cloud,
-/// and a small count keeps the data segment small (it holds
-/// `3 * (1 + 2) + 0 + 1 = 10` clouds of the maximum length).
+/// Buffer 1 with safe overflow: iceoryx2 queues per publisher-subscriber
+/// connection, so each sensor's newest cloud waits in its own slot and
+/// sensors never overwrite each other in the queue (the filter keeps the
+/// newest cloud *per sensor id*). A small count keeps each publisher's data
+/// segment small: `3 * (1 + 2) + 0 + 1 = 10` clouds of its maximum length.
+/// Max publishers `2 * MAX_SENSORS`: every sensor may briefly overlap its
+/// dead predecessor until cleanup.
 pub const SENSOR_POINTS: Topic = Topic {
     id: TopicId::SensorPoints,
     service: "sensor/points",
@@ -147,11 +156,11 @@ pub const SENSOR_POINTS: Topic = Topic {
         history_size: 0,
         subscriber_max_borrowed_samples: CLOUD_SUBSCRIBER_MAX_BORROWED,
         publisher_max_loaned_samples: 1,
-        max_publishers: 2,
+        max_publishers: 2 * MAX_SENSORS,
         max_subscribers: 3,
-        max_nodes: 8,
+        max_nodes: 12,
     },
-    event: event_qos(2, 3, 8),
+    event: event_qos(2 * MAX_SENSORS, 3, 12),
 };
 
 /// `operator/command`: small messages, queue a few so the filter sees (and

@@ -9,7 +9,10 @@ use sepf_node::service::{process_env, ArgError, IdentityArgs};
 use serde_json::{json, Value};
 
 use crate::params::{resolve_params, ParamsError};
+use sepf_failsafe::coverage::Coverage;
 use sepf_failsafe::filter::Timeouts;
+use sepf_failsafe::sensors::{BodyBox, SensorDecl, SensorsConfig, UncoveredPolicy};
+use sepf_failsafe::stray::StrayRule;
 
 /// The default process id when neither `--id` nor `SEPF_PROCESS_ID` is set.
 pub const DEFAULT_ID: &str = "filter";
@@ -59,6 +62,74 @@ pub struct Args {
     /// `vehicle/state` or `filter/reference` publisher always does.
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub command_publishers: u64,
+    /// A sensor on `sensor/points` (repeat per sensor, at most 4):
+    /// `ID` or `ID,az=MIN:MAX,el=MIN:MAX,range=MIN:MAX,pos=X:Y:Z,rpy=R:P:Y`
+    /// (degrees, m; sensor frame x forward, y left, z up; mount sensor ->
+    /// body). With coverage, a stale or missing sensor takes only its space
+    /// away; without, it is taken as all round and its staleness brakes.
+    #[arg(long = "sensor", value_name = "SPEC", value_parser = parse_sensor)]
+    pub sensors: Vec<SensorDecl>,
+    /// Commanded motion into space no fresh sensor covers: `block` (none),
+    /// `slow:SPEED` (m/s), `allow` (unchanged: unsafe).
+    #[arg(long, value_name = "POLICY", default_value = "block")]
+    pub uncovered: UncoveredPolicy,
+    /// Self returns: points inside `XMIN:YMIN:ZMIN:XMAX:YMAX:ZMAX` (body
+    /// FLU, m) are ignored and counted.
+    #[arg(long, value_name = "BOX", value_parser = parse_body_box)]
+    pub body_box: Option<BodyBox>,
+    /// Stray-return debounce: `RADIUS_M:PER_M:NEAR_M` (a point nearer than
+    /// NEAR_M needs a neighbour within RADIUS_M + PER_M x distance in its
+    /// frame or the sensor's previous one) or `off`.
+    #[arg(long, value_name = "RULE", default_value = "0.15:0.1:4", value_parser = parse_stray)]
+    pub stray: StrayArg,
+}
+
+/// `--stray`: the rule, or off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StrayArg(pub Option<StrayRule>);
+
+fn parse_sensor(s: &str) -> Result<SensorDecl, String> {
+    let (id, fields) = match s.split_once(',') {
+        Some((id, fields)) => (id, Some(fields)),
+        None => (s, None),
+    };
+    let id = id
+        .trim()
+        .parse::<u32>()
+        .map_err(|e| format!("sensor id `{id}`: {e}"))?;
+    let coverage = fields
+        .map(Coverage::parse_fields)
+        .transpose()
+        .map_err(|e| format!("sensor {id}: {e}"))?;
+    Ok(SensorDecl { id, coverage })
+}
+
+fn parse_body_box(s: &str) -> Result<BodyBox, String> {
+    BodyBox::parse(s)
+}
+
+fn parse_stray(s: &str) -> Result<StrayArg, String> {
+    if s == "off" {
+        return Ok(StrayArg(None));
+    }
+    let v: Vec<f32> = s
+        .split(':')
+        .map(|x| x.trim().parse::<f32>().map_err(|e| format!("`{x}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    let [radius_m, radius_per_m, near_m] = v[..] else {
+        return Err(format!(
+            "expected RADIUS_M:PER_M:NEAR_M or off, got {} numbers",
+            v.len()
+        ));
+    };
+    let rule = StrayRule {
+        radius_m,
+        radius_per_m,
+        near_m,
+        ..StrayRule::default()
+    };
+    rule.validate()?;
+    Ok(StrayArg(Some(rule)))
 }
 
 fn parse_max_points(s: &str) -> Result<usize, String> {
@@ -92,6 +163,8 @@ pub struct FilterConfig {
     pub command_publishers: usize,
     /// Where the parameters came from, for the startup line.
     pub params_source: String,
+    /// The sensors, the uncovered-space policy, the body box, the debounce.
+    pub sensors: SensorsConfig,
 }
 
 /// The configuration is unusable (exit status 2).
@@ -106,6 +179,9 @@ pub enum ConfigError {
     /// A parameter source is wrong (names file and parameter).
     #[error("{0}")]
     Params(#[from] ParamsError),
+    /// The `--sensor` declarations break a rule.
+    #[error("--sensor: {0}")]
+    Sensors(String),
 }
 
 impl Args {
@@ -148,6 +224,16 @@ impl Args {
             max_points: self.max_points,
             command_publishers: usize::try_from(self.command_publishers).unwrap_or(usize::MAX),
             params_source: sources.join(" < "),
+            sensors: {
+                let sensors = SensorsConfig {
+                    sensors: self.sensors.clone(),
+                    uncovered: self.uncovered,
+                    body_box: self.body_box,
+                    stray: self.stray.0,
+                };
+                sensors.validate().map_err(ConfigError::Sensors)?;
+                sensors
+            },
         })
     }
 }
@@ -175,6 +261,17 @@ impl FilterConfig {
             "heartbeat_ms": ms(self.heartbeat),
             "max_points": self.max_points,
             "command_publishers": self.command_publishers,
+            "sensors": self.sensors.sensors.iter().map(|s| json!({
+                "id": s.id,
+                "coverage": s.coverage.map(|c| format!("{c:?}")),
+            })).collect::<Vec<_>>(),
+            "uncovered": self.sensors.uncovered.to_string(),
+            "body_box": self.sensors.body_box.map(|b| json!({"min_m": b.min_m, "max_m": b.max_m})),
+            "stray": self.sensors.stray.map(|r| json!({
+                "radius_m": r.radius_m,
+                "radius_per_m": r.radius_per_m,
+                "near_m": r.near_m,
+            })),
         })
     }
 }
@@ -196,6 +293,9 @@ mod tests {
         assert_eq!(c.max_points, DEFAULT_MAX_POINTS);
         assert_eq!(c.refresh_period(), Duration::from_millis(250));
         assert_eq!(c.params, Params::default());
+        assert_eq!(c.sensors.uncovered, UncoveredPolicy::Block);
+        assert_eq!(c.sensors.stray, Some(StrayRule::default()));
+        assert!(c.sensors.sensors.is_empty() && c.sensors.body_box.is_none());
         let a = parse(&[
             "--domain",
             "d1",
@@ -236,6 +336,42 @@ mod tests {
             assert!(matches!(e, ConfigError::Identity(_)), "{args:?}: {e}");
             assert!(e.to_string().starts_with(flag), "{args:?}: {e}");
         }
+        for (args, says) in [
+            (&["--sensor", "x"][..], "sensor id `x`"),
+            (
+                &["--sensor", "1,az=10:-10"][..],
+                "sensor 1: az_max_deg = -10",
+            ),
+            (
+                &["--uncovered", "fast"][..],
+                "expected block, allow or slow",
+            ),
+            (&["--body-box", "0:0:0:1:1"][..], "expected 6 numbers"),
+            (&["--stray", "0.1:0.1"][..], "RADIUS_M:PER_M:NEAR_M"),
+        ] {
+            let e = parse(args).unwrap_err();
+            assert_eq!(e.exit_code(), 2, "{args:?}: {e}");
+            assert!(e.to_string().contains(says), "{args:?}: {e}");
+        }
+        let e = parse(&["--domain", "d", "--sensor", "1", "--sensor", "1"])
+            .unwrap()
+            .resolve()
+            .unwrap_err();
+        assert_eq!(e.to_string(), "--sensor: sensor 1: declared twice");
+        let c = parse(&[
+            "--domain",
+            "d",
+            "--sensor",
+            "2,az=-43.5:43.5,range=0.2:10",
+            "--stray",
+            "off",
+        ])
+        .unwrap()
+        .resolve()
+        .unwrap();
+        assert_eq!(c.sensors.sensors[0].id, 2);
+        assert_eq!(c.sensors.sensors[0].coverage.unwrap().range_max_m, 10.0);
+        assert_eq!(c.sensors.stray, None);
         let a = parse(&["--domain", "d", "--scenario", "builtin:nope"]).unwrap();
         let e = a.resolve().unwrap_err().to_string();
         assert!(e.contains("nope"), "{e}");

@@ -16,15 +16,15 @@ use sepf_msgs::{
 };
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext,
-    NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+    age_ns, exit_code, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext, NodeContextError,
+    PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
 };
 use serde_json::{json, Value};
 
 use sepf_failsafe::filter::{
-    check_stamp, effective_stamp, points_as_vec3, CloudInfo, FailSafeFilter, PublishSchedule,
-    StampCheck, Timed,
+    check_stamp, effective_stamp, points_as_vec3, CloudInfo, PublishSchedule, StampCheck, Timed,
 };
+use sepf_failsafe::sensors::{MultiSensorFilter, Receipt, SeqNote};
 
 use crate::config::FilterConfig;
 use crate::producers::{
@@ -39,6 +39,10 @@ pub enum ServiceError {
     /// [`crate::config::Args::resolve`]).
     #[error("filter parameters: {0}")]
     Params(#[from] sepf::ParamError),
+    /// The sensor declarations were refused (cannot happen after
+    /// [`crate::config::Args::resolve`]).
+    #[error("sensors: {0}")]
+    Sensors(String),
     /// iceoryx2 node creation failed.
     #[error("node setup: {0}")]
     Node(NodeContextError),
@@ -58,7 +62,7 @@ impl ServiceError {
     /// [`exit_code::SETUP`], failures while running [`exit_code::FAILURE`].
     pub fn exit_code(&self) -> i32 {
         match self {
-            ServiceError::Params(_) => exit_code::USAGE,
+            ServiceError::Params(_) | ServiceError::Sensors(_) => exit_code::USAGE,
             ServiceError::Node(_) | ServiceError::Port(_) => exit_code::SETUP,
             ServiceError::Loop(_) | ServiceError::Receive(_) => exit_code::FAILURE,
         }
@@ -82,6 +86,9 @@ struct Logged {
     mismatch: bool,
     frame: bool,
     publish_error: bool,
+    no_slot: bool,
+    /// Declared sensors stale or missing at the last reference.
+    sensors_missing: u32,
 }
 
 /// The filter's input and output ports.
@@ -118,14 +125,13 @@ impl FilterPorts {
     }
 }
 
-/// The filter between wake-ups: the fail-safe filter, the newest cloud
-/// held in shared memory, the counters. [`FilterLoop::cycle`] is the loop
-/// body [`run`] calls on every wake-up.
+/// The filter between wake-ups: the fail-safe filter over every sensor
+/// (each sensor's newest cloud copied out of shared memory on receipt), the
+/// counters. [`FilterLoop::cycle`] is the loop body [`run`] calls on every
+/// wake-up.
 pub struct FilterLoop {
-    core: FailSafeFilter,
+    core: MultiSensorFilter,
     stats: FilterStats,
-    /// The newest cloud, still in shared memory, while it is fresh.
-    held: Option<CloudSample>,
     schedule: PublishSchedule,
     logged: Logged,
     /// The single-producer rule ([`crate::producers`]).
@@ -148,9 +154,14 @@ impl FilterLoop {
     pub fn new(config: &FilterConfig) -> Result<Self, ServiceError> {
         let filter = sepf::Filter::new(config.params)?;
         Ok(Self {
-            core: FailSafeFilter::new(filter, config.timeouts, config.max_points),
+            core: MultiSensorFilter::new(
+                filter,
+                config.timeouts,
+                config.max_points,
+                &config.sensors,
+            )
+            .map_err(ServiceError::Sensors)?,
             stats: FilterStats::new(),
-            held: None,
             schedule: PublishSchedule::new(config.refresh_period()),
             logged: Logged::default(),
             producers: ProducerGuard::new(PRODUCER_RECHECK_NS),
@@ -187,6 +198,11 @@ impl FilterLoop {
     /// The counters so far.
     pub fn stats(&self) -> &FilterStats {
         &self.stats
+    }
+
+    /// The sensors and their counters so far.
+    pub fn sensors(&self) -> &MultiSensorFilter {
+        &self.core
     }
 
     fn note_stamp(&mut self, input: Input, taken_ns: u64, received_ns: u64, timeout: Duration) {
@@ -229,11 +245,12 @@ impl FilterLoop {
         }
     }
 
-    /// Takes every queued cloud, keeping the newest; whether one came.
+    /// Takes every queued cloud, keeping the newest of each sensor; whether
+    /// one was accepted.
     fn receive_clouds(&mut self, clouds: &CloudSubscriber) -> Result<bool, TakeError> {
         let mut got = false;
-        // One at a time, so at most two samples are held (the previous
-        // newest and the one being received: the contract's max borrowed).
+        // One at a time, each copied into its sensor's slot and released
+        // (at most two samples are ever held: the contract's max borrowed).
         while let Some(sample) = clouds.receive()? {
             let header = *sample.header();
             let received_ns = sample.received_ns();
@@ -243,7 +260,7 @@ impl FilterLoop {
                 Input::Cloud,
                 header.stamp_taken_ns,
                 received_ns,
-                self.core.timeouts().cloud,
+                self.core.core().timeouts().cloud,
             );
             if header.num_points as usize != len {
                 self.stats.header_mismatch += 1;
@@ -268,28 +285,68 @@ impl FilterLoop {
             if len == 0 {
                 self.stats.empty_clouds += 1;
             }
-            if len > self.core.max_points() {
+            if len > self.core.core().max_points() {
                 self.stats.clouds_truncated += 1;
             }
-            self.core.inputs.cloud = Some(CloudInfo {
+            let info = CloudInfo {
                 seq: header.seq,
                 stamp_taken_ns: header.stamp_taken_ns,
                 stamp_published_ns: header.stamp_published_ns,
                 received_ns,
                 len,
                 frame: header.frame,
-            });
-            self.held = Some(sample);
-            got = true;
+            };
+            // Copied into the sensor's slot; the sample goes back to the
+            // publisher at the end of this iteration.
+            let receipt =
+                self.core
+                    .receive(header.sensor_id, info, points_as_vec3(sample.points()));
+            self.note_receipt(header.sensor_id, header.seq, receipt);
+            got |= matches!(receipt, Receipt::Accepted { .. });
         }
         Ok(got)
+    }
+
+    fn note_receipt(&mut self, sensor_id: u32, seq: u64, receipt: Receipt) {
+        match receipt {
+            Receipt::Accepted {
+                new_sensor,
+                seq: note,
+            } => {
+                if new_sensor {
+                    eprintln!(
+                        "sensor/points: sensor {sensor_id} first seen (seq {seq}), not declared: \
+                         taken as all round, its staleness brakes the filter"
+                    );
+                }
+                match note {
+                    SeqNote::Restart => {
+                        eprintln!("sensor/points: sensor {sensor_id} restarted (seq {seq})");
+                    }
+                    SeqNote::First if !new_sensor => {
+                        eprintln!("sensor/points: sensor {sensor_id} first cloud, seq {seq}");
+                    }
+                    _ => {}
+                }
+            }
+            Receipt::Ignored => {}
+            Receipt::NoSlot => {
+                if !std::mem::replace(&mut self.logged.no_slot, true) {
+                    eprintln!(
+                        "sensor/points: sensor {sensor_id}: no free slot ({} sensors at most): \
+                         its clouds are not used (counted in no_slot_clouds)",
+                        sepf_msgs::MAX_SENSORS
+                    );
+                }
+            }
+        }
     }
 
     fn receive_commands(
         &mut self,
         commands: &Subscriber<OperatorCommand>,
     ) -> Result<(), TakeError> {
-        let timeout = self.core.timeouts().command;
+        let timeout = self.core.core().timeouts().command;
         let mut newest: Option<Received<OperatorCommand>> = None;
         commands.for_each(|r| {
             self.note_seq(Input::Command, r.msg.seq, r.seq_event);
@@ -297,7 +354,7 @@ impl FilterLoop {
             newest = Some(r);
         })?;
         if let Some(r) = newest {
-            self.core.inputs.command = Some(Timed {
+            self.core.set_command(Timed {
                 msg: r.msg,
                 received_ns: r.received_ns,
             });
@@ -306,7 +363,7 @@ impl FilterLoop {
     }
 
     fn receive_states(&mut self, states: &Subscriber<VehicleState>) -> Result<(), TakeError> {
-        let timeout = self.core.timeouts().state;
+        let timeout = self.core.core().timeouts().state;
         let mut newest: Option<Received<VehicleState>> = None;
         states.for_each(|r| {
             self.note_seq(Input::State, r.msg.seq, r.seq_event);
@@ -314,7 +371,7 @@ impl FilterLoop {
             newest = Some(r);
         })?;
         if let Some(r) = newest {
-            self.core.inputs.state = Some(Timed {
+            self.core.set_state(Timed {
                 msg: r.msg,
                 received_ns: r.received_ns,
             });
@@ -352,7 +409,7 @@ impl FilterLoop {
     }
 
     fn describe(&self, now_ns: u64) -> String {
-        let i = &self.core.inputs;
+        let i = &self.core.core().inputs;
         let age = |stamp: u64, received: u64| {
             format!(
                 "{:.0} ms",
@@ -395,16 +452,21 @@ impl FilterLoop {
         if self.second_producer.is_some() {
             a.status = ReferenceStatus::SecondProducer;
         }
-        if a.cloud_expired {
-            // Release the shared-memory sample: an expired cloud is never
-            // used again (its header facts stay for the references).
-            self.held = None;
-        }
         if !self.schedule.is_due(&a, now_ns, new_cloud) {
             return a.status;
         }
-        let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
-        let mut computed = self.core.compute(now_ns, points);
+        let multi = self.core.compute(now_ns);
+        let mut computed = multi.computed;
+        if multi.sensors_missing != self.logged.sensors_missing {
+            eprintln!(
+                "declared sensors stale or missing: {} -> {} (their space is uncovered: \
+                 policy {})",
+                self.logged.sensors_missing,
+                multi.sensors_missing,
+                self.core.uncovered_policy()
+            );
+            self.logged.sensors_missing = multi.sensors_missing;
+        }
         if self.second_producer.is_some() {
             // The inputs may be another vehicle's: a full stop, as for every
             // brake (see `sepf_failsafe::filter`), diagnostics kept.
@@ -456,7 +518,7 @@ impl FilterLoop {
                  counted in points_truncated)",
                 r.cloud_seq,
                 r.points_truncated,
-                self.core.max_points()
+                self.core.core().max_points()
             );
         }
         if r.skipped_nonfinite > 0 && !std::mem::replace(&mut self.logged.nonfinite, true) {
@@ -524,10 +586,11 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
             }
         }
     });
-    svc.held = None;
 
+    // Per sensor, not per port: the port's counter takes every switch
+    // between two sensors' publishers for a restart.
     let seq = PerInput {
-        cloud: clouds.stats(),
+        cloud: stats::sensors_seq_total(&svc.core),
         command: commands.stats(),
         state: states.stats(),
     };
@@ -538,6 +601,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         json!({
             "loop_count": event_loop.loop_count(),
             "config": config.to_json(),
+            "sensors": stats::sensors_json(&svc.core),
         }),
     );
     eprintln!(

@@ -4,6 +4,7 @@
 //! report).
 
 use hdrhistogram::Histogram;
+use sepf_failsafe::sensors::MultiSensorFilter;
 use sepf_msgs::{ReferenceStatus, OPERATOR_COMMAND, SENSOR_POINTS, VEHICLE_STATE};
 use sepf_node::SeqStats;
 use serde_json::{json, Map, Value};
@@ -221,6 +222,56 @@ pub fn stats_json(id: &str, seq: PerInput<SeqStats>, stats: &FilterStats, extra:
         doc.extend(extra);
     }
     doc
+}
+
+/// The `sensor/points` counters summed over the sensors (each sensor's
+/// `seq` counted against its own).
+pub fn sensors_seq_total(m: &MultiSensorFilter) -> SeqStats {
+    m.sensors().iter().fold(SeqStats::default(), |mut t, s| {
+        t.received += s.counters.received;
+        t.lost += s.counters.lost;
+        t.restarts += s.counters.restarts;
+        t.out_of_order += s.counters.out_of_order;
+        t
+    })
+}
+
+/// Per-sensor counters: `[{"id", "declared", "coverage", "received", ...}]`,
+/// declared sensors first, then in order of arrival.
+pub fn sensors_json(m: &MultiSensorFilter) -> Value {
+    let sensors: Vec<Value> = m
+        .sensors()
+        .iter()
+        .map(|s| {
+            let c = &s.counters;
+            json!({
+                "id": s.id,
+                "declared": s.declared,
+                "coverage": s.coverage.map(|c| json!({
+                    "az_deg": [c.az_min_deg, c.az_max_deg],
+                    "el_deg": [c.el_min_deg, c.el_max_deg],
+                    "range_m": [c.range_min_m, c.range_max_m.min(f32::MAX)],
+                    "mount_position_m": c.mount.position_m,
+                    "mount_rpy_deg": [c.mount.roll_deg, c.mount.pitch_deg, c.mount.yaw_deg],
+                })),
+                "received": c.received,
+                "lost": c.lost,
+                "restarts": c.restarts,
+                "out_of_order": c.out_of_order,
+                "stale_stamps": c.stale_stamps,
+                "future_stamps": c.future_stamps,
+                "body_box_points": c.body_box_points,
+                "stray_points": c.stray_points,
+                "stray_unchecked": c.stray_unchecked,
+                "points_truncated": c.points_truncated,
+            })
+        })
+        .collect();
+    json!({
+        "uncovered_policy": m.uncovered_policy().to_string(),
+        "no_slot_clouds": m.no_slot_clouds,
+        "per_sensor": sensors,
+    })
 }
 
 #[cfg(test)]

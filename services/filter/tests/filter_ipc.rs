@@ -508,3 +508,279 @@ fn large_clouds_at_a_high_rate_are_stepped_in_place() {
     drop(peer);
     domain.assert_clean_then_sweep();
 }
+
+/// A second sensor: its own node and `sensor/points` publisher, as a second
+/// sensor process would have.
+struct SensorPort {
+    _ctx: sepf_node::NodeContext,
+    clouds: sepf_node::CloudPublisher,
+    id: u32,
+}
+
+impl SensorPort {
+    fn new(domain: &TestDomain, name: &str, id: u32) -> Self {
+        let ctx = sepf_node::NodeContext::new(&domain.name, name).unwrap();
+        Self {
+            clouds: ctx.cloud_publisher(4096).unwrap(),
+            _ctx: ctx,
+            id,
+        }
+    }
+
+    fn cloud(&self, points: &[Point]) -> u64 {
+        self.clouds
+            .publish_from_slice(
+                sepf_msgs::CloudHeader {
+                    stamp_taken_ns: monotonic_ns(),
+                    sensor_id: self.id,
+                    ..Default::default()
+                },
+                points,
+            )
+            .unwrap()
+    }
+}
+
+fn per_sensor(stats: &serde_json::Value, id: u32) -> &serde_json::Value {
+    stats["sensors"]["per_sensor"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["id"] == id)
+        .unwrap_or_else(|| panic!("sensor {id} in {stats}"))
+}
+
+#[test]
+fn two_sensors_fly_on_their_union_and_a_silent_one_blocks_only_its_space() {
+    use sepf_msgs::{
+        REFERENCE_FLAG_SENSOR_MISSING, REFERENCE_FLAG_UNCOVERED, REFERENCE_FLAG_UNCOVERED_LIMITED,
+    };
+    let domain = TestDomain::new("flt_two");
+    let mut peer = Peer::new(&domain);
+    let front = SensorPort::new(&domain, "front", 1);
+    let rear = SensorPort::new(&domain, "rear", 2);
+    let mut filter = FilterProcess::spawn(
+        &domain,
+        "filter_two",
+        &[
+            "--sensor",
+            "1,az=-90:90",
+            "--sensor",
+            "2,az=90:270",
+            "--cloud-timeout-ms",
+            "300",
+            "--stray",
+            "off",
+        ],
+    );
+    peer.wait_ready(&mut filter, READY);
+    let ahead = wall(8.0);
+    let behind = wall(-8.0);
+    let (mut sent_front, mut sent_rear) = (0u64, 0u64);
+    // Both publish, back to back in the same tick: neither may wipe the
+    // other's cloud.
+    peer.pump(Duration::from_millis(1000), |p, k| {
+        p.state([0.0; 3]);
+        p.command([1.0, 0.0, 0.0], 0.0, true);
+        if k % 5 == 0 {
+            front.cloud(&ahead);
+            rear.cloud(&behind);
+            sent_front += 1;
+            sent_rear += 1;
+        }
+    });
+    let both: Vec<&Got> = peer
+        .got
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::Ok)
+        .skip(2)
+        .collect();
+    assert!(both.len() >= 5, "{:?}", peer.got.len());
+    for g in &both {
+        assert_eq!(
+            g.r.points_used as usize,
+            ahead.len() + behind.len(),
+            "the union of both: {:?}",
+            g.r
+        );
+        assert!(g.r.v_ref[0] > 0.5, "free ahead: {:?}", g.r.v_ref);
+        assert_eq!(g.r.flags & REFERENCE_FLAG_UNCOVERED, 0);
+    }
+    // The front sensor goes silent: forward is blocked, the rest flies.
+    let mark = peer.got.len();
+    peer.pump(Duration::from_millis(1000), |p, k| {
+        p.state([0.0; 3]);
+        p.command([1.0, 0.0, 0.0], 0.0, true);
+        if k % 5 == 0 {
+            rear.cloud(&behind);
+            sent_rear += 1;
+        }
+    });
+    let missing: Vec<&Got> = peer
+        .since(mark)
+        .iter()
+        .filter(|g| g.r.flags & REFERENCE_FLAG_SENSOR_MISSING != 0)
+        .collect();
+    assert!(missing.len() >= 3, "{:?}", peer.since(mark));
+    for g in &missing {
+        assert_eq!(status(g), ReferenceStatus::Ok, "not a brake: {:?}", g.r);
+        assert!(
+            g.r.stamp_taken_ns > g.r.cloud_stamp_taken_ns,
+            "names the fresh cloud"
+        );
+        assert_eq!(g.r.points_used as usize, behind.len(), "the rear only");
+        assert_eq!(g.r.v_ref, [0.0; 3], "forward is blocked: {:?}", g.r);
+        assert_ne!(g.r.flags & REFERENCE_FLAG_UNCOVERED_LIMITED, 0);
+    }
+    // Backwards is still covered by the rear sensor.
+    let mark = peer.got.len();
+    peer.pump(Duration::from_millis(500), |p, k| {
+        p.state([0.0; 3]);
+        p.command([-1.0, 0.0, 0.0], 0.0, true);
+        if k % 5 == 0 {
+            rear.cloud(&behind);
+            sent_rear += 1;
+        }
+    });
+    let back: Vec<&Got> = peer
+        .since(mark)
+        .iter()
+        .filter(|g| g.r.v_in == [-1.0, 0.0, 0.0])
+        .collect();
+    assert!(!back.is_empty());
+    for g in &back {
+        assert_eq!(status(g), ReferenceStatus::Ok);
+        assert!(g.r.v_ref[0] < -0.5, "flies backwards: {:?}", g.r.v_ref);
+        assert_eq!(g.r.flags & REFERENCE_FLAG_UNCOVERED, 0);
+    }
+    let stats = stop(&mut filter);
+    let (f, r) = (per_sensor(&stats, 1), per_sensor(&stats, 2));
+    assert_eq!(f["received"], sent_front, "{f}");
+    assert_eq!(r["received"], sent_rear, "{r}");
+    assert_eq!((f["lost"].as_u64(), r["lost"].as_u64()), (Some(0), Some(0)));
+    assert_eq!(f["declared"], true);
+    assert_eq!(
+        stats["received"]["sensor/points"],
+        sent_front + sent_rear,
+        "the topic's count is the sensors' sum"
+    );
+    assert_eq!(stats["restarts"]["sensor/points"], 0);
+    let log = filter.stderr();
+    assert!(
+        log.contains("declared sensors stale or missing: 0 -> 1"),
+        "{log}"
+    );
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+#[test]
+fn an_undeclared_sensor_going_silent_brakes_the_whole_filter() {
+    let domain = TestDomain::new("flt_undecl");
+    let mut peer = Peer::new(&domain);
+    let a = SensorPort::new(&domain, "sensor_a", 0);
+    let b = SensorPort::new(&domain, "sensor_b", 5);
+    let mut filter = FilterProcess::spawn(&domain, "filter_undecl", &["--cloud-timeout-ms", "300"]);
+    peer.wait_ready(&mut filter, READY);
+    let far = wall(9.0);
+    let mut last_a = 0;
+    peer.pump(Duration::from_millis(600), |p, k| {
+        p.state([0.0; 3]);
+        p.command([1.0, 0.0, 0.0], 0.0, true);
+        if k % 5 == 0 {
+            last_a = a.cloud(&far);
+            b.cloud(&far);
+        }
+    });
+    assert!(peer
+        .got
+        .iter()
+        .any(|g| status(g) == ReferenceStatus::Ok && g.r.points_used as usize == 2 * far.len()));
+    let mark = peer.got.len();
+    peer.pump(Duration::from_millis(1000), |p, k| {
+        p.state([0.0; 3]);
+        p.command([1.0, 0.0, 0.0], 0.0, true);
+        if k % 5 == 0 {
+            b.cloud(&far);
+        }
+    });
+    let stale: Vec<&Got> = peer
+        .since(mark)
+        .iter()
+        .filter(|g| status(g) == ReferenceStatus::StaleCloud)
+        .collect();
+    assert!(stale.len() >= 3, "{:?}", peer.since(mark).len());
+    for g in &stale {
+        assert_eq!(g.r.v_ref, [0.0; 3]);
+        assert_eq!(g.r.cloud_seq, last_a, "names sensor 0's stale cloud");
+    }
+    // Once stale, it stays a brake although sensor 5 keeps publishing.
+    let after: Vec<_> = peer
+        .since(mark)
+        .iter()
+        .skip_while(|g| status(g) != ReferenceStatus::StaleCloud)
+        .map(status)
+        .collect();
+    assert!(
+        after.iter().all(|s| *s == ReferenceStatus::StaleCloud),
+        "{after:?}"
+    );
+    let stats = stop(&mut filter);
+    assert_eq!(per_sensor(&stats, 0)["declared"], false);
+    assert_eq!(per_sensor(&stats, 5)["lost"], 0);
+    let log = filter.stderr();
+    assert!(log.contains("sensor 5 first seen"), "{log}");
+    drop(peer);
+    domain.assert_clean_then_sweep();
+}
+
+/// The shared-memory cost of several sensors, measured on the files the
+/// domain has in `/dev/shm`: each sensor publisher adds one data segment of
+/// `3 * (1 + 2) + 0 + 1 = 10` clouds of its maximum length.
+#[test]
+fn shared_memory_grows_by_one_segment_per_sensor() {
+    const POINTS: usize = 65_536;
+    let domain = TestDomain::new("flt_shm");
+    let shm_bytes = || -> u64 {
+        sepf_node::domain_leftovers(&domain.name)
+            .unwrap()
+            .iter()
+            .filter(|p| p.starts_with("/dev/shm"))
+            .filter_map(|p| std::fs::metadata(p).ok())
+            .filter(|m| m.is_file())
+            .map(|m| m.len())
+            .sum()
+    };
+    let ctx = sepf_node::NodeContext::new(&domain.name, "shm_probe").unwrap();
+    let _subscriber = ctx.cloud_subscriber().unwrap();
+    let base = shm_bytes();
+    let mut sizes = Vec::new();
+    let mut ports = Vec::new();
+    for i in 0..3 {
+        let node = sepf_node::NodeContext::new(&domain.name, &format!("shm_sensor_{i}")).unwrap();
+        ports.push((node.cloud_publisher(POINTS).unwrap(), node));
+        sizes.push(shm_bytes());
+    }
+    let cloud = (POINTS * std::mem::size_of::<Point>()) as f64;
+    let steps: Vec<f64> = std::iter::once(base)
+        .chain(sizes.iter().copied())
+        .collect::<Vec<_>>()
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f64 / cloud)
+        .collect();
+    println!(
+        "sensor/points /dev/shm: {base} B with the subscriber; per added {POINTS}-point sensor \
+         publisher: {steps:.2?} clouds ({:.1?} MB)",
+        steps.iter().map(|s| s * cloud / 1e6).collect::<Vec<_>>()
+    );
+    for s in &steps {
+        assert!(
+            (9.5..11.5).contains(s),
+            "one segment of 10 clouds each: {steps:?}"
+        );
+    }
+    drop(ports);
+    drop(_subscriber);
+    drop(ctx);
+    domain.assert_clean_then_sweep();
+}
