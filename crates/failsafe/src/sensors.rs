@@ -504,11 +504,11 @@ impl MultiSensorFilter {
         };
         let new_sensor = !self.slots[index].declared && self.slots[index].info.is_none();
         let timeout = self.core.timeouts().cloud;
-        let speed = self
+        let velocity = self
             .core
             .inputs
             .state
-            .map_or(0.0, |s| s.msg.velocity_body_vec3().length());
+            .map_or(Vec3::ZERO, |s| s.msg.velocity_body_vec3());
         let body_box = self.body_box;
         let slot = &mut self.slots[index];
         let seq = slot.observe_seq(info.seq);
@@ -540,7 +540,7 @@ impl MultiSensorFilter {
                 if let Some(d) = debounce {
                     self.union.clear();
                     let StrayOutcome { dropped, unchecked } =
-                        d.filter(&slot.points, info.stamp_taken_ns, speed, &mut self.union);
+                        d.filter(&slot.points, info.stamp_taken_ns, velocity, &mut self.union);
                     slot.counters.stray_points += dropped;
                     slot.counters.stray_unchecked += unchecked;
                     std::mem::swap(&mut slot.points, &mut self.union);

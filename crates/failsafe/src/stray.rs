@@ -8,10 +8,13 @@
 //! - another point of the same frame lies within `ρ(r) = radius_m +
 //!   radius_per_m · r` of it (r = its distance from the vehicle centre: the
 //!   spacing of neighbouring beams grows with range), or
-//! - a point of the same sensor's previous frame lies within `ρ(r) + |v| ·
-//!   Δt` of it (the vehicle moved by at most that between the two frames;
-//!   the previous frame's points are not motion-compensated, the tolerance
-//!   covers the motion).
+//! - a point of the same sensor's previous frame, moved by the vehicle's
+//!   motion since (`q - v · Δt` in the body frame: a fixed obstacle comes
+//!   closer as the vehicle flies at it), lies within `ρ(r)` of it. Rotation
+//!   between the two frames is not compensated: at a yaw rate ω a point at
+//!   distance r moves by `ω · Δt · r`, inside `ρ(r)` while `ω · Δt` is below
+//!   `radius_per_m` (0.05 rad per frame by default: 1 rad/s at 20 Hz; a
+//!   faster turn makes the check stricter, never looser).
 //!
 //! Unsupported near points are dropped and counted. Points beyond `near_m`
 //! are always kept: they cannot stop the vehicle within one frame, and a
@@ -38,13 +41,13 @@ pub struct StrayRule {
 
 impl Default for StrayRule {
     /// The defaults chosen from the measurement in
-    /// `crates/failsafe/tests/stray_returns.rs` (see docs/specification.md,
-    /// "Fail-safe rules"): 0.15 m + 0.1 m per m, checked within 4 m, up to
-    /// 65536 near points.
+    /// `crates/failsafe/tests/stray_returns.rs` (docs/specification.md,
+    /// "Several sensors, field of view, self and stray returns"): 0.1 m +
+    /// 0.05 m per m, checked within 4 m, up to 65536 near points.
     fn default() -> Self {
         Self {
-            radius_m: 0.15,
-            radius_per_m: 0.1,
+            radius_m: 0.1,
+            radius_per_m: 0.05,
             near_m: 4.0,
             capacity: 65_536,
         }
@@ -215,13 +218,14 @@ impl StrayDebounce {
     }
 
     /// Filters one frame taken at `stamp_ns` while the vehicle moved at
-    /// `speed_mps`: keeps (in order) the points of `frame` that pass, appends
-    /// them to `out`, and remembers the frame's near points for the next.
+    /// `velocity` (body FLU, m/s): keeps (in order) the points of `frame`
+    /// that pass, appends them to `out`, and remembers the frame's near
+    /// points for the next.
     pub fn filter(
         &mut self,
         frame: &[Vec3],
         stamp_ns: u64,
-        speed_mps: f32,
+        velocity: Vec3,
         out: &mut Vec<Vec3>,
     ) -> StrayOutcome {
         let rule = self.rule;
@@ -231,16 +235,16 @@ impl StrayDebounce {
             Some(t) if stamp_ns > t => (stamp_ns - t) as f32 * 1e-9,
             _ => 0.0,
         };
-        let motion_m = if speed_mps.is_finite() {
-            speed_mps * dt_s
+        // Where the previous frame's points are now (body frame): a fixed
+        // point comes closer by the vehicle's motion. No motion known: none.
+        let motion = if velocity.is_finite() {
+            velocity * dt_s
         } else {
-            0.0
+            Vec3::ZERO
         };
-        // One cell size for both frames: twice the largest neighbour radius,
-        // so the previous-frame query (radius plus the motion allowance) is
-        // exact up to that; a larger allowance is clamped to it (a fast
-        // vehicle's stray check gets stricter, never looser).
-        let cell = 2.0 * rule.radius_at(rule.near_m);
+        // One cell size for both frames: the largest neighbour radius, so
+        // every query is exact.
+        let cell = rule.radius_at(rule.near_m);
         std::mem::swap(&mut self.current, &mut self.previous);
         self.current.reset(cell);
         let mut overflow = false;
@@ -267,10 +271,7 @@ impl StrayDebounce {
             k += 1;
             let radius = rule.radius_at(p.length());
             let supported = self.current.any_within(*p, radius, Some(i))
-                || (has_previous
-                    && self
-                        .previous
-                        .any_within(*p, (radius + motion_m).min(cell), None));
+                || (has_previous && self.previous.any_within(*p + motion, radius, None));
             if supported {
                 out.push(*p);
             } else {
@@ -290,7 +291,7 @@ mod tests {
 
     fn run(d: &mut StrayDebounce, frame: &[Vec3], t: u64) -> (Vec<Vec3>, StrayOutcome) {
         let mut out = Vec::new();
-        let o = d.filter(frame, t, 1.0, &mut out);
+        let o = d.filter(frame, t, Vec3::new(0.5, 0.0, 0.0), &mut out);
         (out, o)
     }
 
@@ -302,7 +303,8 @@ mod tests {
         let (out, o) = run(&mut d, &[stray, far], 0);
         assert_eq!(out, vec![far], "the far point always passes");
         assert_eq!(o.dropped, 1);
-        // The same spot in the next frame: persistence supports it.
+        // The same spot in the next frame, 5 cm closer after 0.1 s at
+        // 0.5 m/s: persistence supports it.
         let (out, o) = run(&mut d, &[stray + Vec3::new(-0.05, 0.0, 0.0)], 100 * MS);
         assert_eq!(out.len(), 1);
         assert_eq!(o.dropped, 0);
@@ -314,12 +316,12 @@ mod tests {
     #[test]
     fn two_points_close_together_support_each_other() {
         let mut d = StrayDebounce::new(StrayRule::default());
-        // 1 m away the radius is 0.25 m.
+        // 1 m away the radius is 0.15 m.
         let a = Vec3::new(1.0, 0.0, 0.0);
-        let (out, _) = run(&mut d, &[a, a + Vec3::new(0.0, 0.0, 0.2)], 0);
+        let (out, _) = run(&mut d, &[a, a + Vec3::new(0.0, 0.0, 0.14)], 0);
         assert_eq!(out.len(), 2);
         let mut d = StrayDebounce::new(StrayRule::default());
-        let (out, o) = run(&mut d, &[a, a + Vec3::new(0.0, 0.0, 0.3)], 0);
+        let (out, o) = run(&mut d, &[a, a + Vec3::new(0.0, 0.0, 0.2)], 0);
         assert!(out.is_empty(), "{out:?}");
         assert_eq!(o.dropped, 2);
     }

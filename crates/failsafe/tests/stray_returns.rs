@@ -34,16 +34,26 @@ const ALTITUDE_M: f32 = 1.5;
 const DURATION_S: f32 = 12.0;
 
 /// The lidar: 360 x 16 rays over +-15 degrees, 30 m.
-fn lidar() -> Sensor {
-    Sensor::from_spec(&SensorSpec {
+fn lidar_16() -> SensorSpec {
+    SensorSpec {
         h_rays: 360,
         v_rays: 16,
         v_fov_deg: [-15.0, 15.0],
         range_m: 30.0,
         rate_hz: RATE_HZ,
         ..SensorSpec::lidar()
-    })
-    .unwrap()
+    }
+}
+
+/// The simulator's default lidar: 180 x 15 over +-45 degrees (rays 2 and
+/// 6.4 degrees apart: a 5 cm pole is hit by one ray per ring), 10 m, with
+/// 2 cm range noise.
+fn lidar_sparse() -> SensorSpec {
+    SensorSpec {
+        rate_hz: RATE_HZ,
+        noise_std_m: 0.02,
+        ..SensorSpec::lidar()
+    }
 }
 
 fn cylinder(center: [f32; 3], radius: f32, half_height: f32, rotation_deg: [f32; 3]) -> World {
@@ -92,7 +102,13 @@ struct Flight {
     dropped: u64,
 }
 
-fn fly(world: &World, stray: Option<StrayRule>, strays: Option<Strays>, seed: u64) -> Flight {
+fn fly(
+    lidar: &SensorSpec,
+    world: &World,
+    stray: Option<StrayRule>,
+    strays: Option<Strays>,
+    seed: u64,
+) -> Flight {
     let params = Params::default();
     let config = SensorsConfig {
         stray,
@@ -105,7 +121,7 @@ fn fly(world: &World, stray: Option<StrayRule>, strays: Option<Strays>, seed: u6
         &config,
     )
     .unwrap();
-    let mut sensor = lidar();
+    let mut sensor = Sensor::from_spec(lidar).unwrap();
     let mut rng = StdRng::seed_from_u64(seed);
     let mut cloud = Vec::new();
     let dt = 1.0 / RATE_HZ;
@@ -193,11 +209,19 @@ fn fly(world: &World, stray: Option<StrayRule>, strays: Option<Strays>, seed: u6
     out
 }
 
-fn rules() -> [(&'static str, Option<StrayRule>); 3] {
+fn rules() -> [(&'static str, Option<StrayRule>); 4] {
     let d = StrayRule::default();
     [
         ("off", None),
-        ("default 0.15+0.1r", Some(d)),
+        (
+            "wide 0.15+0.1r",
+            Some(StrayRule {
+                radius_m: 0.15,
+                radius_per_m: 0.1,
+                ..d
+            }),
+        ),
+        ("default 0.1+0.05r", Some(d)),
         (
             "tight 0.05+0.03r",
             Some(StrayRule {
@@ -211,25 +235,29 @@ fn rules() -> [(&'static str, Option<StrayRule>); 3] {
 
 #[test]
 fn thin_obstacles_still_stop_the_vehicle_and_strays_do_not() {
+    let (dense, sparse) = (lidar_16(), lidar_sparse());
     let worlds = [
-        ("pole 5 cm", pole()),
-        ("cable 2 cm, 0.2 m up", cable(0.2)),
-        ("cable 2 cm, 0.4 m up", cable(0.4)),
-        ("cable 2 cm, 0.3 m down", cable(-0.3)),
-        ("cable 2 cm, at sensor height", cable(0.0)),
+        ("pole 5 cm", &dense, pole()),
+        ("cable 2 cm, 0.2 m up", &dense, cable(0.2)),
+        ("cable 2 cm, 0.4 m up", &dense, cable(0.4)),
+        ("cable 2 cm, 0.3 m down", &dense, cable(-0.3)),
+        ("cable 2 cm, at sensor height", &dense, cable(0.0)),
+        ("pole 5 cm, sparse lidar", &sparse, pole()),
+        ("cable 2 cm, 0.2 m up, sparse lidar", &sparse, cable(0.2)),
+        ("cable 2 cm, 0.3 m down, sparse lidar", &sparse, cable(-0.3)),
     ];
     println!("obstacle | rule | collided | min clearance m | stopped at x m | strays dropped");
-    for (name, world) in &worlds {
+    for (name, lidar, world) in &worlds {
         let mut by_rule = Vec::new();
         for (rule_name, rule) in rules() {
-            let f = fly(world, rule, None, 1);
+            let f = fly(lidar, world, rule, None, 1);
             println!(
                 "{name} | {rule_name} | {} | {:.3} | {:.2} | {}",
                 f.collided, f.min_clearance_m, f.distance_m, f.dropped
             );
             by_rule.push(f);
         }
-        let (off, default) = (by_rule[0], by_rule[1]);
+        let (off, default) = (by_rule[0], by_rule[2]);
         // Between the +-1 deg rings a cable at the sensor's own height is
         // hit only within about 1 m: too late with or without the debounce
         // (a limit of that lidar, in docs/specification.md). Every cable the
@@ -269,7 +297,7 @@ fn thin_obstacles_still_stop_the_vehicle_and_strays_do_not() {
     ] {
         let mut by_rule = Vec::new();
         for (rule_name, rule) in rules() {
-            let f = fly(&free, rule, Some(strays), 7);
+            let f = fly(&dense, &free, rule, Some(strays), 7);
             println!(
                 "{} per frame, near every {} | {rule_name} | {} | {:.3} | {:.2} | {}",
                 strays.rate,
@@ -281,7 +309,7 @@ fn thin_obstacles_still_stop_the_vehicle_and_strays_do_not() {
             );
             by_rule.push(f);
         }
-        let (off, default) = (by_rule[0], by_rule[1]);
+        let (off, default) = (by_rule[0], by_rule[2]);
         if strays.near_every >= 5 {
             // Lone strays: the debounce drops every one.
             assert_eq!(default.brake_frames, 0, "{strays:?}: {default:?}");

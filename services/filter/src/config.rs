@@ -80,7 +80,7 @@ pub struct Args {
     /// Stray-return debounce: `RADIUS_M:PER_M:NEAR_M` (a point nearer than
     /// NEAR_M needs a neighbour within RADIUS_M + PER_M x distance in its
     /// frame or the sensor's previous one) or `off`.
-    #[arg(long, value_name = "RULE", default_value = "0.15:0.1:4", value_parser = parse_stray)]
+    #[arg(long, value_name = "RULE", default_value = "0.1:0.05:4", value_parser = parse_stray)]
     pub stray: StrayArg,
 }
 

@@ -670,7 +670,7 @@ fn two_sensors_fly_on_their_union_and_a_silent_one_blocks_only_its_space() {
         log.contains("declared sensors stale or missing: 0 -> 1"),
         "{log}"
     );
-    drop(peer);
+    drop((peer, front, rear));
     domain.assert_clean_then_sweep();
 }
 
@@ -730,7 +730,7 @@ fn an_undeclared_sensor_going_silent_brakes_the_whole_filter() {
     assert_eq!(per_sensor(&stats, 5)["lost"], 0);
     let log = filter.stderr();
     assert!(log.contains("sensor 5 first seen"), "{log}");
-    drop(peer);
+    drop((peer, a, b));
     domain.assert_clean_then_sweep();
 }
 
