@@ -644,8 +644,16 @@ impl MultiSensorFilter {
         let declared = self.slots.iter().any(|s| s.coverage.is_some());
         if declared && !computed.assessment.status.is_braking() {
             let v_ref = Vec3::from_array(computed.reference.v_ref);
+            // `v_ref` is in the heading frame (levelled); coverage is in the
+            // body frame: a tilted vehicle's directions are turned back.
+            let to_body = self
+                .core
+                .inputs
+                .state
+                .and_then(|s| crate::filter::tilt_of(&s.msg))
+                .map(|t| t.inverse());
             let (limited, outcome) = limit_uncovered(v_ref, self.uncovered, &self.probes, |d| {
-                self.covered(d, now_ns)
+                self.covered(to_body.map_or(d, |t| t * d), now_ns)
             });
             uncovered = outcome;
             let r = &mut computed.reference;

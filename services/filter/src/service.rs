@@ -610,6 +610,19 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         compact_statuses(&svc.stats),
         doc["received"]
     );
+    for s in svc.core.sensors() {
+        let c = &s.counters;
+        eprintln!(
+            "sensor {}{}: received {}, lost {}, restarts {}, body box {}, strays {}",
+            s.id,
+            if s.declared { "" } else { " (not declared)" },
+            c.received,
+            c.lost,
+            c.restarts,
+            c.body_box_points,
+            c.stray_points
+        );
+    }
     let stats_file = write_stats_file_logged(&config.id, &doc);
     if let Some(e) = failure {
         return Err(e);

@@ -306,4 +306,34 @@ mod tests {
         assert!((12.3..12.4).contains(&max), "{max}");
         assert_eq!(doc["max_points"], 5);
     }
+
+    #[test]
+    fn sensor_counters_are_listed_per_sensor_and_summed_for_the_topic() {
+        use sepf_failsafe::filter::{CloudInfo, Timeouts};
+        use sepf_failsafe::sensors::SensorsConfig;
+        let filter = sepf::Filter::new(sepf::Params::default()).unwrap();
+        let mut m =
+            MultiSensorFilter::new(filter, Timeouts::default(), 100, &SensorsConfig::default())
+                .unwrap();
+        let info = |seq| CloudInfo {
+            seq,
+            stamp_taken_ns: 1_000_000_000,
+            stamp_published_ns: 1_000_000_000,
+            received_ns: 1_000_000_000,
+            len: 0,
+            frame: 0,
+        };
+        for (id, seq) in [(3, 0), (4, 0), (3, 1), (4, 3)] {
+            m.receive(id, info(seq), &[]);
+        }
+        let total = sensors_seq_total(&m);
+        assert_eq!((total.received, total.lost, total.restarts), (4, 2, 0));
+        let doc = sensors_json(&m);
+        assert_eq!(doc["uncovered_policy"], "block");
+        let per = doc["per_sensor"].as_array().unwrap();
+        assert_eq!((per[0]["id"].as_u64(), per[0]["lost"].as_u64()), (Some(3), Some(0)));
+        assert_eq!((per[1]["id"].as_u64(), per[1]["lost"].as_u64()), (Some(4), Some(2)));
+        assert_eq!(per[1]["declared"], false);
+        assert!(per[1]["coverage"].is_null());
+    }
 }
