@@ -45,7 +45,7 @@ impl fmt::Display for ScenarioError {
 }
 
 /// The built-in scenario suite: `(file name, TOML text)`, embedded at
-/// compile time. Obstacles are boxes only, so every file is self-contained.
+/// compile time. No file names a mesh, so every file is self-contained.
 pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
     macro_rules! s {
         ($($f:literal),* $(,)?) => {
@@ -70,6 +70,20 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "delayed_head_on.toml",
         "depth_head_on.toml",
         "demo_room.toml",
+        "open_field_1_2m.toml",
+        "open_field_1_5m.toml",
+        "open_field_4m.toml",
+        "field_with_tree.toml",
+        "descend_onto_ground.toml",
+        "slope_ahead.toml",
+        "step_ahead.toml",
+        "under_bridge.toml",
+        "room_floor_ceiling.toml",
+        "camera_backwards.toml",
+        "camera_pair_backwards.toml",
+        "spurious_free_flight.toml",
+        "pole_5cm.toml",
+        "cable_2cm.toml",
     ]
 }
 

@@ -6,9 +6,11 @@
 //!
 //! # Clock
 //! - Dynamics every `lockstep.dt_s` (≤ 10 ms).
-//! - Sensor + filter at `sensor.rate_hz`: a scan is due at the first
+//! - Each sensor scans at its own `rate_hz`: a scan is due at the first
 //!   dynamics tick at or after `k / rate_hz` (k = 0, 1, ...), so a rate that
-//!   does not divide the dynamics rate keeps its mean rate.
+//!   does not divide the dynamics rate keeps its mean rate. The filter wakes
+//!   at every tick where at least one sensor scanned (with one sensor: at
+//!   the sensor rate, as before).
 //! - Each reference enters a FIFO and reaches the vehicle
 //!   `lockstep.sensor_delay_s` after its scan (the sensor-to-actuation
 //!   delay).
@@ -25,6 +27,16 @@
 //! [`ReferenceHold`]: zero-order hold while fresh, `v_ref = 0` before the
 //! first and once it is stale (the link in the simulation loses nothing,
 //! so the hold's timeout covers at least two scan periods).
+//!
+//! # Several sensors
+//! Every sensor of the vehicle scans into its own cloud ([`SensorCloud`]:
+//! body-FLU points tagged with the sensor id, its position in the scenario's
+//! sensor list, and its coverage). Until the fail-safe layer's multi-sensor
+//! API (per-sensor staleness, field of view, body box) is wired in here, the
+//! filter is handed the **concatenation** of every sensor's newest cloud
+//! through today's single-cloud [`FailSafeFilter`] API, stamped with the
+//! oldest of their stamps (the union is only as fresh as its oldest part).
+//! With one sensor this is exactly the single-cloud run of before.
 //!
 //! # Frames
 //! The filter works in the vehicle's **heading frame** (body FLU rotated by
@@ -51,9 +63,9 @@ use sepf_msgs::{OperatorCommand, VelocityReference, COMMAND_FLAG_VALID, FRAME_BO
 use serde::Serialize;
 
 use crate::dynamics::VehicleState;
-use crate::metrics::{evaluate, Metrics, Recorder, Sample, ScenarioResult};
+use crate::metrics::{evaluate, Metrics, Recorder, Sample, ScenarioResult, COMMAND_EPS};
 use crate::scenario::Scenario;
-use crate::sensor::Sensor;
+use crate::sensor::{Sensor, SensorCoverage};
 
 /// How to run a scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -83,6 +95,35 @@ fn sim_clock_ns(t: f64) -> u64 {
 /// The vehicle's reference timeout in the sepf-dynamics service, ms (its
 /// `--reference-timeout-ms` default); the lockstep hold uses at least this.
 pub const VEHICLE_REFERENCE_TIMEOUT_MS: u64 = 200;
+
+/// One sensor's newest cloud in a lockstep run.
+#[derive(Debug, Clone)]
+pub struct SensorCloud {
+    /// The sensor id (`CloudHeader.sensor_id`): its position in the
+    /// scenario's sensor list, 0 for a single `[sensor]`.
+    pub sensor_id: u32,
+    /// What the sensor covers.
+    pub coverage: SensorCoverage,
+    /// The returns, body FLU, m (capacity fixed at the sensor's maximum).
+    pub points: Vec<Vec3>,
+    /// Simulated clock when it was taken, ns (0: never).
+    pub stamp_ns: u64,
+}
+
+/// A sensor of the vehicle with its scan schedule and newest cloud.
+struct SensorStream {
+    sensor: Sensor,
+    period_s: f64,
+    scans: u64,
+    cloud: SensorCloud,
+}
+
+impl SensorStream {
+    /// Whether a scan is due at `t` (s), within `tick_eps`.
+    fn due(&self, t: f64, tick_eps: f64) -> bool {
+        t + tick_eps >= self.scans as f64 * self.period_s
+    }
+}
 
 /// A run: its result, what was measured and the trajectory at the filter
 /// rate.
@@ -115,18 +156,43 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     let params = effective_params(scenario, opts);
     // Both were validated when the scenario was loaded.
     let filter = Filter::new(params).expect("scenario filter parameters were validated at load");
-    let mut sensor =
-        Sensor::from_spec(&scenario.sensor).expect("scenario sensor was validated at load");
-    if let Some(seed) = opts.seed {
-        sensor.reseed(seed);
-    }
+    let mut streams: Vec<SensorStream> = scenario
+        .sensors
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            let mut sensor =
+                Sensor::from_spec(spec).expect("scenario sensors were validated at load");
+            if let Some(seed) = opts.seed {
+                // One seed per sensor, so two identical sensors do not draw
+                // the same noise; sensor 0 keeps the seed as given.
+                sensor.reseed(seed.wrapping_add(i as u64));
+            }
+            let cloud = SensorCloud {
+                sensor_id: i as u32,
+                coverage: sensor.coverage(),
+                points: Vec::with_capacity(sensor.max_points()),
+                stamp_ns: 0,
+            };
+            SensorStream {
+                period_s: 1.0 / f64::from(spec.rate_hz),
+                sensor,
+                scans: 0,
+                cloud,
+            }
+        })
+        .collect();
     let model = scenario.vehicle.model;
     let world = &scenario.world;
     let r_u = params.r_u;
     let dt = scenario.lockstep.dt_s;
     let dt32 = dt as f32;
     let delay = scenario.lockstep.sensor_delay_s;
-    let period = 1.0 / f64::from(scenario.sensor.rate_hz);
+    // The shortest scan period: the filter's fastest wake-up rate.
+    let period = streams
+        .iter()
+        .map(|s| s.period_s)
+        .fold(f64::INFINITY, f64::min);
     let steps = (scenario.duration_s / dt).round() as u64;
     // Tolerance on clock comparisons: far below any step, far above rounding.
     let tick_eps = dt * 1e-6;
@@ -135,7 +201,9 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     let mut state = VehicleState::at_rest(start, scenario.vehicle.yaw_deg.to_radians());
     let mut rec = Recorder::new(start, world.clearance(start, r_u), params.v_max);
     let mut trajectory = Vec::with_capacity((scenario.duration_s / period) as usize + 2);
-    let mut cloud: Vec<Vec3> = Vec::with_capacity(sensor.ray_count());
+    // The union the single-cloud filter API is given (see "Several sensors").
+    let mut cloud: Vec<Vec3> =
+        Vec::with_capacity(streams.iter().map(|s| s.sensor.max_points()).sum());
     // The stack's fail-safe rules with their default timeouts, no point cap.
     let timeouts = Timeouts::default();
     let mut guard = FailSafeFilter::new(filter, timeouts, usize::MAX);
@@ -145,21 +213,44 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
             .max(Duration::from_secs_f64(2.0 * period)),
     );
     let mut fifo: VecDeque<(f64, VelocityReference)> = VecDeque::new();
-    let mut scans: u64 = 0;
+    let mut wakes: u64 = 0;
     let mut clouds: u64 = 0;
     let outage = opts.sensor_outage_s;
 
     for i in 0..steps {
         let t = i as f64 * dt;
         let now_ns = sim_clock_ns(t);
-        if t + tick_eps >= scans as f64 * period {
-            scans += 1;
-            let new_cloud = !outage.is_some_and(|(from, to)| t + tick_eps >= from && t < to);
+        if streams.iter().any(|s| s.due(t, tick_eps)) {
+            wakes += 1;
+            let delivering = !outage.is_some_and(|(from, to)| t + tick_eps >= from && t < to);
+            let mut new_cloud = false;
+            for s in streams.iter_mut().filter(|s| s.due(t, tick_eps)) {
+                s.scans += 1;
+                if delivering {
+                    s.sensor.scan(
+                        world,
+                        state.position,
+                        state.orientation,
+                        &mut s.cloud.points,
+                    );
+                    s.cloud.stamp_ns = now_ns;
+                    new_cloud = true;
+                }
+            }
             if new_cloud {
-                sensor.scan(world, state.position, state.orientation, &mut cloud);
+                cloud.clear();
+                for s in streams.iter().filter(|s| s.cloud.stamp_ns > 0) {
+                    cloud.extend_from_slice(&s.cloud.points);
+                }
+                let oldest = streams
+                    .iter()
+                    .filter(|s| s.cloud.stamp_ns > 0)
+                    .map(|s| s.cloud.stamp_ns)
+                    .min()
+                    .unwrap_or(now_ns);
                 guard.inputs.cloud = Some(CloudInfo {
                     seq: clouds,
-                    stamp_taken_ns: now_ns,
+                    stamp_taken_ns: oldest,
                     stamp_published_ns: now_ns,
                     received_ns: now_ns,
                     len: cloud.len(),
@@ -170,7 +261,7 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
             let (v_in, yaw_rate) = scenario.command_at(t);
             guard.inputs.command = Some(Timed {
                 msg: OperatorCommand {
-                    seq: scans - 1,
+                    seq: wakes - 1,
                     stamp_taken_ns: now_ns,
                     stamp_published_ns: now_ns,
                     v_in: v_in.to_array(),
@@ -181,7 +272,7 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                 received_ns: now_ns,
             });
             guard.inputs.state = Some(Timed {
-                msg: state_message(&state, scans - 1, now_ns),
+                msg: state_message(&state, wakes - 1, now_ns),
                 received_ns: now_ns,
             });
             let assessment = guard.assess(now_ns);
@@ -222,7 +313,10 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
             }
         }
         let (command, _) = hold.command_at(now_ns);
+        let z_before = state.position.z;
         state = model.step(&state, &command, dt32);
+        let (v_in_now, _) = scenario.command_at(t);
+        rec.vertical_step(v_in_now.z.abs() > COMMAND_EPS, state.position.z - z_before);
         let t_next = (i + 1) as f64 * dt;
         rec.dynamics_step(
             t_next,
@@ -243,6 +337,8 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
             params.aggregate.name().to_string()
         },
         passed: checks.iter().all(|c| c.passed),
+        expected_failure: scenario.expected_failure.as_ref().map(|x| x.reason.clone()),
+        status: crate::metrics::Status::of(&checks, scenario.expected_failure.as_ref()),
         collided: metrics.collided,
         min_clearance_m: metrics.min_clearance_m,
         final_position: metrics.final_position.to_array(),

@@ -80,6 +80,11 @@ pub struct Metrics {
     pub clamped_steps: u64,
     /// Dynamics steps run.
     pub dynamics_steps: u64,
+    /// Uncommanded vertical drift: the vertical distance flown (sum of
+    /// `|Δz|` over the dynamics steps) while the operator's command had no
+    /// vertical component (`|v_in.z|` ≤ [`COMMAND_EPS`]), m. Level flight
+    /// over ground that makes the filter climb shows here.
+    pub vertical_drift_m: f32,
 }
 
 /// Accumulates [`Metrics`] during a run.
@@ -116,6 +121,7 @@ impl Recorder {
                 filter_steps: 0,
                 clamped_steps: 0,
                 dynamics_steps: 0,
+                vertical_drift_m: 0.0,
             },
             free: (0.0, 0),
             all: (0.0, 0),
@@ -143,6 +149,14 @@ impl Recorder {
         m.final_position = position;
         m.final_velocity = velocity;
         m.final_speed_mps = speed;
+    }
+
+    /// After a dynamics step: the vertical displacement `dz` (m) of that
+    /// step, and whether the command in force asked for vertical motion.
+    pub fn vertical_step(&mut self, commanded_vertical: bool, dz: f32) {
+        if !commanded_vertical {
+            self.m.vertical_drift_m += dz.abs();
+        }
     }
 
     /// At a filter step: `v` is the vehicle velocity the filter was given
@@ -198,6 +212,10 @@ pub struct ScenarioResult {
     pub aggregate: String,
     /// Every check passed.
     pub passed: bool,
+    /// The scenario's `[expected_failure] reason`, if it is marked.
+    pub expected_failure: Option<String>,
+    /// What the suite makes of the checks and the mark.
+    pub status: Status,
     /// Ground-truth collision at some dynamics step.
     pub collided: bool,
     /// Smallest ground-truth clearance, m.
@@ -210,6 +228,60 @@ pub struct ScenarioResult {
     pub duration_s: f64,
     /// The checks, in a fixed order.
     pub checks: Vec<Check>,
+}
+
+/// A scenario's verdict in the suite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// Every check held (and the scenario is not marked).
+    Passed,
+    /// A check failed (unmarked scenario, or a check outside the mark's list).
+    Failed,
+    /// Marked `[expected_failure]` and failed exactly as described: some of
+    /// the listed checks failed, no other did. Does not fail the suite.
+    ExpectedFailure,
+    /// Marked `[expected_failure]` but every check held: the mark is out of
+    /// date (the fix landed). Fails the suite until the mark is removed.
+    UnexpectedPass,
+}
+
+impl Status {
+    /// The verdict for `checks` of a scenario with mark `expected`.
+    pub fn of(checks: &[Check], expected: Option<&crate::scenario::ExpectedFailure>) -> Status {
+        let failed: Vec<&str> = checks
+            .iter()
+            .filter(|c| !c.passed)
+            .map(|c| c.name.as_str())
+            .collect();
+        match (expected, failed.is_empty()) {
+            (None, true) => Status::Passed,
+            (None, false) => Status::Failed,
+            (Some(_), true) => Status::UnexpectedPass,
+            (Some(x), false) => {
+                if failed.iter().all(|f| x.checks.iter().any(|c| c == f)) {
+                    Status::ExpectedFailure
+                } else {
+                    Status::Failed
+                }
+            }
+        }
+    }
+
+    /// Whether the suite counts this as fine.
+    pub fn is_ok(self) -> bool {
+        matches!(self, Status::Passed | Status::ExpectedFailure)
+    }
+
+    /// Short label for tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Status::Passed => "ok",
+            Status::Failed => "FAIL",
+            Status::ExpectedFailure => "xfail",
+            Status::UnexpectedPass => "XPASS",
+        }
+    }
 }
 
 fn window<'a>(tr: &'a [Sample], w: &WindowRange) -> impl Iterator<Item = &'a Sample> + 'a {
@@ -358,6 +430,16 @@ fn motion_checks(x: &Expectations, m: &Metrics, out: &mut Vec<Check>) {
         };
         push("min_tracking_free", passed, detail);
     }
+    if let Some(req) = x.max_vertical_drift_m {
+        push(
+            "max_vertical_drift_m",
+            m.vertical_drift_m <= req,
+            format!(
+                "uncommanded vertical drift {:.3} m, allowed {req} m",
+                m.vertical_drift_m
+            ),
+        );
+    }
     if let Some(req) = x.max_ref_deviation_mps {
         push(
             "max_ref_deviation_mps",
@@ -432,6 +514,38 @@ mod tests {
         assert!((m.tracking_free.unwrap() - 0.75).abs() < 1e-6);
         assert!((m.tracking_all.unwrap() - 0.5).abs() < 1e-6);
         assert_eq!(m.filter_steps, 4);
+    }
+
+    #[test]
+    fn status_follows_the_checks_and_the_mark() {
+        let c = |name: &str, passed| Check {
+            name: name.into(),
+            passed,
+            detail: String::new(),
+        };
+        let mark = crate::scenario::ExpectedFailure {
+            reason: "climbs".into(),
+            checks: vec!["max_vertical_drift_m".into(), "speed_window[0]".into()],
+        };
+        let ok = [c("no_collision", true), c("max_vertical_drift_m", true)];
+        let drift = [c("no_collision", true), c("max_vertical_drift_m", false)];
+        let crash = [c("no_collision", false), c("max_vertical_drift_m", false)];
+        assert_eq!(Status::of(&ok, None), Status::Passed);
+        assert_eq!(Status::of(&drift, None), Status::Failed);
+        assert_eq!(Status::of(&drift, Some(&mark)), Status::ExpectedFailure);
+        assert_eq!(Status::of(&ok, Some(&mark)), Status::UnexpectedPass);
+        // A failure the mark does not name is a real one.
+        assert_eq!(Status::of(&crash, Some(&mark)), Status::Failed);
+        assert!(Status::ExpectedFailure.is_ok() && !Status::UnexpectedPass.is_ok());
+    }
+
+    #[test]
+    fn uncommanded_vertical_motion_is_summed() {
+        let mut r = Recorder::new(Vec3::ZERO, 5.0, 2.0);
+        r.vertical_step(false, 0.01);
+        r.vertical_step(false, -0.02);
+        r.vertical_step(true, 0.5);
+        assert!((r.finish().vertical_drift_m - 0.03).abs() < 1e-6);
     }
 
     #[test]

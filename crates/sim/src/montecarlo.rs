@@ -23,10 +23,23 @@
 //!   start, with an opening 1–3.5 m wide (narrower than the 2 m the vehicle
 //!   needs with its safety distance, in part) and a lintel above it.
 //!
-//! There is no ground plane: a floor 1–3 m below would sit inside the outer
-//! SEPF (height `c_o` = 5 m) on every step and push the vehicle up, which is
-//! the filter's intended behaviour near a floor but would swamp the tracking
-//! figures; real deployments crop ground returns.
+//! # Field conditions ([`WorldKind::Field`], the default)
+//! On top of the clutter above, each episode draws, from a second RNG
+//! seeded from the episode seed (so the clutter and the script are the same
+//! as in the lab world of the same seed):
+//! - a **flat ground** at an altitude of 0.8–4 m below the start (the
+//!   clutter stands on it or reaches into it);
+//! - a **sensor set** ([`SENSOR_SETS`]): a 360° lidar of 16 or 32 beams over
+//!   ±15°, the ±45° lidar of the lab, a forward depth camera pitched down,
+//!   a front + rear camera pair, or the 16-beam lidar with a downward
+//!   rangefinder;
+//! - **noise**: range noise (0–2 cm), dropout (0–5 %), spurious returns
+//!   (half the episodes, 0.2–2 per scan and sensor) and self returns (a
+//!   quarter of the episodes: four leg tips below the arms).
+//!
+//! The lab world ([`WorldKind::Lab`]) is the generator as it was before the
+//! field conditions: no ground, one ±45° lidar, clean returns; its episodes
+//! are the same, byte for byte, as those of earlier reports.
 //!
 //! **Spawn rule**: a feature is only kept if, with it added, the vehicle
 //! centre is at least `r_u + d_s + `[`MonteCarloConfig::spawn_margin_m`]
@@ -59,7 +72,153 @@ use rand::{Rng, SeedableRng};
 use sepf::{Aggregate, Params};
 
 use crate::scenario::{ModelKind, Scenario, ScenarioError};
+use crate::sensor::{SensorKind, SensorSpec};
+use crate::terrain::GroundSpec;
 use crate::world::{ObstacleSpec, ShapeKind, World};
+
+/// Stream constant mixed into the episode seed for the field draws.
+const FIELD_STREAM: u64 = 0x4649_454c_445f_3132;
+
+/// Which conditions episodes are drawn in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WorldKind {
+    /// Clutter only, no ground, one ±45° lidar, clean returns (the
+    /// generator's original conditions, kept for reproducing old reports).
+    Lab,
+    /// Clutter over a ground, a drawn sensor set, noisy returns.
+    #[default]
+    Field,
+}
+
+impl WorldKind {
+    /// The name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            WorldKind::Lab => "lab",
+            WorldKind::Field => "field",
+        }
+    }
+}
+
+/// The sensor sets of the field world, by name.
+pub const SENSOR_SETS: [&str; 6] = [
+    "lidar16",
+    "lidar32",
+    "lidar45",
+    "camera",
+    "camera_pair",
+    "lidar16_rangefinder",
+];
+
+/// A 360° spinning lidar of `beams` over ±15°, 30 m, 20 Hz (a 16- or
+/// 32-beam puck on top of the vehicle).
+pub fn lidar_15deg(beams: u32) -> SensorSpec {
+    SensorSpec {
+        kind: SensorKind::Lidar,
+        h_rays: 360,
+        v_rays: beams,
+        v_fov_deg: [-15.0, 15.0],
+        range_m: 30.0,
+        range_min_m: 0.1,
+        rate_hz: 20.0,
+        mount_offset: [0.0, 0.0, 0.1],
+        ..SensorSpec::default()
+    }
+}
+
+/// A forward depth camera (160 × 120, 87° horizontal, 10 m, 30 Hz), pitched
+/// down by `pitch_down_deg` and turned by `yaw_deg` (180: looking back).
+pub fn depth_camera(pitch_down_deg: f32, yaw_deg: f32) -> SensorSpec {
+    let forward = rotation_xy(yaw_deg) * 0.15;
+    SensorSpec {
+        kind: SensorKind::Depth,
+        width: 160,
+        height: 120,
+        fov_deg: 87.0,
+        range_m: 10.0,
+        range_min_m: 0.2,
+        rate_hz: 30.0,
+        mount_offset: [forward[0], forward[1], 0.0],
+        mount_rpy_deg: [0.0, pitch_down_deg, yaw_deg],
+        ..SensorSpec::default()
+    }
+}
+
+fn rotation_xy(yaw_deg: f32) -> glam::Vec2 {
+    glam::Vec2::from_angle(yaw_deg.to_radians())
+}
+
+/// The sensors of set `name` ([`SENSOR_SETS`]); `None` for an unknown name.
+pub fn sensor_set(name: &str) -> Option<Vec<SensorSpec>> {
+    Some(match name {
+        "lidar16" => vec![lidar_15deg(16)],
+        "lidar32" => vec![lidar_15deg(32)],
+        "lidar45" => vec![SensorSpec::lidar()],
+        "camera" => vec![depth_camera(15.0, 0.0)],
+        "camera_pair" => vec![depth_camera(15.0, 0.0), depth_camera(15.0, 180.0)],
+        "lidar16_rangefinder" => vec![lidar_15deg(16), SensorSpec::downward_rangefinder()],
+        _ => return None,
+    })
+}
+
+/// Leg tips of a small quadrotor, body FLU, m: what a sensor with a view
+/// below the arms sees of the vehicle itself.
+pub const LEG_TIPS_M: [[f32; 3]; 4] = [
+    [0.2, 0.2, -0.25],
+    [0.2, -0.2, -0.25],
+    [-0.2, 0.2, -0.25],
+    [-0.2, -0.2, -0.25],
+];
+
+/// What the field draws of an episode (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldDraw {
+    /// Altitude of the start above the ground, m.
+    pub altitude_m: f32,
+    /// Sensor set name ([`SENSOR_SETS`]).
+    pub sensor_set: &'static str,
+    /// The sensors, with the noise applied.
+    pub sensors: Vec<SensorSpec>,
+    /// Mean spurious returns per scan and sensor.
+    pub spurious_per_frame: f32,
+    /// Whether the sensors report the leg tips.
+    pub self_returns: bool,
+}
+
+fn draw_field(seed: u64, z0: f32) -> (FieldDraw, GroundSpec) {
+    let mut rng = StdRng::seed_from_u64(seed ^ FIELD_STREAM);
+    let altitude_m = round4(rng.random_range(0.8f32..4.0));
+    let set_name = SENSOR_SETS[rng.random_range(0..SENSOR_SETS.len())];
+    let noise_std_m = round4(rng.random_range(0.0f32..0.02));
+    let dropout = round4(rng.random_range(0.0f32..0.05));
+    let spurious_per_frame = if rng.random_bool(0.5) {
+        round4(rng.random_range(0.2f32..2.0))
+    } else {
+        0.0
+    };
+    let self_returns = rng.random_bool(0.25);
+    let mut sensors = sensor_set(set_name).unwrap_or_default();
+    for (i, s) in sensors.iter_mut().enumerate() {
+        s.noise_std_m = noise_std_m;
+        s.dropout = dropout;
+        s.spurious_per_frame = spurious_per_frame;
+        s.seed = seed.wrapping_add(i as u64);
+        if self_returns {
+            s.self_returns_m = LEG_TIPS_M.to_vec();
+        }
+    }
+    let ground = GroundSpec::flat(round4(z0 - altitude_m));
+    (
+        FieldDraw {
+            altitude_m,
+            sensor_set: set_name,
+            sensors,
+            spurious_per_frame,
+            self_returns,
+        },
+        ground,
+    )
+}
 
 /// Largest elevation of any scripted command above or below the horizontal,
 /// degrees (inside the default lidar's ±45° field of view).
@@ -81,6 +240,8 @@ pub struct MonteCarloConfig {
     pub features: (u32, u32),
     /// Extra gap beyond `r_u + d_s` between the start and every obstacle, m.
     pub spawn_margin_m: f32,
+    /// Lab (clutter only) or field conditions.
+    pub world: WorldKind,
 }
 
 impl Default for MonteCarloConfig {
@@ -92,6 +253,7 @@ impl Default for MonteCarloConfig {
             arena_m: 12.0,
             features: (3, 9),
             spawn_margin_m: 0.25,
+            world: WorldKind::Field,
         }
     }
 }
@@ -143,6 +305,8 @@ pub struct Episode {
     pub obstacle_feature: Vec<usize>,
     /// The script, segment by segment.
     pub segments: Vec<Segment>,
+    /// The field draws (`None` in the lab world).
+    pub field: Option<FieldDraw>,
     /// The scenario file text (re-run it with `sepf scenario run`).
     pub toml: String,
     /// The parsed scenario.
@@ -190,7 +354,18 @@ pub fn generate(cfg: &MonteCarloConfig, seed: u64, index: u64) -> Episode {
 
     let world = World::from_specs(&obstacles, Path::new(".")).expect("generated obstacles build");
     let segments = make_script(&mut rng, cfg, &obstacles, &world, start, yaw0_deg);
-    let toml = write_toml(cfg, seed, index, start, yaw0_deg, &obstacles, &segments);
+    let field = (cfg.world == WorldKind::Field).then(|| draw_field(seed, start.z));
+    let toml = write_toml(
+        cfg,
+        seed,
+        index,
+        start,
+        yaw0_deg,
+        &obstacles,
+        &segments,
+        field.as_ref(),
+    );
+    let field = field.map(|(f, _)| f);
     let file = format!("montecarlo/episode_{index:05}_seed_{seed}.toml");
     let scenario = Scenario::from_toml_str(&toml, &file, Path::new("."))
         .unwrap_or_else(|e: ScenarioError| panic!("generated scenario is invalid: {e}\n{toml}"));
@@ -200,6 +375,7 @@ pub fn generate(cfg: &MonteCarloConfig, seed: u64, index: u64) -> Episode {
         features,
         obstacle_feature,
         segments,
+        field,
         toml,
         scenario,
     }
@@ -518,6 +694,51 @@ fn make_script(
     segments
 }
 
+/// Writes one sensor as a `[sensor]` / `[[sensors]]` table body.
+fn write_sensor(s: &mut String, spec: &SensorSpec) {
+    let f3 = |a: [f32; 3]| format!("[{:?}, {:?}, {:?}]", a[0], a[1], a[2]);
+    match spec.kind {
+        SensorKind::Lidar => {
+            let _ = writeln!(
+                s,
+                "kind = \"lidar\"\nh_rays = {}\nv_rays = {}\nv_fov_deg = [{:?}, {:?}]",
+                spec.h_rays, spec.v_rays, spec.v_fov_deg[0], spec.v_fov_deg[1]
+            );
+        }
+        SensorKind::Depth => {
+            let _ = writeln!(
+                s,
+                "kind = \"depth\"\nwidth = {}\nheight = {}\nfov_deg = {:?}",
+                spec.width, spec.height, spec.fov_deg
+            );
+        }
+        SensorKind::Range => {
+            let _ = writeln!(s, "kind = \"range\"");
+        }
+    }
+    let _ = writeln!(
+        s,
+        "range_m = {:?}\nrange_min_m = {:?}\nrate_hz = {:?}\nseed = {}",
+        spec.range_m, spec.range_min_m, spec.rate_hz, spec.seed
+    );
+    let _ = writeln!(
+        s,
+        "mount_offset = {}\nmount_rpy_deg = {}",
+        f3(spec.mount_offset),
+        f3(spec.mount_rpy_deg)
+    );
+    let _ = writeln!(
+        s,
+        "noise_std_m = {:?}\ndropout = {:?}\nspurious_per_frame = {:?}",
+        spec.noise_std_m, spec.dropout, spec.spurious_per_frame
+    );
+    if !spec.self_returns_m.is_empty() {
+        let pts: Vec<String> = spec.self_returns_m.iter().map(|p| f3(*p)).collect();
+        let _ = writeln!(s, "self_returns_m = [{}]", pts.join(", "));
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn write_toml(
     cfg: &MonteCarloConfig,
     seed: u64,
@@ -526,13 +747,18 @@ fn write_toml(
     yaw0_deg: f32,
     obstacles: &[ObstacleSpec],
     segments: &[Segment],
+    field: Option<&(FieldDraw, GroundSpec)>,
 ) -> String {
     let mut s = String::new();
     let f3 = |a: [f32; 3]| format!("[{:?}, {:?}, {:?}]", a[0], a[1], a[2]);
     let _ = writeln!(s, "name = \"mc-{index:05}\"");
     let _ = writeln!(
         s,
-        "description = \"Monte Carlo episode {index} (seed {seed}): random clutter, operator aiming at obstacles\""
+        "description = \"Monte Carlo episode {index} (seed {seed}): random clutter{}, operator aiming at obstacles\"",
+        match field {
+            Some((d, _)) => format!(" over ground {:?} m below, sensors {}", d.altitude_m, d.sensor_set),
+            None => String::new(),
+        }
     );
     let _ = writeln!(s, "duration_s = {:?}", cfg.duration_s);
     let _ = writeln!(s, "\n[vehicle]\nstart = {}", f3(v3(start)));
@@ -545,10 +771,25 @@ fn write_toml(
     if let Some(a) = cfg.aggregate {
         let _ = writeln!(s, "\n[filter]\naggregate = \"{}\"", a.name());
     }
-    let _ = writeln!(
-        s,
-        "\n[sensor]\nkind = \"lidar\"\nh_rays = 180\nv_rays = 15\nv_fov_deg = [-45.0, 45.0]\nrange_m = 10.0\nrate_hz = 50.0\nseed = {seed}"
-    );
+    match field {
+        None => {
+            let _ = writeln!(
+                s,
+                "\n[sensor]\nkind = \"lidar\"\nh_rays = 180\nv_rays = 15\nv_fov_deg = [-45.0, 45.0]\nrange_m = 10.0\nrate_hz = 50.0\nseed = {seed}"
+            );
+        }
+        Some((draw, ground)) => {
+            for spec in &draw.sensors {
+                let _ = writeln!(s, "\n[[sensors]]");
+                write_sensor(&mut s, spec);
+            }
+            let _ = writeln!(
+                s,
+                "\n[ground]                # {:?} m below the start\nkind = \"flat\"\nheight_m = {:?}",
+                draw.altitude_m, ground.height_m
+            );
+        }
+    }
     for o in obstacles {
         let _ = writeln!(s, "\n[[obstacle]]");
         let shape = match o.shape {

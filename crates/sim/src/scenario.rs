@@ -21,7 +21,11 @@
 //! # [vehicle.point_mass] / [vehicle.quadrotor]: optional model parameters
 //! [filter]                         # sepf Params overrides (docs/specification.md names)
 //! aggregate = "axial"
-//! [sensor]                         # crate::sensor::SensorSpec
+//! [sensor]                         # crate::sensor::SensorSpec (one sensor), or
+//! # [[sensors]]                    # several, sensor id = position in the list
+//! [ground]                         # optional, crate::terrain::GroundSpec
+//! [ceiling]                        # optional, crate::terrain::CeilingSpec
+//! [[overhang]]                     # crate::terrain::OverhangSpec
 //! [[obstacle]]                     # crate::world::ObstacleSpec
 //! [[command]]                      # operator script, piecewise constant
 //! from_s = 0.0                     # first must be 0, strictly increasing
@@ -29,6 +33,7 @@
 //! yaw_rate_dps = 0.0               # deg/s, CCW positive
 //! [expect]                         # see `Expectations`
 //! [lockstep]                       # see `LockstepSpec`
+//! [expected_failure]               # optional, see `ExpectedFailure`
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -39,6 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{PointMassParams, QuadrotorParams, VehicleModel};
 use crate::sensor::SensorSpec;
+use crate::terrain::{CeilingSpec, GroundSpec, OverhangSpec, Terrain};
 use crate::world::{ObstacleSpec, World, WorldError};
 
 /// Scenario errors, command segments and the embedded suite are shared with
@@ -150,6 +156,10 @@ pub struct Expectations {
     /// `|v_ref - v_in|` never exceeds this over the run, m/s (the command is
     /// passed through unchanged).
     pub max_ref_deviation_mps: Option<f32>,
+    /// Uncommanded vertical drift (the vertical distance flown while the
+    /// command has no vertical component, [`crate::metrics::Metrics::vertical_drift_m`])
+    /// must not exceed this, m.
+    pub max_vertical_drift_m: Option<f32>,
 }
 
 impl Default for Expectations {
@@ -166,6 +176,7 @@ impl Default for Expectations {
             max_speed_mps: None,
             min_tracking_free: None,
             max_ref_deviation_mps: None,
+            max_vertical_drift_m: None,
         }
     }
 }
@@ -191,6 +202,21 @@ impl Default for LockstepSpec {
     }
 }
 
+/// `[expected_failure]`: the `[expect]` checks describe the *desired*
+/// behaviour, which today's filter is known not to achieve. The suite runs
+/// the scenario, reports it as an expected failure with `reason`, and treats
+/// it as a failure if it passes (so the mark is removed when the fix lands)
+/// or if a check outside `checks` fails (a new failure, not the known one).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectedFailure {
+    /// Why it fails and what fixes it (shown in the suite's output).
+    pub reason: String,
+    /// The `[expect]` check names known to fail (e.g. `max_vertical_drift_m`,
+    /// `speed_window[0]`); at least one.
+    pub checks: Vec<String>,
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawScenario {
@@ -201,7 +227,16 @@ struct RawScenario {
     vehicle: RawVehicle,
     #[serde(default)]
     filter: Params,
-    sensor: SensorSpec,
+    #[serde(default)]
+    sensor: Option<SensorSpec>,
+    #[serde(default)]
+    sensors: Vec<SensorSpec>,
+    #[serde(default)]
+    ground: Option<GroundSpec>,
+    #[serde(default)]
+    ceiling: Option<CeilingSpec>,
+    #[serde(default)]
+    overhang: Vec<OverhangSpec>,
     #[serde(default)]
     obstacle: Vec<ObstacleSpec>,
     command: Vec<CommandSegment>,
@@ -209,6 +244,8 @@ struct RawScenario {
     expect: Expectations,
     #[serde(default)]
     lockstep: LockstepSpec,
+    #[serde(default)]
+    expected_failure: Option<ExpectedFailure>,
 }
 
 /// A parsed and validated scenario, with its world built.
@@ -228,11 +265,18 @@ pub struct Scenario {
     pub vehicle: VehicleSpec,
     /// `[filter]`: the file's parameters (defaults where not given).
     pub filter: Params,
-    /// `[sensor]`.
+    /// The first sensor (`[sensor]`, or `[[sensors]]` #0): what a
+    /// single-sensor consumer such as the sensor-sim service publishes.
     pub sensor: SensorSpec,
+    /// Every sensor of the vehicle, `[sensor]` alone or the `[[sensors]]`
+    /// list; the sensor id of each is its position here.
+    pub sensors: Vec<SensorSpec>,
+    /// `[ground]`, `[ceiling]`, `[[overhang]]`.
+    pub terrain: Terrain,
     /// `[[obstacle]]`, in file order.
     pub obstacles: Vec<ObstacleSpec>,
-    /// The world built from `obstacles`.
+    /// The world: `obstacles` (indices `0..obstacles.len()`), then the
+    /// terrain's parts (ground, ceiling, overhangs).
     pub world: World,
     /// `[[command]]`, validated: first at 0, strictly increasing.
     pub commands: Vec<CommandSegment>,
@@ -240,6 +284,8 @@ pub struct Scenario {
     pub expect: Expectations,
     /// `[lockstep]`.
     pub lockstep: LockstepSpec,
+    /// `[expected_failure]`.
+    pub expected_failure: Option<ExpectedFailure>,
 }
 
 impl Scenario {
@@ -300,18 +346,64 @@ impl RawScenario {
                 format!("{} (got {})", pe.rule, pe.value),
             )
         })?;
-        self.sensor
+        let (sensors, table) = match (self.sensor, self.sensors.is_empty()) {
+            (Some(one), true) => (vec![one], "sensor"),
+            (None, false) => (self.sensors, "sensors"),
+            (Some(_), false) => {
+                return Err(field_error(
+                    "sensors",
+                    "give either one [sensor] or a [[sensors]] list, not both",
+                ))
+            }
+            (None, true) => {
+                return Err(field_error(
+                    "sensor",
+                    "missing: one [sensor] table or at least one [[sensors]] is required",
+                ))
+            }
+        };
+        let sensor_field = |i: usize, f: &str| {
+            if table == "sensor" {
+                format!("sensor.{f}")
+            } else {
+                format!("sensors[{i}].{f}")
+            }
+        };
+        for (i, s) in sensors.iter().enumerate() {
+            s.validate()
+                .map_err(|se| field_error(sensor_field(i, &se.field), se.rule))?;
+        }
+        let terrain = Terrain {
+            ground: self.ground,
+            ceiling: self.ceiling,
+            overhangs: self.overhang,
+        };
+        terrain
             .validate()
-            .map_err(|se| field_error(format!("sensor.{}", se.field), se.rule))?;
+            .map_err(|se| field_error(se.field, se.rule))?;
         for (i, o) in self.obstacle.iter().enumerate() {
             o.validate()
                 .map_err(|se| field_error(format!("obstacle[{i}].{}", se.field), se.rule))?;
         }
         check_commands(&self.command, duration)?;
-        check_lockstep(&self.lockstep, &model, self.sensor.rate_hz as f64, duration)?;
+        for (i, s) in sensors.iter().enumerate() {
+            check_lockstep(&self.lockstep, &model, s.rate_hz as f64, duration)
+                .map_err(|(f, r)| (f.replace("sensor.", &sensor_field(i, "")), r))?;
+        }
         validate_expect(&self.expect, duration)
             .map_err(|(field, rule)| field_error(format!("expect.{field}"), rule))?;
-        let world = build_world(&self.obstacle, base_dir)?;
+        if let Some(x) = &self.expected_failure {
+            if x.reason.trim().is_empty() {
+                return Err(field_error("expected_failure.reason", "must not be empty"));
+            }
+            if x.checks.is_empty() {
+                return Err(field_error(
+                    "expected_failure.checks",
+                    "name at least one [expect] check that is known to fail",
+                ));
+            }
+        }
+        let world = build_world(&self.obstacle, &terrain, base_dir)?;
         let start = Vec3::from_array(self.vehicle.start);
         let gap = world.clearance(start, self.filter.r_u);
         if gap <= 0.0 {
@@ -335,12 +427,15 @@ impl RawScenario {
                 model,
             },
             filter: self.filter,
-            sensor: self.sensor,
+            sensor: sensors[0].clone(),
+            sensors,
+            terrain,
             obstacles: self.obstacle,
             world,
             commands: self.command,
             expect: self.expect,
             lockstep: self.lockstep,
+            expected_failure: self.expected_failure,
         })
     }
 }
@@ -466,22 +561,34 @@ fn check_lockstep(
     Ok(())
 }
 
-/// The world of the `[[obstacle]]` specs, mesh files resolved against
-/// `base_dir`; a failure names the obstacle's field.
-fn build_world(obstacles: &[ObstacleSpec], base_dir: &Path) -> Result<World, FieldError> {
-    World::from_specs(obstacles, base_dir).map_err(|we| match we {
+/// The world of the `[[obstacle]]` specs followed by the terrain's parts,
+/// mesh files resolved against `base_dir`; a failure names the table's
+/// field (`obstacle[2].file`, `ground.file`).
+fn build_world(
+    obstacles: &[ObstacleSpec],
+    terrain: &Terrain,
+    base_dir: &Path,
+) -> Result<World, FieldError> {
+    let parts = terrain.to_obstacles();
+    let mut specs = obstacles.to_vec();
+    specs.extend(parts.iter().map(|(_, o)| o.clone()));
+    let table = |index: usize| match index.checked_sub(obstacles.len()) {
+        None => format!("obstacle[{index}]"),
+        Some(k) => parts[k].0.clone(),
+    };
+    World::from_specs(&specs, base_dir).map_err(|we| match we {
         WorldError::Spec { index, source } => {
-            field_error(format!("obstacle[{index}].{}", source.field), source.rule)
+            field_error(format!("{}.{}", table(index), source.field), source.rule)
         }
         WorldError::Obj { index, source } => {
-            field_error(format!("obstacle[{index}].file"), source.to_string())
+            field_error(format!("{}.file", table(index)), source.to_string())
         }
         WorldError::Mesh {
             index,
             file,
             message,
         } => field_error(
-            format!("obstacle[{index}].file"),
+            format!("{}.file", table(index)),
             format!("{}: {message}", file.display()),
         ),
     })
@@ -551,6 +658,9 @@ fn validate_expect(x: &Expectations, duration: f64) -> Result<(), (String, Strin
     }
     if !finite_nonneg(x.max_ref_deviation_mps) {
         return bad("max_ref_deviation_mps", "must be finite and >= 0");
+    }
+    if !finite_nonneg(x.max_vertical_drift_m) {
+        return bad("max_vertical_drift_m", "must be finite and >= 0");
     }
     if x.min_tracking_free.is_some_and(|v| !v.is_finite()) {
         return bad("min_tracking_free", "must be finite");

@@ -1,5 +1,8 @@
-//! Range sensors by ray casting against a [`World`]: a spinning lidar and a
-//! pinhole depth camera.
+//! Range sensors by ray casting against a [`World`]: a spinning lidar, a
+//! pinhole depth camera and a single-beam rangefinder, each with its mount
+//! on the vehicle and its coverage ([`SensorCoverage`]), plus the returns a
+//! real sensor gives that are not obstacles: spurious points (dust, rain,
+//! multipath) and self returns (the vehicle's own arms and legs).
 //!
 //! # Frames
 //! Output points are in the vehicle **body FLU** frame (x forward, y left,
@@ -18,6 +21,10 @@
 //!   degrees, never repeating 360. Elevations are evenly spaced with both ends
 //!   of `v_fov_deg` included (`v_rays = 1`: their mean). Sensor-frame direction
 //!   of azimuth `a`, elevation `e`: `(cos e cos a, cos e sin a, sin e)`.
+//!   With a partial azimuth range (`[az_min_deg, az_max_deg]` narrower than
+//!   360°) the `h_rays` are evenly spaced over it with both ends included.
+//! - **Rangefinder** (`kind = "range"`): one ray along sensor +x (mount it
+//!   with `mount_rpy_deg = [0, 90, 0]` to look straight down).
 //! - **Depth camera**: row-major image order, row 0 at the top, column 0 at
 //!   the left (+y side), looking along sensor +x. Pinhole with the horizontal
 //!   field of view `fov_deg` over `width` pixels through pixel centres; the
@@ -35,15 +42,29 @@
 //! a noisy measurement ≤ 0 gives no point. Each hit is dropped with
 //! probability `dropout`. Random draws come from a `StdRng` seeded with
 //! `seed`, in ray order, so a given seed gives the same sequence of clouds
-//! (the RNG advances from scan to scan).
+//! (the RNG advances from scan to scan). Returns nearer than `range_min_m`
+//! are not reported (a real sensor's blind zone).
+//!
+//! # Spurious and self returns
+//! After the ray returns (in ray order) come, in this order:
+//! - **spurious returns**: a Poisson-distributed number per scan with mean
+//!   `spurious_per_frame` (at most [`MAX_SPURIOUS_PER_FRAME`]), each on a
+//!   ray drawn uniformly from the sensor's rays, at a range drawn uniformly
+//!   between `range_min_m` and the ray's true hit (or `range_m` when it hits
+//!   nothing): a stray point in free space, never behind a surface. Drawn
+//!   from a second RNG seeded from `seed`, so adding them leaves the noise
+//!   and dropout draws of the same seed unchanged, and a rate of 0 draws
+//!   nothing.
+//! - **self returns**: the body-frame points `self_returns_m`, every scan,
+//!   unchanged (the parts of the vehicle this sensor sees).
 
 use glam::{Quat, Vec3};
 use parry3d::query::Ray;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, Poisson};
 use rayon::prelude::*;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::world::{rotation_from_rpy_deg, SpecError, World};
 
@@ -58,7 +79,17 @@ pub const MAX_RAYS: u64 = 1 << 22;
 /// cloud for a seed does not depend on the thread count.
 pub const PARALLEL_MIN_RAYS: usize = 16_384;
 
-/// `kind = "lidar" | "depth"`.
+/// Most spurious returns one scan can give (the Poisson draw is capped), so
+/// clouds can be sized up front.
+pub const MAX_SPURIOUS_PER_FRAME: usize = 64;
+
+/// Largest `spurious_per_frame` accepted: a mean well inside the cap.
+pub const MAX_SPURIOUS_RATE: f32 = 16.0;
+
+/// Stream constant mixed into `seed` for the spurious-return RNG.
+const SPURIOUS_STREAM: u64 = 0x5350_5552_494f_5553;
+
+/// `kind = "lidar" | "depth" | "range"`.
 #[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum SensorKind {
@@ -67,6 +98,8 @@ pub enum SensorKind {
     Lidar,
     /// Pinhole depth camera: `width × height` pixels within `fov_deg`.
     Depth,
+    /// Single-beam rangefinder along sensor +x.
+    Range,
 }
 
 /// The `[sensor]` table of a scenario file. Every field has a default
@@ -103,6 +136,41 @@ pub struct SensorSpec {
     pub mount_offset: [f32; 3],
     /// Sensor → body rotation `[roll, pitch, yaw]`, degrees, intrinsic Z-Y-X.
     pub mount_rpy_deg: [f32; 3],
+    /// Lidar: lowest azimuth, degrees (sensor frame, 0 = +x, CCW positive).
+    pub az_min_deg: f32,
+    /// Lidar: highest azimuth, degrees; `[-180, 180]` = all round.
+    pub az_max_deg: f32,
+    /// Nearest reported return, m (the blind zone; 0 = none).
+    pub range_min_m: f32,
+    /// Mean number of spurious returns per scan (Poisson), in `[0, 16]`.
+    pub spurious_per_frame: f32,
+    /// Self returns: body-FLU points (m) on the vehicle itself that this
+    /// sensor reports every scan.
+    pub self_returns_m: Vec<[f32; 3]>,
+}
+
+/// What a sensor covers, in the shape every part of sepf uses (the
+/// fail-safe layer's field-of-view rules read the same names): the mount
+/// (sensor → body FLU) and, in the sensor's own frame (x forward, y left,
+/// z up), the azimuth, elevation and range intervals a return can come from.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SensorCoverage {
+    /// Sensor origin in the body frame (FLU), m.
+    pub mount_position_m: [f32; 3],
+    /// Sensor → body rotation `[roll, pitch, yaw]`, degrees, intrinsic Z-Y-X.
+    pub mount_rpy_deg: [f32; 3],
+    /// Lowest azimuth about sensor z, degrees (0 = forward, CCW positive).
+    pub az_min_deg: f32,
+    /// Highest azimuth, degrees (`[-180, 180]` = all round).
+    pub az_max_deg: f32,
+    /// Lowest elevation, degrees (0 = horizontal, up positive).
+    pub el_min_deg: f32,
+    /// Highest elevation, degrees.
+    pub el_max_deg: f32,
+    /// Nearest return, m.
+    pub range_min_m: f32,
+    /// Farthest return, m (camera: depth along the optical axis).
+    pub range_max_m: f32,
 }
 
 impl Default for SensorSpec {
@@ -122,6 +190,11 @@ impl Default for SensorSpec {
             seed: 0,
             mount_offset: [0.0; 3],
             mount_rpy_deg: [0.0; 3],
+            az_min_deg: -180.0,
+            az_max_deg: 180.0,
+            range_min_m: 0.0,
+            spurious_per_frame: 0.0,
+            self_returns_m: Vec::new(),
         }
     }
 }
@@ -140,11 +213,67 @@ impl SensorSpec {
         }
     }
 
-    /// Number of rays per scan (= the largest possible point count).
+    /// A single-beam rangefinder looking straight down (mount pitched 90°),
+    /// 8 m, 50 Hz.
+    pub fn downward_rangefinder() -> Self {
+        SensorSpec {
+            kind: SensorKind::Range,
+            range_m: 8.0,
+            mount_rpy_deg: [0.0, 90.0, 0.0],
+            ..SensorSpec::default()
+        }
+    }
+
+    /// Number of rays per scan.
     pub fn ray_count(&self) -> u64 {
         match self.kind {
             SensorKind::Lidar => u64::from(self.h_rays) * u64::from(self.v_rays),
             SensorKind::Depth => u64::from(self.width) * u64::from(self.height),
+            SensorKind::Range => 1,
+        }
+    }
+
+    /// The largest number of points one scan can give: every ray, the
+    /// spurious cap and the self returns (size clouds with it).
+    pub fn max_points(&self) -> usize {
+        let spurious = if self.spurious_per_frame > 0.0 {
+            MAX_SPURIOUS_PER_FRAME
+        } else {
+            0
+        };
+        self.ray_count() as usize + spurious + self.self_returns_m.len()
+    }
+
+    /// True when the lidar's azimuth range is the whole circle.
+    fn all_round(&self) -> bool {
+        self.az_max_deg - self.az_min_deg >= 360.0
+    }
+
+    /// What this sensor covers (mount, azimuth, elevation, range).
+    pub fn coverage(&self) -> SensorCoverage {
+        let (az, el) = match self.kind {
+            SensorKind::Lidar => (
+                [self.az_min_deg, self.az_max_deg],
+                [self.v_fov_deg[0], self.v_fov_deg[1]],
+            ),
+            SensorKind::Depth => {
+                let half_h = 0.5 * self.fov_deg.to_radians();
+                let aspect = self.height as f32 / self.width.max(1) as f32;
+                let half_v = (half_h.tan() * aspect).atan().to_degrees();
+                let half_h = half_h.to_degrees();
+                ([-half_h, half_h], [-half_v, half_v])
+            }
+            SensorKind::Range => ([0.0, 0.0], [0.0, 0.0]),
+        };
+        SensorCoverage {
+            mount_position_m: self.mount_offset,
+            mount_rpy_deg: self.mount_rpy_deg,
+            az_min_deg: az[0],
+            az_max_deg: az[1],
+            el_min_deg: el[0],
+            el_max_deg: el[1],
+            range_min_m: self.range_min_m,
+            range_max_m: self.range_m,
         }
     }
 
@@ -170,6 +299,33 @@ impl SensorSpec {
         if !self.mount_rpy_deg.iter().all(|x| x.is_finite()) {
             return err("mount_rpy_deg", "all three must be finite");
         }
+        if !(self.range_min_m.is_finite()
+            && self.range_min_m >= 0.0
+            && self.range_min_m < self.range_m)
+        {
+            return err("range_min_m", "must be finite, >= 0 and < range_m");
+        }
+        if !(0.0..=MAX_SPURIOUS_RATE).contains(&self.spurious_per_frame) {
+            return err(
+                "spurious_per_frame",
+                "must be within [0, 16] returns per scan",
+            );
+        }
+        for (i, p) in self.self_returns_m.iter().enumerate() {
+            if !p.iter().all(|x| x.is_finite()) {
+                return Err(SpecError::new(
+                    format!("self_returns_m[{i}]"),
+                    "all three must be finite",
+                ));
+            }
+        }
+        if self.kind != SensorKind::Lidar && (self.az_min_deg != -180.0 || self.az_max_deg != 180.0)
+        {
+            return err(
+                "az_min_deg",
+                "only a lidar has an azimuth range (a camera's follows from fov_deg)",
+            );
+        }
         match self.kind {
             SensorKind::Lidar => {
                 if self.h_rays == 0 {
@@ -191,6 +347,16 @@ impl SensorSpec {
                 if self.ray_count() > MAX_RAYS {
                     return err("h_rays", "h_rays * v_rays must be <= 4194304");
                 }
+                let (a, b) = (self.az_min_deg, self.az_max_deg);
+                if !(a.is_finite() && (-180.0..=180.0).contains(&a)) {
+                    return err("az_min_deg", "must be within [-180, 180] degrees");
+                }
+                if !(b.is_finite() && (-180.0..=180.0).contains(&b) && a <= b) {
+                    return err(
+                        "az_max_deg",
+                        "must be within [-180, 180] degrees and >= az_min_deg",
+                    );
+                }
             }
             SensorKind::Depth => {
                 if self.width == 0 {
@@ -206,6 +372,7 @@ impl SensorSpec {
                     return err("width", "width * height must be <= 4194304");
                 }
             }
+            SensorKind::Range => {}
         }
         Ok(())
     }
@@ -225,6 +392,12 @@ pub struct Sensor {
     offset: Vec3,
     noise: Option<Normal<f32>>,
     rng: StdRng,
+    /// Count of spurious returns per scan (`None`: rate 0, nothing drawn).
+    spurious: Option<Poisson<f64>>,
+    /// The spurious returns' own RNG (see the module docs).
+    spurious_rng: StdRng,
+    /// Self returns, body FLU, m.
+    self_returns: Vec<Vec3>,
     /// Per-ray ray lengths of the last scan (NaN: no hit), reused.
     hits: Vec<f32>,
 }
@@ -249,8 +422,20 @@ impl Sensor {
                     let (se, ce) = el.sin_cos();
                     for i in 0..spec.h_rays {
                         // f64 for the angle so large h_rays stay evenly spaced.
-                        let az =
-                            (std::f64::consts::TAU * f64::from(i) / f64::from(spec.h_rays)) as f32;
+                        let az = if spec.all_round() {
+                            (std::f64::consts::TAU * f64::from(i) / f64::from(spec.h_rays)) as f32
+                        } else {
+                            let (a, b) = (
+                                f64::from(spec.az_min_deg.to_radians()),
+                                f64::from(spec.az_max_deg.to_radians()),
+                            );
+                            let f = if spec.h_rays == 1 {
+                                0.5
+                            } else {
+                                f64::from(i) / f64::from(spec.h_rays - 1)
+                            };
+                            (a + (b - a) * f) as f32
+                        };
                         let (sa, ca) = az.sin_cos();
                         let d = Vec3::new(ce * ca, ce * sa, se);
                         dirs.push((mount * d).normalize());
@@ -272,7 +457,19 @@ impl Sensor {
                     }
                 }
             }
+            SensorKind::Range => {
+                dirs.push((mount * Vec3::X).normalize());
+                stretch.push(1.0);
+            }
         }
+        let spurious = if spec.spurious_per_frame > 0.0 {
+            Some(
+                Poisson::new(f64::from(spec.spurious_per_frame))
+                    .map_err(|_| SpecError::new("spurious_per_frame", "must be > 0"))?,
+            )
+        } else {
+            None
+        };
         let noise = if spec.noise_std_m > 0.0 {
             Some(
                 Normal::new(0.0, spec.noise_std_m)
@@ -288,6 +485,13 @@ impl Sensor {
             offset: Vec3::from_array(spec.mount_offset),
             noise,
             rng: StdRng::seed_from_u64(spec.seed),
+            spurious,
+            spurious_rng: StdRng::seed_from_u64(spec.seed ^ SPURIOUS_STREAM),
+            self_returns: spec
+                .self_returns_m
+                .iter()
+                .map(|p| Vec3::from_array(*p))
+                .collect(),
             hits: vec![f32::NAN; n],
         })
     }
@@ -313,9 +517,21 @@ impl Sensor {
         self.offset
     }
 
-    /// Restarts the noise/dropout RNG from `seed`.
+    /// The sensor's coverage (see [`SensorSpec::coverage`]).
+    pub fn coverage(&self) -> SensorCoverage {
+        self.spec.coverage()
+    }
+
+    /// The largest number of points one scan can give.
+    pub fn max_points(&self) -> usize {
+        self.spec.max_points()
+    }
+
+    /// Restarts the noise/dropout RNG (and the spurious returns' RNG) from
+    /// `seed`.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = StdRng::seed_from_u64(seed);
+        self.spurious_rng = StdRng::seed_from_u64(seed ^ SPURIOUS_STREAM);
     }
 
     /// Casts every ray from the vehicle pose (`position` world ENU, m;
@@ -330,6 +546,31 @@ impl Sensor {
         }
         for i in 0..self.hits.len() {
             if let Some(t) = self.measure(i) {
+                out.push(self.offset + self.dirs[i] * t);
+            }
+        }
+        self.add_spurious(out);
+        out.extend_from_slice(&self.self_returns);
+    }
+
+    /// Appends this scan's spurious returns (see the module docs).
+    fn add_spurious(&mut self, out: &mut Vec<Vec3>) {
+        let Some(poisson) = &self.spurious else {
+            return;
+        };
+        let count = (poisson.sample(&mut self.spurious_rng) as usize).min(MAX_SPURIOUS_PER_FRAME);
+        let near = self.spec.range_min_m;
+        for _ in 0..count {
+            let i = self.spurious_rng.random_range(0..self.dirs.len());
+            let hit = self.hits[i];
+            let far = if hit.is_nan() {
+                self.spec.range_m * self.stretch[i]
+            } else {
+                hit
+            };
+            let near = near * self.stretch[i];
+            if far > near {
+                let t = self.spurious_rng.random_range(near..far);
                 out.push(self.offset + self.dirs[i] * t);
             }
         }
@@ -401,7 +642,8 @@ impl Sensor {
             Some(normal) => t + normal.sample(&mut self.rng) * self.stretch[i],
             None => t,
         };
-        (t > 0.0).then_some(t)
+        // The blind zone is in the measured quantity (depth for a camera).
+        (t > 0.0 && t >= self.spec.range_min_m * self.stretch[i]).then_some(t)
     }
 }
 

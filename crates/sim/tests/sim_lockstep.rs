@@ -281,14 +281,18 @@ fn result_json_has_the_architecture_shape() {
             "checks",
             "collided",
             "duration_s",
+            "expected_failure",
             "file",
             "final_position",
             "final_speed_mps",
             "min_clearance_m",
             "name",
-            "passed"
+            "passed",
+            "status"
         ]
     );
+    assert_eq!(obj["status"], "passed");
+    assert!(obj["expected_failure"].is_null());
     assert_eq!(obj["file"], "test.toml");
     assert_eq!(obj["final_position"].as_array().unwrap().len(), 3);
     assert!((obj["duration_s"].as_f64().unwrap() - 10.0).abs() < 1e-9);
@@ -297,4 +301,73 @@ fn result_json_has_the_architecture_shape() {
         k.sort_unstable();
         assert_eq!(k, ["detail", "name", "passed"]);
     }
+}
+
+/// One sensor written as a one-element `[[sensors]]` list is the same run
+/// as the `[sensor]` table, bit for bit (the multi-sensor path adds
+/// nothing for one sensor).
+#[test]
+fn one_sensor_as_a_list_is_the_single_sensor_run() {
+    let single = builtin("head_on.toml");
+    let listed = single.replace("[sensor]", "[[sensors]]");
+    assert_ne!(single, listed);
+    let a = simulate(&parse(single), &RunOptions::default());
+    let b = simulate(&parse(&listed), &RunOptions::default());
+    assert_eq!(bits(&a.trajectory), bits(&b.trajectory));
+    assert_eq!(a.metrics, b.metrics);
+}
+
+/// Two sensors at different rates: each scans on its own clock, the filter
+/// gets their concatenation at the union of the scan instants, and the run
+/// is deterministic.
+#[test]
+fn two_sensors_scan_on_their_own_clocks_into_one_union() {
+    let text =
+        builtin("camera_pair_backwards.toml").replacen("rate_hz = 30.0", "rate_hz = 20.0", 1);
+    let s = parse(&text);
+    assert_eq!(s.sensors.len(), 2);
+    let a = simulate(&s, &RunOptions::default());
+    let b = simulate(&s, &RunOptions::default());
+    assert_eq!(bits(&a.trajectory), bits(&b.trajectory));
+    // Scan instants of 20 Hz and 30 Hz over 16 s: k/20 and k/30 s, of which
+    // those at multiples of 0.1 s coincide: 320 + 480 - 160 wake-ups.
+    assert_eq!(a.metrics.filter_steps, 640);
+    // The front camera (sensor 0) looks at empty space: every point of the
+    // union is the rear camera's (sensor 1), and without it there are none.
+    assert!(a.trajectory.iter().any(|t| t.points > 0));
+    let front_only = simulate(
+        &parse(builtin("camera_backwards.toml")),
+        &RunOptions::default(),
+    );
+    // (until it has flown through the wall and looks at its back face)
+    assert!(front_only
+        .trajectory
+        .iter()
+        .filter(|t| t.position.x > -5.5)
+        .all(|t| t.points == 0));
+    // Flying backwards, the rear camera's points stop it short of the wall.
+    assert!(!a.metrics.collided);
+    assert!(
+        a.metrics.final_position.x > -7.6,
+        "{}",
+        a.metrics.final_position
+    );
+}
+
+/// Level flight over ground with no vertical command: every metre the
+/// filter climbs counts as uncommanded vertical drift; a commanded climb
+/// does not.
+#[test]
+fn vertical_drift_counts_only_uncommanded_vertical_motion() {
+    let climb =
+        parse(&builtin("head_on.toml").replace("v = [2.0, 0.0, 0.0]", "v = [0.0, 0.0, 0.5]"));
+    let run = simulate(&climb, &RunOptions::default());
+    assert!(run.metrics.final_position.z > 10.0);
+    assert_eq!(run.metrics.vertical_drift_m, 0.0);
+    let level = simulate(&parse(builtin("head_on.toml")), &RunOptions::default());
+    assert!(
+        level.metrics.vertical_drift_m < 1e-3,
+        "{}",
+        level.metrics.vertical_drift_m
+    );
 }

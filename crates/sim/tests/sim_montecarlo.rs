@@ -8,8 +8,12 @@ use sepf::Params;
 use sepf_sim::montecarlo::{
     episode, generate, ray_hits_obstacle, Intent, MonteCarloConfig, MAX_COMMAND_ELEVATION_DEG,
 };
+use std::path::Path;
+
+use sepf_sim::montecarlo::{WorldKind, SENSOR_SETS};
 use sepf_sim::scenario::ModelKind;
-use sepf_sim::VehicleModel;
+use sepf_sim::terrain::GroundKind;
+use sepf_sim::{VehicleModel, World};
 
 const SEEDS: u64 = 300;
 
@@ -39,8 +43,10 @@ fn vehicle_never_spawns_inside_or_near_an_obstacle() {
         let e = generate(&cfg, seed, seed);
         let s = &e.scenario;
         assert!(!s.obstacles.is_empty(), "seed {seed}: empty world");
-        // Distance from the vehicle centre to the nearest surface.
-        let d = s.world.clearance(s.vehicle.start, 0.0);
+        // Distance from the vehicle centre to the nearest clutter surface
+        // (the ground is drawn 0.8-4 m below, on purpose nearer).
+        let clutter = World::from_specs(&s.obstacles, Path::new(".")).unwrap();
+        let d = clutter.clearance(s.vehicle.start, 0.0);
         worst = worst.min(d);
         assert!(
             d >= p.r_u + p.d_s,
@@ -137,4 +143,53 @@ fn quadrotor_option_and_duration_are_written() {
     ));
     assert_eq!(e.scenario.duration_s, 7.5);
     assert!(e.scenario.commands.iter().all(|c| c.from_s < 7.5));
+}
+
+/// The field world adds ground, sensors and noise from its own RNG stream:
+/// the clutter and the script of a seed are those of the lab world, the
+/// ground is 0.8-4 m below the start, and every sensor set and noise kind
+/// shows up. The lab world keeps the original single `[sensor]` file.
+#[test]
+fn field_draws_ground_sensors_and_noise_over_the_lab_clutter() {
+    let field = MonteCarloConfig::default();
+    assert_eq!(field.world, WorldKind::Field);
+    let lab = MonteCarloConfig {
+        world: WorldKind::Lab,
+        ..field
+    };
+    let mut sets = BTreeSet::new();
+    let (mut spurious, mut legs, mut altitudes) = (0, 0, Vec::new());
+    for seed in 0..SEEDS {
+        let f = generate(&field, seed, seed);
+        let l = generate(&lab, seed, seed);
+        assert_eq!(f.scenario.obstacles, l.scenario.obstacles, "seed {seed}");
+        assert_eq!(f.scenario.commands, l.scenario.commands, "seed {seed}");
+        assert!(l.field.is_none() && l.scenario.terrain.is_empty());
+        assert!(l.toml.contains("\n[sensor]\n") && !l.toml.contains("[ground]"));
+        let draw = f.field.as_ref().unwrap();
+        let g = f.scenario.terrain.ground.as_ref().unwrap();
+        assert_eq!(g.kind, GroundKind::Flat);
+        let alt = f.scenario.vehicle.start.z - g.height_m;
+        assert!((0.8..=4.0001).contains(&alt), "seed {seed}: altitude {alt}");
+        assert!((alt - draw.altitude_m).abs() < 1e-3);
+        altitudes.push(alt);
+        assert_eq!(f.scenario.sensors.len(), draw.sensors.len());
+        assert_eq!(
+            f.scenario.sensors, draw.sensors,
+            "the file says what was drawn"
+        );
+        sets.insert(draw.sensor_set);
+        spurious += usize::from(draw.spurious_per_frame > 0.0);
+        legs += usize::from(draw.self_returns);
+    }
+    assert_eq!(sets.len(), SENSOR_SETS.len(), "{sets:?}");
+    assert!(
+        spurious > SEEDS as usize / 4 && legs > SEEDS as usize / 8,
+        "{spurious} {legs}"
+    );
+    altitudes.sort_by(f32::total_cmp);
+    assert!(
+        altitudes[0] < 1.2 && altitudes[altitudes.len() - 1] > 3.6,
+        "{altitudes:?}"
+    );
 }

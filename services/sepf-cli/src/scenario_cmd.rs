@@ -14,6 +14,13 @@
 //!   obstacle inside an outer SEPF and over all steps with a command). Exit 1
 //!   when an episode collided. The JSON holds no wall-clock times, so one
 //!   seed always gives the same file.
+//!   `--world field` (the default) draws ground, sensor sets and noise;
+//!   `--world lab` the clutter-only conditions of earlier reports. The
+//!   uncommanded vertical drift (p50, p99, max over episodes) is reported
+//!   beside the clearance. `--shard K/N` runs the K-th of N equal slices of
+//!   the episodes (its JSON names the shard); `merge` joins the N parts into
+//!   the report one run gives, byte for byte.
+//! - `merge PART...`: joins shard reports (see `random`).
 //! - `compare`: every rule (`axial`, `extremal`, `sum`, `mean`, and `none` =
 //!   no filter) on the built-in suite and on the same Monte Carlo episodes;
 //!   prints a Markdown table.
@@ -30,11 +37,11 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 use sepf::Aggregate;
-use sepf_sim::montecarlo::{self, quantile, MonteCarloConfig};
+use sepf_sim::montecarlo::{self, quantile, MonteCarloConfig, WorldKind};
 use sepf_sim::resolve::load_scenario_arg;
 use sepf_sim::scenario::ModelKind;
-use sepf_sim::{builtin_scenarios, simulate, Run, RunOptions, Scenario, ScenarioResult};
-use serde::Serialize;
+use sepf_sim::{builtin_scenarios, simulate, Run, RunOptions, Scenario, ScenarioResult, Status};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::plot;
 
@@ -115,12 +122,66 @@ impl ModelArg {
     }
 }
 
+/// `--world` of `scenario random` and `compare`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorldArg {
+    /// Ground, a drawn sensor set, noisy returns (the real conditions).
+    Field,
+    /// Clutter only: no ground, one ±45° lidar, clean returns (earlier reports).
+    Lab,
+}
+
+impl WorldArg {
+    fn kind(self) -> WorldKind {
+        match self {
+            WorldArg::Field => WorldKind::Field,
+            WorldArg::Lab => WorldKind::Lab,
+        }
+    }
+}
+
+/// `--shard K/N`: the K-th (1-based) of N slices of the episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 1-based shard number.
+    pub k: u64,
+    /// Number of shards.
+    pub n: u64,
+}
+
+impl Shard {
+    /// The episode indices of this shard out of `count`: contiguous, the
+    /// N slices cover `0..count` once.
+    pub fn range(self, count: u64) -> std::ops::Range<u64> {
+        let cut = |i: u64| (u128::from(count) * u128::from(i) / u128::from(self.n)) as u64;
+        cut(self.k - 1)..cut(self.k)
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Shard, String> {
+        let bad = || format!("`{s}`: must be K/N with 1 <= K <= N, e.g. 2/8");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (k, n): (u64, u64) = (
+            k.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if k == 0 || n == 0 || k > n {
+            return Err(bad());
+        }
+        Ok(Shard { k, n })
+    }
+}
+
 #[derive(Debug, clap::Subcommand)]
 pub enum ScenarioCmd {
     /// Run scenario files (default: the built-in suite) in lockstep.
     Run(RunArgs),
     /// Monte Carlo: random cluttered worlds, an operator who aims at obstacles.
     Random(RandomArgs),
+    /// Join the JSON reports of `random --shard K/N` runs into one report.
+    Merge(MergeArgs),
     /// Every rule (and no filter) on the suite and on Monte Carlo episodes:
     /// a Markdown table.
     Compare(CompareArgs),
@@ -190,6 +251,23 @@ pub struct RandomArgs {
     /// Fewer progress lines on stderr (collisions only).
     #[arg(long, short)]
     pub quiet: bool,
+    /// Conditions: field (ground, sensor sets, noise) or lab (clutter only).
+    #[arg(long, value_enum, default_value = "field")]
+    pub world: WorldArg,
+    /// Run only the K-th of N equal slices of the episodes (1-based), e.g.
+    /// 2/8; join the N reports with `sepf scenario merge`.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<Shard>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// The `--json` reports of every shard of one sweep (any order).
+    #[arg(value_name = "PART", required = true)]
+    pub parts: Vec<PathBuf>,
+    /// Write the merged report as JSON to this file (`-`: stdout).
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -212,6 +290,9 @@ pub struct CompareArgs {
     /// Worker threads (0: one per core).
     #[arg(long, value_name = "T", default_value_t = 0)]
     pub threads: usize,
+    /// Conditions of the Monte Carlo episodes.
+    #[arg(long, value_enum, default_value = "field")]
+    pub world: WorldArg,
 }
 
 /// Entry point of `sepf scenario ...`.
@@ -219,6 +300,7 @@ pub fn run(cmd: ScenarioCmd) -> ExitCode {
     let (threads, result) = match cmd {
         ScenarioCmd::Run(a) => (a.threads, Box::new(move || run_files(a)) as Job),
         ScenarioCmd::Random(a) => (a.threads, Box::new(move || run_random(a)) as Job),
+        ScenarioCmd::Merge(a) => (1, Box::new(move || run_merge(a)) as Job),
         ScenarioCmd::Compare(a) => (a.threads, Box::new(move || run_compare(a)) as Job),
     };
     let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
@@ -248,6 +330,10 @@ struct RunSummary {
     total: usize,
     passed: usize,
     collisions: usize,
+    /// Marked `[expected_failure]` and failing as described.
+    expected_failures: usize,
+    /// Marked but passing: the mark is out of date (fails the run).
+    unexpected_passes: usize,
 }
 
 fn load_all(files: &[String]) -> Result<Vec<Scenario>, String> {
@@ -349,6 +435,14 @@ fn run_files(a: RunArgs) -> ExitCode {
         total: results.len(),
         passed: results.iter().filter(|r| r.passed).count(),
         collisions: results.iter().filter(|r| r.collided).count(),
+        expected_failures: results
+            .iter()
+            .filter(|r| r.status == Status::ExpectedFailure)
+            .count(),
+        unexpected_passes: results
+            .iter()
+            .filter(|r| r.status == Status::UnexpectedPass)
+            .count(),
     };
     let table = run_table(&results, &summary);
     let json_to_stdout = a.json.as_deref() == Some(Path::new("-"));
@@ -367,7 +461,7 @@ fn run_files(a: RunArgs) -> ExitCode {
             return fail(&e);
         }
     }
-    if results.iter().all(|r| r.passed) {
+    if results.iter().all(|r| r.status.is_ok()) {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)
@@ -375,10 +469,12 @@ fn run_files(a: RunArgs) -> ExitCode {
 }
 
 fn verdict(r: &ScenarioResult) -> &'static str {
-    match (r.passed, r.collided) {
-        (true, _) => "ok",
-        (false, true) => "FAILED (collision)",
-        (false, false) => "FAILED",
+    match (r.status, r.collided) {
+        (Status::Passed, _) => "ok",
+        (Status::ExpectedFailure, _) => "expected failure",
+        (Status::UnexpectedPass, _) => "UNEXPECTED PASS (remove its [expected_failure])",
+        (Status::Failed, true) => "FAILED (collision)",
+        (Status::Failed, false) => "FAILED",
     }
 }
 
@@ -400,7 +496,7 @@ fn run_table(results: &[ScenarioResult], s: &RunSummary) -> String {
             "{:<w$}  {:<8}  {:<6}  {:>9}  {:>10.3}  {:>8.3}  [{:.2}, {:.2}, {:.2}]\n",
             r.name,
             r.aggregate,
-            if r.passed { "ok" } else { "FAIL" },
+            r.status.label(),
             if r.collided { "yes" } else { "no" },
             r.min_clearance_m,
             r.final_speed_mps,
@@ -408,19 +504,37 @@ fn run_table(results: &[ScenarioResult], s: &RunSummary) -> String {
             p[1],
             p[2],
         );
+        if let Some(reason) = &r.expected_failure {
+            out += &format!("    expected to fail until #12's filter amendment: {reason}\n");
+        }
         for c in r.checks.iter().filter(|c| !c.passed) {
             out += &format!("    failed {}: {}\n", c.name, c.detail);
         }
+        if r.status == Status::UnexpectedPass {
+            out += "    every check holds: the [expected_failure] mark is out of date\n";
+        }
     }
     out += &format!(
-        "{} of {} passed, {} with a collision\n",
-        s.passed, s.total, s.collisions
+        "{} of {} passed, {} with a collision, {} expected failures, {} unexpected passes\n",
+        s.passed, s.total, s.collisions, s.expected_failures, s.unexpected_passes
     );
     out
 }
 
+/// A clearance read back from a report: `null` is how JSON writes the
+/// `+∞` of a world with nothing in it.
+fn f32_or_infinity<'de, D: Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+    Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::INFINITY))
+}
+
+/// A time rounded to the microsecond: a decimal that reads back to the
+/// same `f64`, so a merged report equals a single run byte for byte.
+fn micros(t: f64) -> f64 {
+    (t * 1e6).round() / 1e6
+}
+
 /// One Monte Carlo episode's outcome.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodeOutcome {
     /// Episode index (0-based).
     pub index: u64,
@@ -431,9 +545,13 @@ pub struct EpisodeOutcome {
     /// First contact, s.
     pub first_collision_t_s: Option<f64>,
     /// Smallest clearance between vehicle sphere and obstacles, m.
+    #[serde(deserialize_with = "f32_or_infinity")]
     pub min_clearance_m: f32,
     /// When it occurred, s.
     pub min_clearance_t_s: f64,
+    /// Uncommanded vertical drift: vertical distance flown while the
+    /// command had no vertical component, m.
+    pub vertical_drift_m: f32,
     /// Tracking with no obstacle inside an outer SEPF (`None`: no such step).
     pub tracking_free: Option<f32>,
     /// Tracking over every step with a command.
@@ -443,13 +561,25 @@ pub struct EpisodeOutcome {
     /// Final position, world ENU, m.
     pub final_position: [f32; 3],
     /// Features of the world.
-    pub features: Vec<&'static str>,
-    /// Obstacles in the world.
+    pub features: Vec<String>,
+    /// Obstacles in the world (the clutter, not the ground).
     pub obstacles: usize,
+    /// Field world: the sensor set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor_set: Option<String>,
+    /// Field world: the start's altitude above the ground, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub altitude_m: Option<f32>,
+    /// Field world: mean spurious returns per scan and sensor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spurious_per_frame: Option<f32>,
+    /// Field world: whether the sensors saw the vehicle's own legs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub self_returns: Option<bool>,
 }
 
 /// Aggregate figures over episodes.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MonteCarloSummary {
     /// `axial`, ..., or `none`.
     pub aggregate: String,
@@ -461,6 +591,8 @@ pub struct MonteCarloSummary {
     pub model: String,
     /// Simulated seconds per episode.
     pub duration_s: f64,
+    /// `field` or `lab`.
+    pub world: String,
     /// Collisions: how many and which episodes.
     pub collisions: Collisions,
     /// Distribution over episodes of each episode's minimum clearance, m.
@@ -470,10 +602,20 @@ pub struct MonteCarloSummary {
     pub tracking_free: Tracking,
     /// The same over every step with a command.
     pub tracking_all: Tracking,
+    /// Distribution over episodes of the uncommanded vertical drift, m.
+    pub vertical_drift_m: Spread,
+}
+
+/// The upper order statistics of a quantity that should stay small.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct Spread {
+    pub p50: f32,
+    pub p99: f32,
+    pub max: f32,
 }
 
 /// How many episodes collided, and which.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Collisions {
     /// Number of episodes with a collision.
     pub count: usize,
@@ -482,7 +624,7 @@ pub struct Collisions {
 }
 
 /// Order statistics of a quantity over episodes.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Distribution {
     pub min: f32,
     pub p1: f32,
@@ -491,7 +633,7 @@ pub struct Distribution {
 }
 
 /// A mean over the episodes that have the quantity.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Tracking {
     /// Mean (NaN → null when no episode has it).
     pub mean: Option<f32>,
@@ -499,16 +641,29 @@ pub struct Tracking {
     pub episodes: usize,
 }
 
-fn summarise(
-    rule: Rule,
-    count: u64,
-    seed: u64,
-    model: ModelArg,
-    duration_s: f64,
-    outcomes: &[EpisodeOutcome],
-) -> MonteCarloSummary {
+/// What a Monte Carlo sweep was run with: the figures of two reports can
+/// only be joined when these agree.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepConfig {
+    /// Rule name.
+    pub aggregate: String,
+    /// Episodes in the whole sweep.
+    pub count: u64,
+    /// Base seed.
+    pub seed: u64,
+    /// Vehicle model name.
+    pub model: String,
+    /// Simulated seconds per episode.
+    pub duration_s: f64,
+    /// `field` or `lab`.
+    pub world: String,
+}
+
+fn summarise(cfg: &SweepConfig, outcomes: &[EpisodeOutcome]) -> MonteCarloSummary {
     let mut gaps: Vec<f32> = outcomes.iter().map(|o| o.min_clearance_m).collect();
     gaps.sort_by(f32::total_cmp);
+    let mut drift: Vec<f32> = outcomes.iter().map(|o| o.vertical_drift_m).collect();
+    drift.sort_by(f32::total_cmp);
     let mean = |f: &dyn Fn(&EpisodeOutcome) -> Option<f32>| {
         let v: Vec<f64> = outcomes.iter().filter_map(f).map(f64::from).collect();
         Tracking {
@@ -522,11 +677,12 @@ fn summarise(
         .map(|o| o.index)
         .collect();
     MonteCarloSummary {
-        aggregate: rule.name().to_string(),
-        count,
-        seed,
-        model: model.name().to_string(),
-        duration_s,
+        aggregate: cfg.aggregate.clone(),
+        count: cfg.count,
+        seed: cfg.seed,
+        model: cfg.model.clone(),
+        duration_s: cfg.duration_s,
+        world: cfg.world.clone(),
         collisions: Collisions {
             count: collided.len(),
             episodes: collided,
@@ -539,6 +695,11 @@ fn summarise(
         },
         tracking_free: mean(&|o| o.tracking_free),
         tracking_all: mean(&|o| o.tracking_all),
+        vertical_drift_m: Spread {
+            p50: quantile(&drift, 0.5),
+            p99: quantile(&drift, 0.99),
+            max: quantile(&drift, 1.0),
+        },
     }
 }
 
@@ -548,30 +709,38 @@ fn outcome(e: &montecarlo::Episode, run: &Run) -> EpisodeOutcome {
         index: e.index,
         seed: e.seed,
         collided: m.collided,
-        first_collision_t_s: m.first_collision_t_s,
+        first_collision_t_s: m.first_collision_t_s.map(micros),
         min_clearance_m: m.min_clearance_m,
-        min_clearance_t_s: m.min_clearance_t_s,
+        min_clearance_t_s: micros(m.min_clearance_t_s),
+        vertical_drift_m: m.vertical_drift_m,
         tracking_free: m.tracking_free,
         tracking_all: m.tracking_all,
         max_speed_mps: m.max_speed_mps,
         final_position: m.final_position.to_array(),
-        features: e.features.clone(),
+        features: e.features.iter().map(|f| f.to_string()).collect(),
         obstacles: e.scenario.obstacles.len(),
+        sensor_set: e.field.as_ref().map(|f| f.sensor_set.to_string()),
+        altitude_m: e.field.as_ref().map(|f| f.altitude_m),
+        spurious_per_frame: e.field.as_ref().map(|f| f.spurious_per_frame),
+        self_returns: e.field.as_ref().map(|f| f.self_returns),
     }
 }
 
+/// Generates the episodes with indices in `range` of a sweep.
 fn generate_episodes(
-    count: u64,
+    range: std::ops::Range<u64>,
     seed: u64,
     model: ModelArg,
     duration: f64,
+    world: WorldArg,
 ) -> Vec<montecarlo::Episode> {
     let cfg = MonteCarloConfig {
         duration_s: duration,
         model: model.kind(),
+        world: world.kind(),
         ..MonteCarloConfig::default()
     };
-    (0..count)
+    range
         .into_par_iter()
         .map(|i| montecarlo::episode(&cfg, seed, i))
         .collect()
@@ -600,7 +769,9 @@ fn run_random(a: RandomArgs) -> ExitCode {
     let rule = a.aggregate.unwrap_or(Rule::Filter(Aggregate::Axial));
     let opts = Rule::options(Some(rule), None);
     let t0 = Instant::now();
-    let episodes = generate_episodes(a.count, a.seed, a.model, a.duration);
+    let range = a.shard.map_or(0..a.count, |s| s.range(a.count));
+    let first = range.start;
+    let episodes = generate_episodes(range, a.seed, a.model, a.duration, a.world);
     let every = progress_every(episodes.len());
     let quiet = a.quiet;
     let outcomes: Vec<EpisodeOutcome> = par_run(
@@ -620,14 +791,24 @@ fn run_random(a: RandomArgs) -> ExitCode {
                     o.min_clearance_m
                 );
             } else if !quiet && (k % every == 0 || k == n) {
+                let elapsed = t0.elapsed().as_secs_f64();
+                let left = elapsed / k as f64 * (n - k) as f64;
                 eprintln!(
-                    "[{k}/{n}] {} … ok, min gap {:.3} m ({secs:.1} s)",
+                    "[{k}/{n}] {} … ok, min gap {:.3} m ({secs:.1} s; {elapsed:.0} s elapsed, about {left:.0} s left)",
                     e.scenario.name, o.min_clearance_m
                 );
             }
         },
     );
-    let summary = summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes);
+    let cfg = SweepConfig {
+        aggregate: rule.name().to_string(),
+        count: a.count,
+        seed: a.seed,
+        model: a.model.name().to_string(),
+        duration_s: a.duration,
+        world: a.world.kind().name().to_string(),
+    };
+    let summary = summarise(&cfg, &outcomes);
     eprintln!(
         "{} episodes in {:.1} s of wall time",
         outcomes.len(),
@@ -635,7 +816,7 @@ fn run_random(a: RandomArgs) -> ExitCode {
     );
 
     for o in outcomes.iter().filter(|o| o.collided || a.all) {
-        let e = &episodes[o.index as usize];
+        let e = &episodes[(o.index - first) as usize];
         if let Some(dir) = &a.save_failures {
             let path = dir.join(format!("{}.toml", e.scenario.name));
             if let Err(err) = write_out(&path, &e.toml) {
@@ -654,22 +835,57 @@ fn run_random(a: RandomArgs) -> ExitCode {
         }
     }
 
-    let report = random_report(&summary);
-    if a.json.as_deref() == Some(Path::new("-")) {
+    write_random_report(&summary, a.shard, &outcomes, a.json.as_deref())
+}
+
+/// The `--json` document of `scenario random` (and of `merge`): the
+/// summary's fields, the shard (only in a shard's report), the episodes.
+#[derive(Serialize)]
+struct RandomDoc<'a> {
+    #[serde(flatten)]
+    summary: &'a MonteCarloSummary,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shard: Option<Shard>,
+    episodes: &'a [EpisodeOutcome],
+}
+
+/// A report read back by `merge`: the sweep it belongs to, its shard and
+/// its episodes (the summary is recomputed from them).
+#[derive(Deserialize)]
+struct PartDoc {
+    #[serde(flatten)]
+    config: SweepConfig,
+    shard: Option<Shard>,
+    episodes: Vec<EpisodeOutcome>,
+}
+
+/// Prints the text report, writes the JSON; exit 1 when an episode collided.
+fn write_random_report(
+    summary: &MonteCarloSummary,
+    shard: Option<Shard>,
+    outcomes: &[EpisodeOutcome],
+    json: Option<&Path>,
+) -> ExitCode {
+    let mut report = random_report(summary);
+    if let Some(s) = shard {
+        report = format!(
+            "shard {}/{} (episodes {:?}): join the {} reports with `sepf scenario merge`\n{report}",
+            s.k,
+            s.n,
+            s.range(summary.count),
+            s.n
+        );
+    }
+    if json == Some(Path::new("-")) {
         eprint!("{report}");
     } else {
         print!("{report}");
     }
-    if let Some(path) = &a.json {
-        #[derive(Serialize)]
-        struct Doc<'a> {
-            #[serde(flatten)]
-            summary: &'a MonteCarloSummary,
-            episodes: &'a [EpisodeOutcome],
-        }
-        let text = serde_json::to_string_pretty(&Doc {
-            summary: &summary,
-            episodes: &outcomes,
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&RandomDoc {
+            summary,
+            shard,
+            episodes: outcomes,
         })
         .expect("report serialises");
         if let Err(e) = write_out(path, &text) {
@@ -683,6 +899,81 @@ fn run_random(a: RandomArgs) -> ExitCode {
     }
 }
 
+/// `sepf scenario merge`: the parts must be the N shards of one sweep (same
+/// configuration, each shard once); the episodes are joined in index order
+/// and summarised as one run would be.
+fn run_merge(a: MergeArgs) -> ExitCode {
+    match merge_parts(&a.parts) {
+        Ok((summary, outcomes)) => {
+            write_random_report(&summary, None, &outcomes, a.json.as_deref())
+        }
+        Err(e) => fail(&e),
+    }
+}
+
+fn merge_parts(parts: &[PathBuf]) -> Result<(MonteCarloSummary, Vec<EpisodeOutcome>), String> {
+    let mut config: Option<SweepConfig> = None;
+    let mut shards_seen: Vec<u64> = Vec::new();
+    let mut n_shards: Option<u64> = None;
+    let mut outcomes: Vec<EpisodeOutcome> = Vec::new();
+    for path in parts {
+        let name = path.display();
+        let text = fs::read_to_string(path).map_err(|e| format!("{name}: cannot be read: {e}"))?;
+        let doc: PartDoc = serde_json::from_str(&text)
+            .map_err(|e| format!("{name}: not a `sepf scenario random --json` report: {e}"))?;
+        let shard = doc.shard.ok_or_else(|| {
+            format!("{name}: `shard`: missing: not the report of a `--shard K/N` run")
+        })?;
+        match &config {
+            None => config = Some(doc.config.clone()),
+            Some(c) if *c != doc.config => {
+                return Err(format!(
+                    "{name}: its sweep ({:?}) differs from the first part's ({c:?}): only shards of one sweep can be merged",
+                    doc.config
+                ))
+            }
+            Some(_) => {}
+        }
+        match n_shards {
+            None => n_shards = Some(shard.n),
+            Some(n) if n != shard.n => {
+                return Err(format!(
+                    "{name}: `shard`: {}/{} is not one of the {n} shards of the first part",
+                    shard.k, shard.n
+                ))
+            }
+            Some(_) => {}
+        }
+        if shards_seen.contains(&shard.k) {
+            return Err(format!(
+                "{name}: `shard`: {}/{} given twice",
+                shard.k, shard.n
+            ));
+        }
+        shards_seen.push(shard.k);
+        let want = shard.range(doc.config.count);
+        let got: Vec<u64> = doc.episodes.iter().map(|e| e.index).collect();
+        if !got.iter().copied().eq(want.clone()) {
+            return Err(format!(
+                "{name}: `episodes`: shard {}/{} must hold episodes {want:?} in order",
+                shard.k, shard.n
+            ));
+        }
+        outcomes.extend(doc.episodes);
+    }
+    let (config, n) = match (config, n_shards) {
+        (Some(c), Some(n)) => (c, n),
+        _ => return Err("no parts given".to_string()),
+    };
+    let mut missing: Vec<u64> = (1..=n).filter(|k| !shards_seen.contains(k)).collect();
+    missing.sort_unstable();
+    if !missing.is_empty() {
+        return Err(format!("shards {missing:?} of {n} are missing"));
+    }
+    outcomes.sort_by_key(|o| o.index);
+    Ok((summarise(&config, &outcomes), outcomes))
+}
+
 fn fmt_opt(x: Option<f32>) -> String {
     x.map_or("-".to_string(), |v| format!("{v:.3}"))
 }
@@ -690,13 +981,14 @@ fn fmt_opt(x: Option<f32>) -> String {
 fn random_report(s: &MonteCarloSummary) -> String {
     let d = s.min_clearance_m;
     let mut out = format!(
-        "Monte Carlo: {} episodes of {} s, seeds {}..{}, rule {}, model {}\n",
+        "Monte Carlo: {} episodes of {} s, seeds {}..{}, rule {}, model {}, world {}\n",
         s.count,
         s.duration_s,
         s.seed,
         s.seed.wrapping_add(s.count - 1),
         s.aggregate,
-        s.model
+        s.model,
+        s.world
     );
     out += &format!("collisions: {}", s.collisions.count);
     if !s.collisions.episodes.is_empty() {
@@ -712,6 +1004,10 @@ fn random_report(s: &MonteCarloSummary) -> String {
     out += &format!(
         "min clearance (m): min {:.3}  p1 {:.3}  p5 {:.3}  p50 {:.3}\n",
         d.min, d.p1, d.p5, d.p50
+    );
+    out += &format!(
+        "uncommanded vertical drift (m): p50 {:.3}  p99 {:.3}  max {:.3}\n",
+        s.vertical_drift_m.p50, s.vertical_drift_m.p99, s.vertical_drift_m.max
     );
     out += &format!(
         "tracking v·v_in/|v_in|²: free {} ({} episodes), all {} ({} episodes)\n",
@@ -751,7 +1047,7 @@ fn run_compare(a: CompareArgs) -> ExitCode {
         Err(e) => return fail(&e.to_string()),
     };
     let t0 = Instant::now();
-    let episodes = generate_episodes(a.count, a.seed, a.model, a.duration);
+    let episodes = generate_episodes(0..a.count, a.seed, a.model, a.duration, a.world);
     // One job per (rule, scenario) and (rule, episode), so the pool stays
     // busy; results come back in this order.
     enum Target<'a> {
@@ -833,7 +1129,17 @@ fn run_compare(a: CompareArgs) -> ExitCode {
                     episodes: tf.len(),
                 },
             },
-            monte_carlo: summarise(rule, a.count, a.seed, a.model, a.duration, &outcomes),
+            monte_carlo: summarise(
+                &SweepConfig {
+                    aggregate: rule.name().to_string(),
+                    count: a.count,
+                    seed: a.seed,
+                    model: a.model.name().to_string(),
+                    duration_s: a.duration,
+                    world: a.world.kind().name().to_string(),
+                },
+                &outcomes,
+            ),
         });
     }
     eprintln!(
@@ -843,7 +1149,7 @@ fn run_compare(a: CompareArgs) -> ExitCode {
     );
     print!(
         "{}",
-        compare_table(&rows, a.count, a.seed, a.model, a.duration)
+        compare_table(&rows, a.count, a.seed, a.model, a.duration, a.world)
     );
     if let Some(path) = &a.json {
         let text = serde_json::to_string_pretty(&rows).expect("rows serialise");
@@ -854,22 +1160,30 @@ fn run_compare(a: CompareArgs) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-fn compare_table(rows: &[CompareRow], count: u64, seed: u64, model: ModelArg, dur: f64) -> String {
+fn compare_table(
+    rows: &[CompareRow],
+    count: u64,
+    seed: u64,
+    model: ModelArg,
+    dur: f64,
+    world: WorldArg,
+) -> String {
     let mut out = String::new();
     let n_suite = rows.first().map_or(0, |r| r.suite.total);
     out += &format!(
-        "Built-in suite ({n_suite} scenarios) and {count} Monte Carlo episodes ({} s each, seeds {seed}..{}, {}).\n\n",
+        "Built-in suite ({n_suite} scenarios) and {count} Monte Carlo episodes ({} s each, seeds {seed}..{}, {}, {} world).\n\n",
         dur,
         seed.wrapping_add(count.saturating_sub(1)),
-        model.name()
+        model.name(),
+        world.kind().name()
     );
-    out += "| rule | suite passed | suite collisions | suite min clearance (m) | MC collisions | MC min clearance (m): min / p1 / p5 / p50 | MC tracking free | MC tracking all |\n";
-    out += "|---|---|---|---|---|---|---|---|\n";
+    out += "| rule | suite passed | suite collisions | suite min clearance (m) | MC collisions | MC min clearance (m): min / p1 / p5 / p50 | MC vertical drift (m): p50 / p99 / max | MC tracking free | MC tracking all |\n";
+    out += "|---|---|---|---|---|---|---|---|---|\n";
     for r in rows {
         let m = &r.monte_carlo;
         let d = m.min_clearance_m;
         out += &format!(
-            "| {} | {}/{} | {} | {:.3} | {} / {} | {:.3} / {:.3} / {:.3} / {:.3} | {} | {} |\n",
+            "| {} | {}/{} | {} | {:.3} | {} / {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} | {} | {} |\n",
             r.rule,
             r.suite.passed,
             r.suite.total,
@@ -881,6 +1195,9 @@ fn compare_table(rows: &[CompareRow], count: u64, seed: u64, model: ModelArg, du
             d.p1,
             d.p5,
             d.p50,
+            m.vertical_drift_m.p50,
+            m.vertical_drift_m.p99,
+            m.vertical_drift_m.max,
             fmt_opt(m.tracking_free.mean),
             fmt_opt(m.tracking_all.mean),
         );

@@ -28,6 +28,15 @@ fn head_on(expect: &str) -> String {
     format!("{}{expect}\n", include_str!("fixtures/cli_head_on.toml"))
 }
 
+/// How many built-in scenarios carry an `[expected_failure]` mark.
+fn v_marked() -> usize {
+    sepf_sim::builtin_scenarios()
+        .unwrap()
+        .iter()
+        .filter(|s| s.expected_failure.is_some())
+        .count()
+}
+
 /// Every SVG in `dir`, as text.
 fn svgs(dir: &Path) -> Vec<(String, String)> {
     let mut out: Vec<(String, String)> = std::fs::read_dir(dir)
@@ -86,7 +95,21 @@ fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
         "{stderr}"
     );
     assert!(stderr.contains(&format!("[{n}/{n}] ")), "{stderr}");
-    assert!(stdout.contains(&format!("{n} of {n} passed")), "{stdout}");
+    // Scenarios marked [expected_failure] are shown as such, with their reason.
+    let marked = v_marked();
+    assert!(marked > 0);
+    assert!(
+        stdout.contains(&format!("{} of {n} passed", n - marked)),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!("{marked} expected failures, 0 unexpected passes")),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("expected to fail until #12's filter amendment: "),
+        "{stdout}"
+    );
 
     let v = read_json(&json);
     let scenarios = v["scenarios"].as_array().expect("scenarios array");
@@ -101,6 +124,8 @@ fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
             "file",
             "aggregate",
             "passed",
+            "expected_failure",
+            "status",
             "collided",
             "min_clearance_m",
             "final_position",
@@ -111,9 +136,15 @@ fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
             assert!(s.get(key).is_some(), "{}: no `{key}`", s["name"]);
         }
         assert_eq!(s["file"], format!("scenarios/{file}"), "input order");
-        assert_eq!(s["passed"], true);
-        assert_eq!(s["collided"], false);
-        assert!(s["min_clearance_m"].as_f64().unwrap() > 0.0);
+        if s["expected_failure"].is_string() {
+            assert_eq!(s["status"], "expected_failure", "{}", s["name"]);
+            assert_eq!(s["passed"], false);
+        } else {
+            assert_eq!(s["status"], "passed", "{}", s["name"]);
+            assert_eq!(s["passed"], true);
+            assert_eq!(s["collided"], false);
+            assert!(s["min_clearance_m"].as_f64().unwrap() > 0.0);
+        }
         assert_eq!(s["final_position"].as_array().unwrap().len(), 3);
         let checks = s["checks"].as_array().unwrap();
         assert!(!checks.is_empty());
@@ -122,8 +153,9 @@ fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
         }
     }
     assert_eq!(v["summary"]["total"], n);
-    assert_eq!(v["summary"]["passed"], n);
-    assert_eq!(v["summary"]["collisions"], 0);
+    assert_eq!(v["summary"]["passed"], n - marked);
+    assert_eq!(v["summary"]["expected_failures"], marked);
+    assert_eq!(v["summary"]["unexpected_passes"], 0);
 
     // One SVG per scenario, each with the trajectory drawn.
     let pics = svgs(&plots);
@@ -346,4 +378,106 @@ fn random_is_reproducible_and_reports_the_documented_fields() {
         c.to_str().unwrap(),
     ]);
     assert_ne!(std::fs::read_to_string(&c).unwrap(), ta);
+}
+
+/// `--shard K/N` + `merge`: three shards of a 7-episode field sweep (sizes
+/// 2, 2, 3), merged in a shuffled order, give the JSON one run gives, byte
+/// for byte; a missing shard or a part of another sweep is refused.
+#[test]
+fn shards_merge_to_exactly_the_single_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let common = [
+        "scenario",
+        "random",
+        "--count",
+        "7",
+        "--seed",
+        "40",
+        "--duration",
+        "3",
+        "-q",
+    ];
+    let run = |extra: &[&str], json: &str| {
+        let mut args: Vec<&str> = common.to_vec();
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--json", json]);
+        let out = sepf(&args);
+        assert!(
+            matches!(out.status.code(), Some(0 | 1)),
+            "{}\n{}",
+            text(&out.stdout),
+            text(&out.stderr)
+        );
+        out
+    };
+    run(&[], &p("one.json"));
+    for k in 1..=3 {
+        let out = run(
+            &["--shard", &format!("{k}/3")],
+            &p(&format!("part{k}.json")),
+        );
+        assert!(text(&out.stdout).contains(&format!("shard {k}/3")));
+    }
+    let part2 = read_json(Path::new(&p("part2.json")));
+    assert_eq!(part2["shard"]["k"], 2);
+    assert_eq!(part2["episodes"].as_array().unwrap().len(), 2);
+    assert_eq!(part2["episodes"][0]["index"], 2);
+    let merge = |parts: &[String], json: &str| {
+        let mut args = vec!["scenario".to_string(), "merge".to_string()];
+        args.extend(parts.iter().cloned());
+        args.extend(["--json".to_string(), json.to_string()]);
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        sepf(&refs)
+    };
+    let out = merge(
+        &[p("part3.json"), p("part1.json"), p("part2.json")],
+        &p("merged.json"),
+    );
+    assert!(
+        matches!(out.status.code(), Some(0 | 1)),
+        "{}",
+        text(&out.stderr)
+    );
+    let one = std::fs::read_to_string(p("one.json")).unwrap();
+    let merged = std::fs::read_to_string(p("merged.json")).unwrap();
+    assert_eq!(one, merged, "merged shards differ from the single run");
+    let v: Value = serde_json::from_str(&one).unwrap();
+    assert_eq!(v["world"], "field");
+    for k in ["p50", "p99", "max"] {
+        assert!(v["vertical_drift_m"][k].is_number(), "vertical_drift_m.{k}");
+    }
+    assert!(v["episodes"][0]["sensor_set"].is_string());
+    assert!(v.get("shard").is_none());
+
+    // A shard missing, or one of another sweep: exit 2, naming what is wrong.
+    let out = merge(&[p("part1.json"), p("part2.json")], &p("bad.json"));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("shards [3] of 3 are missing"),
+        "{}",
+        text(&out.stderr)
+    );
+    let other = p("other.json");
+    let mut args: Vec<&str> = common.to_vec();
+    args[5] = "41";
+    args.extend_from_slice(&["--shard", "3/3", "--json", &other]);
+    sepf(&args);
+    let out = merge(
+        &[p("part1.json"), p("part2.json"), other.clone()],
+        &p("bad.json"),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("differs from the first part"),
+        "{}",
+        text(&out.stderr)
+    );
+    let out = merge(&[p("one.json")], &p("bad.json"));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("`shard`: missing"),
+        "{}",
+        text(&out.stderr)
+    );
 }
