@@ -70,6 +70,18 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "delayed_head_on.toml",
         "depth_head_on.toml",
         "demo_room.toml",
+        // Ground and ceiling (the approach amendment of `axial`), built
+        // from boxes.
+        "ground_level_1_2m.toml",
+        "ground_level_1_5m.toml",
+        "ground_level_4m.toml",
+        "ground_descent.toml",
+        "ground_slope_ahead.toml",
+        "ground_step_ahead.toml",
+        "under_bridge.toml",
+        "room_floor_ceiling.toml",
+        "u_trap.toml",
+        "sloped_ceiling.toml",
     ]
 }
 

@@ -31,6 +31,65 @@ pub fn pinch_weight(s_i: f32, ahead_cos: f32) -> f32 {
     q * h
 }
 
+/// Width of the ramp of [`PassGate::weight`], m: a point's weight goes from
+/// 1 where the path along an SEPF axis passes it at `r_u + d_s` (or closer)
+/// to 0 where it passes this much farther. So a surface the vehicle moves
+/// parallel to at `r_u + d_s + PASS_RAMP_M` or more (ground in level
+/// flight, a ceiling, a wall beside) has no weight at all (the pass
+/// amendment of `axial`: docs/specification.md, "The pass distance").
+pub const PASS_RAMP_M: f32 = 0.2;
+
+/// The squared distance at which the path from the vehicle along an SEPF
+/// axis passes a point, m²: `y² + z²` of the point's local coordinates
+/// `local` when it is ahead (`x > 0`), else its squared distance `r2` now
+/// (the path only moves away from it). Continuous at `x = 0`.
+#[inline]
+pub fn pass_distance2(local: Vec3, r2: f32) -> f32 {
+    if local.x > 0.0 {
+        local.y * local.y + local.z * local.z
+    } else {
+        r2
+    }
+}
+
+/// The pass amendment of `axial` (docs/specification.md, "The pass
+/// distance"; evidence in docs/sepf-amendments.md): a point counts by how
+/// closely the path along an SEPF axis passes it. Fully when the path runs
+/// within `r_u + d_s` of it (the vehicle sphere would come closer than the
+/// safety distance), not at all from `r_u + d_s + PASS_RAMP_M` on. A
+/// surface the vehicle moves parallel to, or away from, is passed no closer
+/// than it is now; one the path runs into has points passed at 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PassGate {
+    /// The squared pass distance at and beyond which the weight is 0, m².
+    pub far2: f32,
+    /// `1 / (far² - full²)` with `full = r_u + d_s`, the pass distance at
+    /// and within which the weight is 1, 1/m².
+    pub inv_span: f32,
+}
+
+impl PassGate {
+    /// The gate of vehicle radius `r_u` and safety distance `d_s` (m).
+    pub fn new(r_u: f32, d_s: f32) -> PassGate {
+        let full = f64::from(r_u) + f64::from(d_s);
+        let far = full + f64::from(PASS_RAMP_M);
+        PassGate {
+            far2: (far * far) as f32,
+            inv_span: (1.0 / (far * far - full * full)) as f32,
+        }
+    }
+
+    /// The weight in [0, 1] of a point the path passes at squared distance
+    /// `pass2` ([`pass_distance2`]): 1 within `r_u + d_s`, 0 at and beyond
+    /// `r_u + d_s + PASS_RAMP_M`, linear in `pass2` between (no root).
+    /// Exactly 1 inside, so where every point lies on the path the rule is
+    /// the unamended one bit for bit.
+    #[inline]
+    pub fn weight(&self, pass2: f32) -> f32 {
+        ((self.far2 - pass2) * self.inv_span).clamp(0.0, 1.0)
+    }
+}
+
 /// An orthonormal, right-handed frame `(d, e1, e2)` around an axis `d`:
 /// `e2` is body `z` made orthogonal to `d` (body `x` when `d` is within 1e-6 of
 /// vertical) and `e1 = e2 × d`. Equals body `(x, y, z)` when `d` is body `x`.

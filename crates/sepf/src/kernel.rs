@@ -20,7 +20,7 @@
 //! * Reductions are per-lane max/min/sums, merged at the end: associative and
 //!   commutative, so the same code serves the rayon blocks.
 
-use crate::geometry::{Sepf, SepfKind, PINCH_AHEAD_COS, PINCH_DEPTH};
+use crate::geometry::{PassGate, Sepf, SepfKind, PINCH_AHEAD_COS, PINCH_DEPTH};
 use crate::output::{EvalPath, NearestPoint, StepOutput};
 use crate::params::Aggregate;
 use crate::reference::{classify, Skip, FAR_LIMIT_M, ORIGIN_LIMIT_M};
@@ -245,6 +245,8 @@ struct SepfK {
     inv_o: [f32; 4],
     /// `(len_o / len_i)^n`: `|t_i|^n = |t_o|^n lc`.
     lc: [f32; 4],
+    /// The pass gate (`axial` only; [`PassGate`]).
+    gate: PassGate,
 }
 
 impl SepfK {
@@ -258,10 +260,14 @@ impl SepfK {
             dc: [0.0; 4],
             inv_o: [0.0; 4],
             lc: [0.0; 4],
+            gate: PassGate {
+                far2: 0.0,
+                inv_span: 0.0,
+            },
         }
     }
 
-    fn new(slot: usize, s: &Sepf, n: f32) -> SepfK {
+    fn new(slot: usize, s: &Sepf, n: f32, gate: PassGate) -> SepfK {
         let o = [s.outer.a_front, s.outer.a_back, s.outer.b, s.outer.c].map(f64::from);
         let i = [s.inner.a_front, s.inner.a_back, s.inner.b, s.inner.c].map(f64::from);
         let n64 = f64::from(n);
@@ -276,6 +282,7 @@ impl SepfK {
             dc: std::array::from_fn(|j| (ci[j] - co[j]) as f32),
             inv_o: o.map(|l| l.recip() as f32),
             lc: std::array::from_fn(|j| (o[j] / i[j]).powf(n64) as f32),
+            gate,
         }
     }
 }
@@ -290,6 +297,9 @@ struct SepfC<L: Lanes> {
     dc: [L; 4],
     inv_o: [L; 4],
     lc: [L; 4],
+    /// [`PassGate::far2`], [`PassGate::inv_span`].
+    gate_far2: L,
+    gate_inv_span: L,
 }
 
 impl<L: Lanes> SepfC<L> {
@@ -317,6 +327,8 @@ impl<L: Lanes> SepfC<L> {
             dc: s4(k.dc),
             inv_o: s4(k.inv_o),
             lc: s4(k.lc),
+            gate_far2: L::splat(k.gate.far2),
+            gate_inv_span: L::splat(k.gate.inv_span),
         }
     }
 }
@@ -659,6 +671,11 @@ fn group<L: Lanes, E: Exponent, const NS: usize, R: Rule>(
             st.lim_g[s] = L::select(stronger, gv, st.lim_g[s]);
             match R::KIND {
                 RuleKind::Axial => {
+                    // The pass weight (geometry::PassGate): the squared
+                    // pass distance is y² + z² ahead, r² behind.
+                    let pass2 = L::select(l[0].gt(zero), l[1].mul_add(l[1], l[2].mul(l[2])), r2);
+                    let pass = k.gate_far2.sub(pass2).mul(k.gate_inv_span);
+                    let kk = kk.mul(one.min_keep(zero.max_keep(pass)));
                     let a = &mut st.ax[s];
                     let wa = kk.mul(l[0]);
                     let w1 = kk.mul(l[1]);
@@ -844,11 +861,12 @@ struct Plan {
 impl Plan {
     fn new(setup: &StepSetup) -> Plan {
         let n = setup.params.n;
+        let gate = PassGate::new(setup.params.r_u, setup.params.d_s);
         let mut sepfs = [None, None];
         let mut i = 0;
         for (slot, s) in [setup.command, setup.motion].iter().enumerate() {
             if let Some(s) = s {
-                sepfs[i] = Some(SepfK::new(slot, s, n));
+                sepfs[i] = Some(SepfK::new(slot, s, n, gate));
                 i += 1;
             }
         }

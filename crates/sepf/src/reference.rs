@@ -3,7 +3,7 @@
 //! the tests trust it and hold the fast paths to it. It is also the `naive`
 //! variant of `sepf-bench kernel`: what a direct port of the paper gives.
 
-use crate::geometry::{pinch_weight, Sepf, SepfKind};
+use crate::geometry::{pass_distance2, pinch_weight, PassGate, Sepf, SepfKind};
 use crate::output::{EvalPath, NearestPoint, StepOutput};
 use crate::params::Aggregate;
 use crate::setup::StepSetup;
@@ -77,9 +77,10 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     let n = setup.params.n;
     let sepfs: Vec<&Sepf> = setup.sepfs().collect();
     let mut diag = setup.diagnostics(EvalPath::Reference);
+    let gate = PassGate::new(setup.params.r_u, setup.params.d_s);
 
     // Every used point gives one vector per existing SEPF.
-    let mut vectors: Vec<(usize, Vec3, f32)> = Vec::new(); // (SEPF index, w, S_i)
+    let mut vectors: Vec<PointVector> = Vec::new();
     let mut nearest: Option<(f32, usize)> = None;
     let mut limiting: Option<(f32, usize, SepfKind)> = None;
     for (index, &p) in points.iter().enumerate() {
@@ -115,7 +116,12 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
                     limiting = Some((k, index, sepf.kind));
                 }
             }
-            vectors.push((s, sepf.magnitude * k * (p / r), s_i));
+            vectors.push(PointVector {
+                sepf: s,
+                w: sepf.magnitude * k * (p / r),
+                s_i,
+                pass: gate.weight(pass_distance2(sepf.frame.to_local(p), r * r)),
+            });
         }
         if active {
             diag.points_active += 1;
@@ -139,12 +145,12 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     } else {
         match setup.params.aggregate {
             Aggregate::Axial => axial(setup, &sepfs, &vectors),
-            Aggregate::Extremal => extremal(vectors.iter().map(|(_, w, _)| *w)),
-            Aggregate::Sum => vectors.iter().map(|(_, w, _)| *w).sum(),
+            Aggregate::Extremal => extremal(vectors.iter().map(|v| v.w)),
+            Aggregate::Sum => vectors.iter().map(|v| v.w).sum(),
             Aggregate::Mean => {
                 let nonzero: Vec<Vec3> = vectors
                     .iter()
-                    .map(|(_, w, _)| *w)
+                    .map(|v| v.w)
                     .filter(|w| *w != Vec3::ZERO)
                     .collect();
                 if nonzero.is_empty() {
@@ -163,6 +169,19 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
         v_in: setup.v_in,
         diagnostics: diag,
     }
+}
+
+/// The vector of one used point in one SEPF, with what the `axial`
+/// amendments read.
+struct PointVector {
+    /// Index of the SEPF in the step's list.
+    sepf: usize,
+    /// `w = m k u`, m/s.
+    w: Vec3,
+    /// The inner depth `S_i = (r / R_i)^n` (1 outside the inner surface).
+    s_i: f32,
+    /// The pass weight in [0, 1] (`geometry::PassGate`).
+    pass: f32,
 }
 
 /// Per component: the largest positive and the most negative value (0 when
@@ -191,7 +210,12 @@ fn extremal(vectors: impl Iterator<Item = Vec3>) -> Vec3 {
 /// inner surface and ahead that squeeze from both sides of a lateral axis
 /// (weighted by `geometry::pinch_weight`) brake by the squeeze `P` and take
 /// `P` off that axis's lateral push.
-fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3, f32)]) -> Vec3 {
+///
+/// And by the **pass distance** (docs/specification.md, "The pass
+/// distance"): each vector counts times its pass weight, so the points of a
+/// surface the path runs parallel to, beyond `r_u + d_s + PASS_RAMP_M`,
+/// count for nothing.
+fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[PointVector]) -> Vec3 {
     let Some(frame) = setup.combination_frame() else {
         return Vec3::ZERO;
     };
@@ -201,10 +225,11 @@ fn axial(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[(usize, Vec3, f32)]) -> 
         // pinch weight) of every point, worked out once.
         let mine: Vec<(Vec3, Vec3, f32)> = vectors
             .iter()
-            .filter(|(i, _, _)| *i == s)
-            .map(|(_, w, s_i)| {
+            .filter(|v| v.sepf == s)
+            .map(|v| {
+                let w = v.pass * v.w;
                 let u = f.to_local(w.normalize_or_zero());
-                (f.to_local(*w), u, pinch_weight(*s_i, u.x))
+                (f.to_local(w), u, pinch_weight(v.s_i, u.x))
             })
             .collect();
         let along = mine.iter().map(|(w, _, _)| w.x).fold(0.0f32, f32::max);

@@ -179,6 +179,50 @@ proptest! {
     }
 }
 
+/// Points of a plane `z = h` (ground below, ceiling above) whose height and
+/// tilt put many of its points inside the pass ramp (`r_u + d_s` = 1 m to
+/// 1.2 m off the path): where the pass weight is between 0 and 1, and on
+/// both sides of `x = 0` where the pass distance changes formula.
+fn surface() -> impl Strategy<Value = Vec<Vec3>> {
+    (
+        prop_oneof![0.8f32..1.3, -1.3f32..-0.8, Just(1.0f32), Just(-1.2f32)],
+        -0.3f32..0.3,
+        prop::collection::vec((-8.0f32..8.0, -8.0f32..8.0), 1..250),
+    )
+        .prop_map(|(h, slope, xy)| {
+            xy.into_iter()
+                .map(|(x, y)| Vec3::new(x, y, h + slope * x))
+                .collect()
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    /// The pass amendment on every path: ground and ceiling planes, level
+    /// or tilted, many of their points inside the pass ramp, any velocity
+    /// and command (level flight, descents, climbs, sideways).
+    #[test]
+    fn all_paths_agree_on_ground_and_ceiling_in_the_pass_ramp(
+        planes in prop::collection::vec(surface(), 1..3),
+        v in velocity(),
+        v_in in velocity(),
+        n in exponent(),
+    ) {
+        let points: Vec<Vec3> = planes.into_iter().flatten().collect();
+        let rule = Aggregate::Axial;
+        let f = Filter::new(Params { n, aggregate: rule, ..Params::default() }).unwrap();
+        let reference = f.step_with(EvalPath::Reference, &points, v, v_in);
+        assert_agree(&reference, &f.step_with(EvalPath::Scalar, &points, v, v_in), v, rule);
+        for f in on_every_impl(&f) {
+            for path in [EvalPath::Batched, EvalPath::Parallel] {
+                assert_agree(&reference, &f.step_with(path, &points, v, v_in), v, rule);
+            }
+        }
+        assert_lanes_agree(&f, &points, v, v_in, rule);
+    }
+}
+
 /// Clouds bigger than one rayon block, so the parallel merge is exercised.
 #[test]
 fn parallel_merge_agrees_on_large_clouds() {

@@ -229,9 +229,17 @@ fn oblique_wall_pushes_away_from_the_wall_and_keeps_the_tangential_part() {
             "{path:?}: the push towards the wall is reduced {:?}",
             out.v_ref
         );
+        // Only the wall points the command's path passes within
+        // r_u + d_s + 0.2 m push since the pass amendment: v_ref = (0.32,
+        // 0.24, 0), where the whole wall within 5 m gave (0.51, 0.62, 0).
         assert!(
-            out.v_ref.x > 0.5,
+            out.v_ref.x > 0.25,
             "{path:?}: keeps going along the wall {:?}",
+            out.v_ref
+        );
+        assert!(
+            out.v_ref.y > 0.0,
+            "{path:?}: pushed off the wall {:?}",
             out.v_ref
         );
     }
@@ -518,4 +526,161 @@ fn one_post_inside_the_inner_surface_is_no_pinch_and_pushes_aside() {
         assert!(out.v_ref.y < -0.5, "{path:?}: pushed right {:?}", out.v_ref);
         assert!(out.v_ref.x > 0.1, "{path:?}: not held {:?}", out.v_ref);
     }
+}
+
+/// Flat ground (or a ceiling) at height `z` (negative: below), a grid
+/// 0.25 m apart over 20 m x 20 m centred under the vehicle.
+fn plane_at(z: f32) -> Vec<Vec3> {
+    (0..81)
+        .flat_map(|i| {
+            (0..81).map(move |j| Vec3::new(-10.0 + i as f32 * 0.25, -10.0 + j as f32 * 0.25, z))
+        })
+        .collect()
+}
+
+#[test]
+fn level_flight_over_flat_ground_keeps_the_command_exactly() {
+    // The reproduction of issue #12: ground 1.5 m below, v = (0.5, 0, 0),
+    // v_in = (1, 0, 0) gave v_ref = (0.33, 0, 0.875) before the pass
+    // amendment. From r_u + d_s + PASS_RAMP_M = 1.2 m up, no ground point is
+    // passed within 1.2 m: the command passes unchanged, at any speed, on
+    // every path; so does a ceiling, and both at once (under a bridge).
+    let f = filter(Aggregate::Axial);
+    for h in [1.2, 1.5, 4.0] {
+        let mut bridge = plane_at(-h);
+        bridge.extend(plane_at(h));
+        for pts in [plane_at(-h), plane_at(h), bridge] {
+            for (v, v_in) in [
+                (Vec3::new(0.5, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)),
+                (Vec3::new(2.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0)),
+                (Vec3::new(1.0, 1.0, 0.0), Vec3::new(0.0, 1.5, 0.0)),
+            ] {
+                for path in paths() {
+                    let out = path.step(&f, &pts, v, v_in);
+                    assert_eq!(out.v_ca, Vec3::ZERO, "{path:?} h = {h}: {:?}", out.v_ref);
+                    assert_eq!(out.v_ref, out.v_in, "{path:?} h = {h}");
+                    // The shape still sees the ground: the diagnostics say so.
+                    assert!(out.diagnostics.points_active > 0);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn ground_passed_closer_than_the_safety_tube_still_counts() {
+    // At 1.1 m (between r_u + d_s = 1 m and 1.2 m) the ground is partly
+    // weighed and pushes up a little; at 0.9 m it is a full obstacle, as
+    // unamended: brakes and pushes up.
+    let f = filter(Aggregate::Axial);
+    let (v, v_in) = (Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
+    for path in paths() {
+        let partly = path.step(&f, &plane_at(-1.1), v, v_in);
+        let fully = path.step(&f, &plane_at(-0.9), v, v_in);
+        assert!(partly.v_ref.z > 0.0, "{path:?}: {:?}", partly.v_ref);
+        assert!(
+            fully.v_ref.z > partly.v_ref.z,
+            "{path:?}: {:?}",
+            fully.v_ref
+        );
+        assert!(
+            fully.v_ref.x < partly.v_ref.x,
+            "{path:?}: {:?}",
+            fully.v_ref
+        );
+    }
+}
+
+#[test]
+fn descending_onto_the_ground_brakes_as_unamended() {
+    // Straight down at 1 m/s, ground 1.05 m below: the point below is on
+    // the path, inside the inner front (1 m + d_min 0.5 m): full braking.
+    // The ground far to the side is passed beyond 1.2 m and has no weight,
+    // which does not change the braking (the point below is the strongest).
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(0.0, 0.0, -1.0);
+    for path in paths() {
+        let out = path.step(&f, &plane_at(-1.05), v, v);
+        assert!(out.v_ref.z.abs() < 1e-4, "{path:?}: stops {:?}", out.v_ref);
+        assert!(
+            out.v_ref.truncate().length() < 1e-4,
+            "{path:?}: {:?}",
+            out.v_ref
+        );
+    }
+    // A shallow descent (10 deg) over ground 1.5 m below: the path meets
+    // the ground 8.5 m ahead, so the ground ahead counts and slows it.
+    let d = Vec3::new(10f32.to_radians().cos(), 0.0, -(10f32.to_radians().sin()));
+    for path in paths() {
+        let out = path.step(&f, &plane_at(-1.5), 2.0 * d, 2.0 * d);
+        assert!(out.v_ref.dot(d) < 1.9, "{path:?}: slows {:?}", out.v_ref);
+        assert!(
+            out.v_ref.z > out.v_in.z,
+            "{path:?}: sinks less {:?}",
+            out.v_ref
+        );
+    }
+}
+
+#[test]
+fn a_step_or_a_slope_ahead_over_ground_still_brakes() {
+    // Ground 1.5 m below, and ahead at 3 m a step up to 0.5 m below the
+    // vehicle (its face and top): the path passes the step within r_u + d_s,
+    // so the step brakes the vehicle and pushes it up, while the flat
+    // ground before it has no weight.
+    let mut pts: Vec<Vec3> = plane_at(-1.5).into_iter().filter(|p| p.x < 3.0).collect();
+    for i in 0..=40 {
+        for j in -20..=20 {
+            pts.push(Vec3::new(3.0 + i as f32 * 0.25, j as f32 * 0.25, -0.5));
+        }
+        for k in 0..=4 {
+            pts.push(Vec3::new(
+                3.0,
+                (i - 20) as f32 * 0.25,
+                -1.5 + k as f32 * 0.25,
+            ));
+        }
+    }
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(1.0, 0.0, 0.0);
+    let flat = filter(Aggregate::Axial).step(&plane_at(-1.5), v, v);
+    assert_eq!(flat.v_ref, v);
+    for path in paths() {
+        let out = path.step(&f, &pts, v, v);
+        assert!(out.v_ref.x < 0.9, "{path:?}: brakes {:?}", out.v_ref);
+        assert!(out.v_ref.z > 0.05, "{path:?}: pushed up {:?}", out.v_ref);
+    }
+}
+
+#[test]
+fn a_post_beside_the_path_acts_only_within_the_safety_tube() {
+    // A post 3 m ahead, passed at 1.3 m: no weight, the command passes; at
+    // 0.8 m it brakes and pushes aside (away from the post: v_ref.y < 0).
+    let f = filter(Aggregate::Axial);
+    let v = Vec3::new(1.0, 0.0, 0.0);
+    for path in paths() {
+        let clear = path.step(&f, &post(3.0, 1.3), v, v);
+        assert_eq!(clear.v_ref, v, "{path:?}");
+        let near = path.step(&f, &post(3.0, 0.8), v, v);
+        assert!(near.v_ref.x < 0.95, "{path:?}: {:?}", near.v_ref);
+        assert!(near.v_ref.y < -0.05, "{path:?}: {:?}", near.v_ref);
+    }
+}
+
+#[test]
+fn pass_weight_is_one_in_the_tube_zero_beyond_the_ramp_and_linear_in_the_square() {
+    use sepf::geometry::{pass_distance2, PassGate, PASS_RAMP_M};
+    let gate = PassGate::new(0.5, 0.5);
+    assert_eq!(gate.weight(0.0), 1.0);
+    assert_eq!(gate.weight(0.99 * 0.99), 1.0);
+    assert_eq!(gate.weight(1.0), 1.0);
+    let far = 1.0 + PASS_RAMP_M;
+    assert_eq!(gate.weight(far * far), 0.0);
+    assert_eq!(gate.weight(4.0), 0.0);
+    let mid = (1.0 + far * far) / 2.0;
+    assert!((gate.weight(mid) - 0.5).abs() < 1e-5);
+    // Ahead: the lateral offset; behind: the distance now; equal at x = 0.
+    assert_eq!(pass_distance2(Vec3::new(3.0, 1.0, 2.0), 14.0), 5.0);
+    assert_eq!(pass_distance2(Vec3::new(-3.0, 1.0, 2.0), 14.0), 14.0);
+    assert_eq!(pass_distance2(Vec3::new(0.0, 1.0, 2.0), 5.0), 5.0);
 }
