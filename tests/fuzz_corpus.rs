@@ -231,3 +231,39 @@ fn filter_step_finding_f9_ill_conditioned_ramp_agrees_within_its_condition() {
     assert!(params.margin < 0.1 && params.r_s > 18.0, "{params:?}");
     checks::filter_step(&data);
 }
+
+/// The filter_step decoding in surface mode (flags bit 5), as the fuzzer
+/// meets it: default parameters, `axial`, level flight at 2 m/s over a
+/// ground grid 1.5 m below. Every used point is passed at 1.5 m, beyond
+/// `r_u + d_s + PASS_RAMP_M` = 1.2 m, so the check's pass-amendment
+/// property applies: `v_ca = 0` exactly on every path (before the
+/// amendment this input gave `v_ref = (0.9, 0, 1.4)`-like climbs).
+#[test]
+fn filter_step_surface_mode_level_flight_over_ground_is_untouched() {
+    let i16s = |v: f32, scale: f32| ((v / scale * i16::MAX as f32).round() as i16).to_le_bytes();
+    // Flags: scaled mode, aggregate ALL[0] = axial, surface mode.
+    let mut data = vec![32u8];
+    // r_u, d_s, a_max, r_s, n (2 + 32/16 = 4), b_o, c_o, v_max, margin: the
+    // defaults (48: a factor 0.25 + 48/64 = 1); t_delay 0.
+    data.extend([48, 48, 48, 48, 32, 48, 48, 48, 48, 0]);
+    for _ in 0..2 {
+        data.extend(i16s(2.0, 4.0));
+        data.extend(i16s(0.0, 4.0));
+        data.extend(i16s(0.0, 4.0));
+    }
+    data.extend(i16s(-1.5, 2.0)); // height
+    data.extend(i16s(0.0, 0.5)); // slope
+    for i in -20..=20 {
+        for j in -20..=20 {
+            data.extend(i16s(i as f32 * 0.5, 16.0));
+            data.extend(i16s(j as f32 * 0.5, 16.0));
+        }
+    }
+    let (params, v, v_in, points) = checks::decode_step(&data);
+    assert_eq!(params.aggregate, sepf::Aggregate::Axial);
+    assert_eq!(points.len(), 41 * 41);
+    assert!(points.iter().all(|p| (p.z + 1.5).abs() < 1e-3), "on the plane");
+    let out = sepf::Filter::new(params).unwrap().step(&points, v, v_in);
+    assert_eq!(out.v_ca, sepf::Vec3::ZERO, "{:?}", out.v_ref);
+    checks::filter_step(&data);
+}

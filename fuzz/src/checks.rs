@@ -12,11 +12,15 @@
 //!   command and parameter set: construction never panics; with valid
 //!   parameters every `EvalPath` returns finite `v_ca`, `v_ref`, `v_in`,
 //!   `|v_ref|, |v_in| <= v_max`, and the fast paths agree with the scalar
-//!   reference (the tolerance of `crates/sepf/tests/agreement.rs`).
+//!   reference (the tolerance of `crates/sepf/tests/agreement.rs`); and
+//!   for `axial`, a cloud no SEPF's path passes within `r_u + d_s +
+//!   PASS_RAMP_M` (ground in level flight, a wall beside) gives `v_ca = 0`
+//!   exactly on every path (the pass amendment, docs/specification.md).
 
 use std::path::Path;
 
-use sepf::{Aggregate, EvalPath, Filter, Params, StepOutput, Vec3};
+use sepf::geometry::{pass_distance2, PassGate};
+use sepf::{Aggregate, EvalPath, Filter, Params, StepOutput, StepSetup, Vec3};
 
 /// Where relative paths in fuzzed files resolve: a directory that does not
 /// exist, so no fuzzed mesh path reads a real file.
@@ -122,8 +126,11 @@ fn param(b: &mut Bytes, raw: bool, default: f32) -> f32 {
 /// Decodes parameters, velocity, command and cloud from `data`.
 /// Byte 0: bit 0 raw mode (every value a raw f32, NaN and inf included),
 /// bits 1..=2 the aggregation rule, bit 3 an explicit `b_i`, bit 4 an
-/// explicit `c_i`. Scaled mode keeps values in physical ranges so that
-/// most inputs pass validation and exercise the kernels.
+/// explicit `c_i`, bit 5 surface mode (scaled mode only: after `v` and
+/// `v_in`, a height and a slope, then the points lie on the plane
+/// `z = height + slope x`, ground or ceiling, many of them near the pass
+/// ramp). Scaled mode keeps values in physical ranges so that most inputs
+/// pass validation and exercise the kernels.
 pub fn decode_step(data: &[u8]) -> (Params, Vec3, Vec3, Vec<Vec3>) {
     let mut b = Bytes { data };
     let flags = b.u8();
@@ -169,8 +176,17 @@ pub fn decode_step(data: &[u8]) -> (Params, Vec3, Vec3, Vec<Vec3>) {
     let v = vec(&mut b, 4.0);
     let v_in = vec(&mut b, 4.0);
     let mut points = Vec::new();
-    while !b.is_empty() && points.len() < 4096 {
-        points.push(vec(&mut b, 16.0));
+    if flags & 32 != 0 && !raw {
+        let height = b.scaled(2.0);
+        let slope = b.scaled(0.5);
+        while !b.is_empty() && points.len() < 4096 {
+            let (x, y) = (b.scaled(16.0), b.scaled(16.0));
+            points.push(Vec3::new(x, y, height + slope * x));
+        }
+    } else {
+        while !b.is_empty() && points.len() < 4096 {
+            points.push(vec(&mut b, 16.0));
+        }
     }
     (p, v, v_in, points)
 }
@@ -197,6 +213,7 @@ pub fn filter_step(data: &[u8]) {
     ] {
         let out = filter.step_with(path, &points, v, v_in);
         check_output(&params, &out, &points);
+        check_parallel_surface(&params, &out, &points, v, v_in);
         if path != EvalPath::Reference {
             let v_used = if v.is_finite() && v_in.is_finite() {
                 v
@@ -226,6 +243,36 @@ fn check_output(p: &Params, out: &StepOutput, points: &[Vec3]) {
         points.len() as u64,
         "{path:?}: every point used or skipped: {d:?}"
     );
+}
+
+/// The pass amendment: with `axial`, when every used point is passed by
+/// every SEPF's path at `r_u + d_s + PASS_RAMP_M` or farther (a relative
+/// 1e-4 beyond, clear of rounding), `v_ca` is exactly 0 on every path.
+fn check_parallel_surface(p: &Params, out: &StepOutput, points: &[Vec3], v: Vec3, v_in: Vec3) {
+    if p.aggregate != Aggregate::Axial {
+        return;
+    }
+    let setup = StepSetup::new(p, v, v_in);
+    let gate = PassGate::new(p.r_u, p.d_s);
+    let clear = points
+        .iter()
+        .filter(|q| q.is_finite() && q.length() >= sepf::ORIGIN_LIMIT_M)
+        .filter(|q| q.length() <= sepf::FAR_LIMIT_M)
+        .all(|q| {
+            setup.sepfs().all(|s| {
+                let pass2 = pass_distance2(s.frame.to_local(*q), q.length_squared());
+                pass2 >= gate.far2 * (1.0 + 1e-4)
+            })
+        });
+    if clear {
+        let path = out.diagnostics.path;
+        assert_eq!(
+            out.v_ca,
+            Vec3::ZERO,
+            "{path:?}: no point near any path, yet v_ca {:?}",
+            out.v_ca
+        );
+    }
 }
 
 /// How ill-conditioned the linear ramp is: the largest ratio of an outer
