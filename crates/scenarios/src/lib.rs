@@ -84,6 +84,10 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "spurious_free_flight.toml",
         "pole_5cm.toml",
         "cable_2cm.toml",
+        // Traps the pass amendment must not open: a U-shaped pocket and a
+        // ceiling sloping down ahead.
+        "u_trap.toml",
+        "sloped_ceiling.toml",
     ]
 }
 
