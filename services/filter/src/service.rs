@@ -14,17 +14,18 @@ use std::time::Duration;
 use sepf_msgs::{
     monotonic_ns, OperatorCommand, ReferenceStatus, VehicleState, VelocityReference, FRAME_BODY_FLU,
 };
+use sepf_node::logging::Tally;
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    age_ns, exit_code, CloudSample, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext,
-    NodeContextError, PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
+    age_ns, exit_code, CloudSubscriber, EventLoop, Flow, LoopError, NodeContext, NodeContextError,
+    PortError, Publisher, Received, SeqEvent, Subscriber, TakeError,
 };
 use serde_json::{json, Value};
 
 use sepf_failsafe::filter::{
-    check_stamp, effective_stamp, points_as_vec3, CloudInfo, FailSafeFilter, PublishSchedule,
-    StampCheck, Timed,
+    check_stamp, effective_stamp, points_as_vec3, CloudInfo, PublishSchedule, StampCheck, Timed,
 };
+use sepf_failsafe::sensors::{MultiSensorFilter, Receipt, SeqNote};
 
 use crate::config::FilterConfig;
 use crate::producers::{
@@ -39,6 +40,10 @@ pub enum ServiceError {
     /// [`crate::config::Args::resolve`]).
     #[error("filter parameters: {0}")]
     Params(#[from] sepf::ParamError),
+    /// The sensor declarations were refused (cannot happen after
+    /// [`crate::config::Args::resolve`]).
+    #[error("sensors: {0}")]
+    Sensors(String),
     /// iceoryx2 node creation failed.
     #[error("node setup: {0}")]
     Node(NodeContextError),
@@ -58,7 +63,7 @@ impl ServiceError {
     /// [`exit_code::SETUP`], failures while running [`exit_code::FAILURE`].
     pub fn exit_code(&self) -> i32 {
         match self {
-            ServiceError::Params(_) => exit_code::USAGE,
+            ServiceError::Params(_) | ServiceError::Sensors(_) => exit_code::USAGE,
             ServiceError::Node(_) | ServiceError::Port(_) => exit_code::SETUP,
             ServiceError::Loop(_) | ServiceError::Receive(_) => exit_code::FAILURE,
         }
@@ -71,17 +76,22 @@ impl ServiceFailure for ServiceError {
     }
 }
 
-/// First-occurrence log switches (one line per kind of event, then counts).
+/// One line per kind of event: the first at its level, the later ones at
+/// `debug` (their counts are in the stats file).
 #[derive(Debug, Default)]
 struct Logged {
     first: PerInput<bool>,
-    stale: PerInput<bool>,
-    future: PerInput<bool>,
-    truncated: bool,
-    nonfinite: bool,
-    mismatch: bool,
-    frame: bool,
-    publish_error: bool,
+    stale: PerInput<Tally>,
+    future: PerInput<Tally>,
+    restarts: PerInput<Tally>,
+    truncated: Tally,
+    nonfinite: Tally,
+    mismatch: Tally,
+    frame: Tally,
+    publish_error: Tally,
+    no_slot: Tally,
+    /// Declared sensors stale or missing at the last reference.
+    sensors_missing: u32,
 }
 
 /// The filter's input and output ports.
@@ -118,14 +128,13 @@ impl FilterPorts {
     }
 }
 
-/// The filter between wake-ups: the fail-safe filter, the newest cloud
-/// held in shared memory, the counters. [`FilterLoop::cycle`] is the loop
-/// body [`run`] calls on every wake-up.
+/// The filter between wake-ups: the fail-safe filter over every sensor
+/// (each sensor's newest cloud copied out of shared memory on receipt), the
+/// counters. [`FilterLoop::cycle`] is the loop body [`run`] calls on every
+/// wake-up.
 pub struct FilterLoop {
-    core: FailSafeFilter,
+    core: MultiSensorFilter,
     stats: FilterStats,
-    /// The newest cloud, still in shared memory, while it is fresh.
-    held: Option<CloudSample>,
     schedule: PublishSchedule,
     logged: Logged,
     /// The single-producer rule ([`crate::producers`]).
@@ -148,9 +157,14 @@ impl FilterLoop {
     pub fn new(config: &FilterConfig) -> Result<Self, ServiceError> {
         let filter = sepf::Filter::new(config.params)?;
         Ok(Self {
-            core: FailSafeFilter::new(filter, config.timeouts, config.max_points),
+            core: MultiSensorFilter::new(
+                filter,
+                config.timeouts,
+                config.max_points,
+                &config.sensors,
+            )
+            .map_err(ServiceError::Sensors)?,
             stats: FilterStats::new(),
-            held: None,
             schedule: PublishSchedule::new(config.refresh_period()),
             logged: Logged::default(),
             producers: ProducerGuard::new(PRODUCER_RECHECK_NS),
@@ -189,29 +203,38 @@ impl FilterLoop {
         &self.stats
     }
 
+    /// The sensors and their counters so far.
+    pub fn sensors(&self) -> &MultiSensorFilter {
+        &self.core
+    }
+
     fn note_stamp(&mut self, input: Input, taken_ns: u64, received_ns: u64, timeout: Duration) {
         let topic = input.topic();
         match check_stamp(taken_ns, received_ns, timeout) {
             StampCheck::Ok => {}
             StampCheck::Stale => {
                 self.stats.stale_stamps[input] += 1;
-                if !std::mem::replace(&mut self.logged.stale[input], true) {
+                let age_ms = ms(age_ns(received_ns, taken_ns));
+                if self.logged.stale[input].note() {
                     tracing::warn!(
-                        "{topic}: sample already {:.1} ms old on arrival (timeout {} ms): stale \
-                         (further ones counted in stale_stamps)",
-                        ms(age_ns(received_ns, taken_ns)),
+                        "{topic}: sample already {age_ms:.1} ms old on arrival (timeout {} ms): \
+                         stale (further ones counted in stale_stamps)",
                         timeout.as_millis()
                     );
+                } else {
+                    tracing::debug!("{topic}: stale sample, {age_ms:.1} ms old on arrival");
                 }
             }
             StampCheck::Future => {
                 self.stats.future_stamps[input] += 1;
-                if !std::mem::replace(&mut self.logged.future[input], true) {
+                let ahead_ms = ms(taken_ns - received_ns);
+                if self.logged.future[input].note() {
                     tracing::warn!(
-                        "{topic}: stamp {:.1} ms ahead of arrival: used, aged from its arrival \
-                         (further ones counted in future_stamps)",
-                        ms(taken_ns - received_ns)
+                        "{topic}: stamp {ahead_ms:.1} ms ahead of arrival: used, aged from its \
+                         arrival (further ones counted in future_stamps)"
                     );
+                } else {
+                    tracing::debug!("{topic}: stamp {ahead_ms:.1} ms ahead of arrival");
                 }
             }
         }
@@ -224,18 +247,26 @@ impl FilterLoop {
                 tracing::info!("{topic}: first sample, seq {seq}");
             }
             SeqEvent::First => {}
+            // Two publishers taking turns (a second producer, or two
+            // sensors on `sensor/points`) restart the stream on every
+            // sample: said once, the rest at debug and in `restarts`.
+            SeqEvent::Restart if self.logged.restarts[input].note() => tracing::warn!(
+                "{topic}: publisher restarted or replaced (seq {seq}; further ones counted in \
+                 restarts)"
+            ),
             SeqEvent::Restart => {
-                tracing::warn!("{topic}: publisher restarted or replaced (seq {seq})")
+                tracing::debug!("{topic}: publisher restarted or replaced (seq {seq})");
             }
             SeqEvent::InOrder | SeqEvent::Gap { .. } | SeqEvent::OutOfOrder => {}
         }
     }
 
-    /// Takes every queued cloud, keeping the newest; whether one came.
+    /// Takes every queued cloud, keeping the newest of each sensor; whether
+    /// one was accepted.
     fn receive_clouds(&mut self, clouds: &CloudSubscriber) -> Result<bool, TakeError> {
         let mut got = false;
-        // One at a time, so at most two samples are held (the previous
-        // newest and the one being received: the contract's max borrowed).
+        // One at a time, each copied into its sensor's slot and released
+        // (at most two samples are ever held: the contract's max borrowed).
         while let Some(sample) = clouds.receive()? {
             let header = *sample.header();
             let received_ns = sample.received_ns();
@@ -245,14 +276,20 @@ impl FilterLoop {
                 Input::Cloud,
                 header.stamp_taken_ns,
                 received_ns,
-                self.core.timeouts().cloud,
+                self.core.core().timeouts().cloud,
             );
             if header.num_points as usize != len {
                 self.stats.header_mismatch += 1;
-                if !std::mem::replace(&mut self.logged.mismatch, true) {
+                if self.logged.mismatch.note() {
                     tracing::warn!(
                         "sensor/points seq {}: header num_points {} but {len} points: using the \
                          slice (further ones counted in header_mismatch)",
+                        header.seq,
+                        header.num_points
+                    );
+                } else {
+                    tracing::debug!(
+                        "sensor/points seq {}: header num_points {} but {len} points",
                         header.seq,
                         header.num_points
                     );
@@ -260,10 +297,16 @@ impl FilterLoop {
             }
             if header.frame != FRAME_BODY_FLU {
                 self.stats.unknown_frame += 1;
-                if !std::mem::replace(&mut self.logged.frame, true) {
+                if self.logged.frame.note() {
                     tracing::warn!(
                         "sensor/points seq {}: unknown frame {}: refused, braking \
                          (further ones counted in unknown_frame)",
+                        header.seq,
+                        header.frame
+                    );
+                } else {
+                    tracing::debug!(
+                        "sensor/points seq {}: unknown frame {}: refused",
                         header.seq,
                         header.frame
                     );
@@ -272,28 +315,70 @@ impl FilterLoop {
             if len == 0 {
                 self.stats.empty_clouds += 1;
             }
-            if len > self.core.max_points() {
+            if len > self.core.core().max_points() {
                 self.stats.clouds_truncated += 1;
             }
-            self.core.inputs.cloud = Some(CloudInfo {
+            let info = CloudInfo {
                 seq: header.seq,
                 stamp_taken_ns: header.stamp_taken_ns,
                 stamp_published_ns: header.stamp_published_ns,
                 received_ns,
                 len,
                 frame: header.frame,
-            });
-            self.held = Some(sample);
-            got = true;
+            };
+            // Copied into the sensor's slot; the sample goes back to the
+            // publisher at the end of this iteration.
+            let receipt =
+                self.core
+                    .receive(header.sensor_id, info, points_as_vec3(sample.points()));
+            self.note_receipt(header.sensor_id, header.seq, receipt);
+            got |= matches!(receipt, Receipt::Accepted { .. });
         }
         Ok(got)
+    }
+
+    fn note_receipt(&mut self, sensor_id: u32, seq: u64, receipt: Receipt) {
+        match receipt {
+            Receipt::Accepted {
+                new_sensor,
+                seq: note,
+            } => {
+                if new_sensor {
+                    tracing::warn!(
+                        "sensor/points: sensor {sensor_id} first seen (seq {seq}), not declared: \
+                         taken as all round, its staleness brakes the filter"
+                    );
+                }
+                match note {
+                    SeqNote::Restart => {
+                        tracing::warn!("sensor/points: sensor {sensor_id} restarted (seq {seq})");
+                    }
+                    SeqNote::First if !new_sensor => {
+                        tracing::info!("sensor/points: sensor {sensor_id} first cloud, seq {seq}");
+                    }
+                    _ => {}
+                }
+            }
+            Receipt::Ignored => {}
+            Receipt::NoSlot => {
+                if self.logged.no_slot.note() {
+                    tracing::warn!(
+                        "sensor/points: sensor {sensor_id}: no free slot ({} sensors at most): \
+                         its clouds are not used (counted in no_slot_clouds)",
+                        sepf_msgs::MAX_SENSORS
+                    );
+                } else {
+                    tracing::debug!("sensor/points: sensor {sensor_id} seq {seq}: no free slot");
+                }
+            }
+        }
     }
 
     fn receive_commands(
         &mut self,
         commands: &Subscriber<OperatorCommand>,
     ) -> Result<(), TakeError> {
-        let timeout = self.core.timeouts().command;
+        let timeout = self.core.core().timeouts().command;
         let mut newest: Option<Received<OperatorCommand>> = None;
         commands.for_each(|r| {
             self.note_seq(Input::Command, r.msg.seq, r.seq_event);
@@ -301,7 +386,7 @@ impl FilterLoop {
             newest = Some(r);
         })?;
         if let Some(r) = newest {
-            self.core.inputs.command = Some(Timed {
+            self.core.set_command(Timed {
                 msg: r.msg,
                 received_ns: r.received_ns,
             });
@@ -310,7 +395,7 @@ impl FilterLoop {
     }
 
     fn receive_states(&mut self, states: &Subscriber<VehicleState>) -> Result<(), TakeError> {
-        let timeout = self.core.timeouts().state;
+        let timeout = self.core.core().timeouts().state;
         let mut newest: Option<Received<VehicleState>> = None;
         states.for_each(|r| {
             self.note_seq(Input::State, r.msg.seq, r.seq_event);
@@ -318,7 +403,7 @@ impl FilterLoop {
             newest = Some(r);
         })?;
         if let Some(r) = newest {
-            self.core.inputs.state = Some(Timed {
+            self.core.set_state(Timed {
                 msg: r.msg,
                 received_ns: r.received_ns,
             });
@@ -356,7 +441,7 @@ impl FilterLoop {
     }
 
     fn describe(&self, now_ns: u64) -> String {
-        let i = &self.core.inputs;
+        let i = &self.core.core().inputs;
         let age = |stamp: u64, received: u64| {
             format!(
                 "{:.0} ms",
@@ -399,16 +484,26 @@ impl FilterLoop {
         if self.second_producer.is_some() {
             a.status = ReferenceStatus::SecondProducer;
         }
-        if a.cloud_expired {
-            // Release the shared-memory sample: an expired cloud is never
-            // used again (its header facts stay for the references).
-            self.held = None;
-        }
         if !self.schedule.is_due(&a, now_ns, new_cloud) {
             return a.status;
         }
-        let points = self.held.as_ref().map(|s| points_as_vec3(s.points()));
-        let mut computed = self.core.compute(now_ns, points);
+        let multi = self.core.compute(now_ns);
+        let mut computed = multi.computed;
+        let (before, now) = (self.logged.sensors_missing, multi.sensors_missing);
+        if now > before {
+            tracing::warn!(
+                "declared sensors stale or missing: {before} -> {now} (their space is \
+                 uncovered: policy {})",
+                self.core.uncovered_policy()
+            );
+        } else if now < before {
+            tracing::info!(
+                "declared sensors stale or missing: {before} -> {now} (their space is \
+                 uncovered: policy {})",
+                self.core.uncovered_policy()
+            );
+        }
+        self.logged.sensors_missing = now;
         if self.second_producer.is_some() {
             // The inputs may be another vehicle's: a full stop, as for every
             // brake (see `sepf_failsafe::filter`), diagnostics kept.
@@ -439,11 +534,13 @@ impl FilterLoop {
             }
             Err(e) => {
                 self.stats.publish_errors += 1;
-                if !std::mem::replace(&mut self.logged.publish_error, true) {
+                if self.logged.publish_error.note() {
                     tracing::error!(
                         "filter/reference: publish failed: {e} (further ones counted in \
                          publish_errors)"
                     );
+                } else {
+                    tracing::debug!("filter/reference: publish failed: {e}");
                 }
             }
         }
@@ -454,22 +551,38 @@ impl FilterLoop {
     fn note_cloud_step(&mut self, r: &VelocityReference) {
         self.stats.points_truncated += u64::from(r.points_truncated);
         self.stats.points_nonfinite += u64::from(r.skipped_nonfinite);
-        if r.points_truncated > 0 && !std::mem::replace(&mut self.logged.truncated, true) {
-            tracing::warn!(
-                "sensor/points seq {}: {} points beyond --max-points {} ignored (further ones \
-                 counted in points_truncated)",
-                r.cloud_seq,
-                r.points_truncated,
-                self.core.max_points()
-            );
+        if r.points_truncated > 0 {
+            if self.logged.truncated.note() {
+                tracing::warn!(
+                    "sensor/points seq {}: {} points beyond --max-points {} ignored (further \
+                     ones counted in points_truncated)",
+                    r.cloud_seq,
+                    r.points_truncated,
+                    self.core.core().max_points()
+                );
+            } else {
+                tracing::debug!(
+                    "sensor/points seq {}: {} points beyond --max-points ignored",
+                    r.cloud_seq,
+                    r.points_truncated
+                );
+            }
         }
-        if r.skipped_nonfinite > 0 && !std::mem::replace(&mut self.logged.nonfinite, true) {
-            tracing::warn!(
-                "sensor/points seq {}: {} non-finite points skipped (further ones counted in \
-                 points_nonfinite)",
-                r.cloud_seq,
-                r.skipped_nonfinite
-            );
+        if r.skipped_nonfinite > 0 {
+            if self.logged.nonfinite.note() {
+                tracing::warn!(
+                    "sensor/points seq {}: {} non-finite points skipped (further ones counted \
+                     in points_nonfinite)",
+                    r.cloud_seq,
+                    r.skipped_nonfinite
+                );
+            } else {
+                tracing::debug!(
+                    "sensor/points seq {}: {} non-finite points skipped",
+                    r.cloud_seq,
+                    r.skipped_nonfinite
+                );
+            }
         }
     }
 }
@@ -529,10 +642,11 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
             }
         }
     });
-    svc.held = None;
 
+    // Per sensor, not per port: the port's counter takes every switch
+    // between two sensors' publishers for a restart.
     let seq = PerInput {
-        cloud: clouds.stats(),
+        cloud: stats::sensors_seq_total(&svc.core),
         command: commands.stats(),
         state: states.stats(),
     };
@@ -543,6 +657,7 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         json!({
             "loop_count": event_loop.loop_count(),
             "config": config.to_json(),
+            "sensors": stats::sensors_json(&svc.core),
         }),
     );
     tracing::info!(
@@ -551,6 +666,19 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         compact_statuses(&svc.stats),
         doc["received"]
     );
+    for s in svc.core.sensors() {
+        let c = &s.counters;
+        tracing::info!(
+            "sensor {}{}: received {}, lost {}, restarts {}, body box {}, strays {}",
+            s.id,
+            if s.declared { "" } else { " (not declared)" },
+            c.received,
+            c.lost,
+            c.restarts,
+            c.body_box_points,
+            c.stray_points
+        );
+    }
     let stats_file = write_stats_file_logged(&config.id, &doc);
     if let Some(e) = failure {
         return Err(e);

@@ -4,6 +4,7 @@
 //! report).
 
 use hdrhistogram::Histogram;
+use sepf_failsafe::sensors::MultiSensorFilter;
 use sepf_msgs::{ReferenceStatus, OPERATOR_COMMAND, SENSOR_POINTS, VEHICLE_STATE};
 use sepf_node::SeqStats;
 use serde_json::{json, Map, Value};
@@ -223,6 +224,56 @@ pub fn stats_json(id: &str, seq: PerInput<SeqStats>, stats: &FilterStats, extra:
     doc
 }
 
+/// The `sensor/points` counters summed over the sensors (each sensor's
+/// `seq` counted against its own).
+pub fn sensors_seq_total(m: &MultiSensorFilter) -> SeqStats {
+    m.sensors().iter().fold(SeqStats::default(), |mut t, s| {
+        t.received += s.counters.received;
+        t.lost += s.counters.lost;
+        t.restarts += s.counters.restarts;
+        t.out_of_order += s.counters.out_of_order;
+        t
+    })
+}
+
+/// Per-sensor counters: `[{"id", "declared", "coverage", "received", ...}]`,
+/// declared sensors first, then in order of arrival.
+pub fn sensors_json(m: &MultiSensorFilter) -> Value {
+    let sensors: Vec<Value> = m
+        .sensors()
+        .iter()
+        .map(|s| {
+            let c = &s.counters;
+            json!({
+                "id": s.id,
+                "declared": s.declared,
+                "coverage": s.coverage.map(|c| json!({
+                    "az_deg": [c.az_min_deg, c.az_max_deg],
+                    "el_deg": [c.el_min_deg, c.el_max_deg],
+                    "range_m": [c.range_min_m, c.range_max_m.min(f32::MAX)],
+                    "mount_position_m": c.mount.position_m,
+                    "mount_rpy_deg": [c.mount.roll_deg, c.mount.pitch_deg, c.mount.yaw_deg],
+                })),
+                "received": c.received,
+                "lost": c.lost,
+                "restarts": c.restarts,
+                "out_of_order": c.out_of_order,
+                "stale_stamps": c.stale_stamps,
+                "future_stamps": c.future_stamps,
+                "body_box_points": c.body_box_points,
+                "stray_points": c.stray_points,
+                "stray_unchecked": c.stray_unchecked,
+                "points_truncated": c.points_truncated,
+            })
+        })
+        .collect();
+    json!({
+        "uncovered_policy": m.uncovered_policy().to_string(),
+        "no_slot_clouds": m.no_slot_clouds,
+        "per_sensor": sensors,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,5 +305,41 @@ mod tests {
         let max = doc["compute_us"]["max"].as_f64().unwrap();
         assert!((12.3..12.4).contains(&max), "{max}");
         assert_eq!(doc["max_points"], 5);
+    }
+
+    #[test]
+    fn sensor_counters_are_listed_per_sensor_and_summed_for_the_topic() {
+        use sepf_failsafe::filter::{CloudInfo, Timeouts};
+        use sepf_failsafe::sensors::SensorsConfig;
+        let filter = sepf::Filter::new(sepf::Params::default()).unwrap();
+        let mut m =
+            MultiSensorFilter::new(filter, Timeouts::default(), 100, &SensorsConfig::default())
+                .unwrap();
+        let info = |seq| CloudInfo {
+            seq,
+            stamp_taken_ns: 1_000_000_000,
+            stamp_published_ns: 1_000_000_000,
+            received_ns: 1_000_000_000,
+            len: 0,
+            frame: 0,
+        };
+        for (id, seq) in [(3, 0), (4, 0), (3, 1), (4, 3)] {
+            m.receive(id, info(seq), &[]);
+        }
+        let total = sensors_seq_total(&m);
+        assert_eq!((total.received, total.lost, total.restarts), (4, 2, 0));
+        let doc = sensors_json(&m);
+        assert_eq!(doc["uncovered_policy"], "block");
+        let per = doc["per_sensor"].as_array().unwrap();
+        assert_eq!(
+            (per[0]["id"].as_u64(), per[0]["lost"].as_u64()),
+            (Some(3), Some(0))
+        );
+        assert_eq!(
+            (per[1]["id"].as_u64(), per[1]["lost"].as_u64()),
+            (Some(4), Some(2))
+        );
+        assert_eq!(per[1]["declared"], false);
+        assert!(per[1]["coverage"].is_null());
     }
 }
