@@ -262,7 +262,10 @@ fn filter_step_surface_mode_level_flight_over_ground_is_untouched() {
     let (params, v, v_in, points) = checks::decode_step(&data);
     assert_eq!(params.aggregate, sepf::Aggregate::Axial);
     assert_eq!(points.len(), 41 * 41);
-    assert!(points.iter().all(|p| (p.z + 1.5).abs() < 1e-3), "on the plane");
+    assert!(
+        points.iter().all(|p| (p.z + 1.5).abs() < 1e-3),
+        "on the plane"
+    );
     let out = sepf::Filter::new(params).unwrap().step(&points, v, v_in);
     assert_eq!(out.v_ca, sepf::Vec3::ZERO, "{:?}", out.v_ref);
     checks::filter_step(&data);

@@ -127,7 +127,10 @@ fn main() {
         c.stray_points, c.stray_unchecked
     );
     println!("{points} points, {rounds} interleaved rounds, medians (checksum {check:.3}):");
-    for (name, t) in ["single", "multi", "multi+stray", "two sensors"].iter().zip(&m) {
+    for (name, t) in ["single", "multi", "multi+stray", "two sensors"]
+        .iter()
+        .zip(&m)
+    {
         println!(
             "  {name:12} {:8.3} ms  {:5.2} ns/point  x{:.3} of single",
             t * 1e3,

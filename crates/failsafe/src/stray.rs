@@ -43,18 +43,45 @@ impl Default for StrayRule {
     /// The defaults chosen from the measurement in
     /// `crates/failsafe/tests/stray_returns.rs` (docs/specification.md,
     /// "Several sensors, field of view, self and stray returns"): 0.1 m +
-    /// 0.05 m per m, checked within 4 m, up to 65536 near points.
+    /// 0.05 m per m, checked within 10 m (the default `r_s`: the outer SEPF reaches that far ahead, and a stray 6 m ahead at 2 m/s still cuts `v_ref` to 0.86 m/s for its frame), up to 65536 near points.
     fn default() -> Self {
         Self {
             radius_m: 0.1,
             radius_per_m: 0.05,
-            near_m: 4.0,
+            near_m: 10.0,
             capacity: 65_536,
         }
     }
 }
 
 impl StrayRule {
+    /// Parses `RADIUS_M:PER_M:NEAR_M` (the other fields at their defaults),
+    /// or `off` for no debounce (`None`); the rule is validated. The
+    /// filter's `--stray` and a scenario's `[fail_safe] stray` read this.
+    pub fn parse_or_off(s: &str) -> Result<Option<Self>, String> {
+        if s.trim() == "off" {
+            return Ok(None);
+        }
+        let v: Vec<f32> = s
+            .split(':')
+            .map(|x| x.trim().parse::<f32>().map_err(|e| format!("`{x}`: {e}")))
+            .collect::<Result<_, _>>()?;
+        let [radius_m, radius_per_m, near_m] = v[..] else {
+            return Err(format!(
+                "expected RADIUS_M:PER_M:NEAR_M or off, got {} numbers",
+                v.len()
+            ));
+        };
+        let rule = Self {
+            radius_m,
+            radius_per_m,
+            near_m,
+            ..Self::default()
+        };
+        rule.validate()?;
+        Ok(Some(rule))
+    }
+
     /// The neighbour radius at distance `r` from the vehicle centre, m.
     pub fn radius_at(&self, r: f32) -> f32 {
         self.radius_m + self.radius_per_m * r

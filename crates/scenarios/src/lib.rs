@@ -75,6 +75,7 @@ pub fn builtin_suite() -> Vec<(&'static str, &'static str)> {
         "open_field_4m.toml",
         "field_with_tree.toml",
         "descend_onto_ground.toml",
+        "descend_blind.toml",
         "slope_ahead.toml",
         "step_ahead.toml",
         "under_bridge.toml",

@@ -25,6 +25,6 @@ pub use dynamics::{Command, VehicleModel, VehicleState};
 pub use lockstep::{effective_params, run_scenario, simulate, Run, RunOptions, SensorCloud};
 pub use metrics::{Check, Metrics, Sample, ScenarioResult, Status};
 pub use scenario::{builtin_scenarios, builtin_suite, Scenario, ScenarioError};
-pub use sensor::{Sensor, SensorCoverage, SensorSpec};
+pub use sensor::{Sensor, SensorSpec};
 pub use terrain::{CeilingSpec, GroundSpec, OverhangSpec, Terrain};
 pub use world::{ObstacleSpec, World};

@@ -19,7 +19,7 @@
 //! The filter and the vehicle run the stack's own rules
 //! (`sepf_failsafe`): at each scan instant the runner hands the filter the
 //! newest cloud, pilot command and vehicle state as contract messages
-//! stamped on the simulated clock, and [`FailSafeFilter`] decides the status
+//! stamped on the simulated clock, and [`MultiSensorFilter`] decides the status
 //! and the reference, exactly as in the filter service (a sensor outage,
 //! [`RunOptions::sensor_outage_s`], makes it `NoCloud` or `StaleCloud` and
 //! brake; a reference is produced when one is due, as the service publishes
@@ -31,19 +31,21 @@
 //! # Several sensors
 //! Every sensor of the vehicle scans into its own cloud ([`SensorCloud`]:
 //! body-FLU points tagged with the sensor id, its position in the scenario's
-//! sensor list, and its coverage). Until the fail-safe layer's multi-sensor
-//! API (per-sensor staleness, field of view, body box) is wired in here, the
-//! filter is handed the **concatenation** of every sensor's newest cloud
-//! through today's single-cloud [`FailSafeFilter`] API, stamped with the
-//! oldest of their stamps (the union is only as fresh as its oldest part).
-//! With one sensor this is exactly the single-cloud run of before.
-//!
+//! sensor list, and its coverage) and hands it to the fail-safe layer's
+//! [`MultiSensorFilter`] as the filter service does with each
+//! `sensor/points` sample: per-sensor sequence and staleness, body box and
+//! stray-return debounce ([`Scenario::fail_safe`]), the union of the fresh
+//! sensors for the step, and the uncovered-space policy for commanded
+//! motion no fresh sensor sees. Every sensor is declared with its coverage
+//! (the simulator knows what each one sees), so one that stops takes only
+//! its space away; all of them stopping brakes.
+
 //! # Frames
 //! The filter works in the vehicle's **heading frame** (body FLU rotated by
 //! yaw only, [`sepf::frames`]): the operator's `v_in` is given in it, and the
 //! vehicle's body-frame velocity and the cloud (returned by the sensor in
 //! the full body frame) are levelled into it by the vehicle's roll and
-//! pitch inside [`FailSafeFilter`], as in the filter service. For the point mass,
+//! pitch inside the fail-safe layer, as in the filter service. For the point mass,
 //! which never tilts, heading and body frame are the same. A tilting
 //! quadrotor still sees the world through a tilting sensor (its rays sweep
 //! with the attitude), which is the effect worth simulating.
@@ -57,7 +59,9 @@ use std::time::Duration;
 
 use glam::Vec3;
 use sepf::{Aggregate, Filter, Params};
-use sepf_failsafe::filter::{CloudInfo, FailSafeFilter, PublishSchedule, Timed, Timeouts};
+use sepf_failsafe::coverage::Coverage;
+use sepf_failsafe::filter::{CloudInfo, PublishSchedule, Timed, Timeouts};
+use sepf_failsafe::sensors::{MultiSensorFilter, SensorDecl, SensorsConfig};
 use sepf_failsafe::vehicle::ReferenceHold;
 use sepf_msgs::{OperatorCommand, VelocityReference, COMMAND_FLAG_VALID, FRAME_BODY_FLU};
 use serde::Serialize;
@@ -65,7 +69,7 @@ use serde::Serialize;
 use crate::dynamics::VehicleState;
 use crate::metrics::{evaluate, Metrics, Recorder, Sample, ScenarioResult, COMMAND_EPS};
 use crate::scenario::Scenario;
-use crate::sensor::{Sensor, SensorCoverage};
+use crate::sensor::Sensor;
 
 /// How to run a scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -102,8 +106,8 @@ pub struct SensorCloud {
     /// The sensor id (`CloudHeader.sensor_id`): its position in the
     /// scenario's sensor list, 0 for a single `[sensor]`.
     pub sensor_id: u32,
-    /// What the sensor covers.
-    pub coverage: SensorCoverage,
+    /// What the sensor covers (declared to the filter).
+    pub coverage: Coverage,
     /// The returns, body FLU, m (capacity fixed at the sensor's maximum).
     pub points: Vec<Vec3>,
     /// Simulated clock when it was taken, ns (0: never).
@@ -201,12 +205,28 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     let mut state = VehicleState::at_rest(start, scenario.vehicle.yaw_deg.to_radians());
     let mut rec = Recorder::new(start, world.clearance(start, r_u), params.v_max);
     let mut trajectory = Vec::with_capacity((scenario.duration_s / period) as usize + 2);
-    // The union the single-cloud filter API is given (see "Several sensors").
-    let mut cloud: Vec<Vec3> =
-        Vec::with_capacity(streams.iter().map(|s| s.sensor.max_points()).sum());
-    // The stack's fail-safe rules with their default timeouts, no point cap.
+    // The stack's fail-safe rules with their default timeouts; every
+    // sensor declared with its coverage; room for every sensor's full scan.
     let timeouts = Timeouts::default();
-    let mut guard = FailSafeFilter::new(filter, timeouts, usize::MAX);
+    let sensors_config = SensorsConfig {
+        sensors: streams
+            .iter()
+            .map(|s| SensorDecl {
+                id: s.cloud.sensor_id,
+                coverage: Some(s.cloud.coverage),
+            })
+            .collect(),
+        uncovered: scenario.fail_safe.uncovered,
+        body_box: scenario.fail_safe.body_box,
+        stray: scenario.fail_safe.stray,
+    };
+    let max_points = streams
+        .iter()
+        .map(|s| s.sensor.max_points())
+        .sum::<usize>()
+        .max(1);
+    let mut guard = MultiSensorFilter::new(filter, timeouts, max_points, &sensors_config)
+        .expect("scenario sensors and [fail_safe] were validated at load");
     let mut schedule = PublishSchedule::new(timeouts.refresh_period());
     let mut hold = ReferenceHold::new(
         Duration::from_millis(VEHICLE_REFERENCE_TIMEOUT_MS)
@@ -214,7 +234,6 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     );
     let mut fifo: VecDeque<(f64, VelocityReference)> = VecDeque::new();
     let mut wakes: u64 = 0;
-    let mut clouds: u64 = 0;
     let outage = opts.sensor_outage_s;
 
     for i in 0..steps {
@@ -234,32 +253,20 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                         &mut s.cloud.points,
                     );
                     s.cloud.stamp_ns = now_ns;
+                    let info = CloudInfo {
+                        seq: s.scans - 1,
+                        stamp_taken_ns: now_ns,
+                        stamp_published_ns: now_ns,
+                        received_ns: now_ns,
+                        len: s.cloud.points.len(),
+                        frame: FRAME_BODY_FLU,
+                    };
+                    guard.receive(s.cloud.sensor_id, info, &s.cloud.points);
                     new_cloud = true;
                 }
             }
-            if new_cloud {
-                cloud.clear();
-                for s in streams.iter().filter(|s| s.cloud.stamp_ns > 0) {
-                    cloud.extend_from_slice(&s.cloud.points);
-                }
-                let oldest = streams
-                    .iter()
-                    .filter(|s| s.cloud.stamp_ns > 0)
-                    .map(|s| s.cloud.stamp_ns)
-                    .min()
-                    .unwrap_or(now_ns);
-                guard.inputs.cloud = Some(CloudInfo {
-                    seq: clouds,
-                    stamp_taken_ns: oldest,
-                    stamp_published_ns: now_ns,
-                    received_ns: now_ns,
-                    len: cloud.len(),
-                    frame: FRAME_BODY_FLU,
-                });
-                clouds += 1;
-            }
             let (v_in, yaw_rate) = scenario.command_at(t);
-            guard.inputs.command = Some(Timed {
+            guard.set_command(Timed {
                 msg: OperatorCommand {
                     seq: wakes - 1,
                     stamp_taken_ns: now_ns,
@@ -271,14 +278,13 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                 },
                 received_ns: now_ns,
             });
-            guard.inputs.state = Some(Timed {
+            guard.set_state(Timed {
                 msg: state_message(&state, wakes - 1, now_ns),
                 received_ns: now_ns,
             });
             let assessment = guard.assess(now_ns);
             if schedule.is_due(&assessment, now_ns, new_cloud) {
-                let points = assessment.cloud_usable.then_some(cloud.as_slice());
-                let computed = guard.compute(now_ns, points);
+                let computed = guard.compute(now_ns).computed;
                 schedule.published(&computed.assessment, now_ns);
                 let out = &computed.output;
                 let mut reference = computed.reference;
@@ -295,7 +301,11 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                     v_ca: Vec3::from_array(reference.v_ca),
                     v_ref: Vec3::from_array(reference.v_ref),
                     clearance: world.clearance(state.position, r_u),
-                    points: points.map_or(0, |p| p.len() as u32),
+                    points: if computed.assessment.cloud_usable {
+                        (out.diagnostics.points_used + out.diagnostics.points_skipped) as u32
+                    } else {
+                        0
+                    },
                     points_active: out.diagnostics.points_active as u32,
                     clamped: out.diagnostics.clamped,
                 };

@@ -170,6 +170,10 @@ pub const LEG_TIPS_M: [[f32; 3]; 4] = [
     [-0.2, -0.2, -0.25],
 ];
 
+/// The body box declared when the sensors report [`LEG_TIPS_M`]: lower
+/// and upper corner, body FLU, m (the legs with 0.1 m to spare).
+pub const SELF_BODY_BOX_M: [[f32; 3]; 2] = [[-0.3, -0.3, -0.35], [0.3, 0.3, 0.1]];
+
 /// What the field draws of an episode (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldDraw {
@@ -788,6 +792,16 @@ fn write_toml(
                 "\n[ground]                # {:?} m below the start\nkind = \"flat\"\nheight_m = {:?}",
                 draw.altitude_m, ground.height_m
             );
+            if draw.self_returns {
+                // The integrator who sees the legs in the cloud tells the
+                // filter where the vehicle is (`sepf-filter --body-box`).
+                let [lo, hi] = SELF_BODY_BOX_M;
+                let _ = writeln!(
+                    s,
+                    "\n[fail_safe]\nbody_box = [{:?}, {:?}, {:?}, {:?}, {:?}, {:?}]",
+                    lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+                );
+            }
         }
     }
     for o in obstacles {

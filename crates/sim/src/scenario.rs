@@ -33,6 +33,7 @@
 //! yaw_rate_dps = 0.0               # deg/s, CCW positive
 //! [expect]                         # see `Expectations`
 //! [lockstep]                       # see `LockstepSpec`
+//! [fail_safe]                      # optional, see `FailSafeSpec`
 //! [expected_failure]               # optional, see `ExpectedFailure`
 //! ```
 
@@ -41,6 +42,9 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use sepf::Params;
 use serde::{Deserialize, Serialize};
+
+use sepf_failsafe::sensors::{BodyBox, UncoveredPolicy};
+use sepf_failsafe::stray::StrayRule;
 
 use crate::dynamics::{PointMassParams, QuadrotorParams, VehicleModel};
 use crate::sensor::SensorSpec;
@@ -202,6 +206,73 @@ impl Default for LockstepSpec {
     }
 }
 
+/// `[fail_safe]` as written: the multi-sensor rules of the filter service
+/// (`sepf-filter --uncovered`, `--body-box`, `--stray`), same syntax.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFailSafe {
+    uncovered: Option<String>,
+    body_box: Option<[f32; 6]>,
+    stray: Option<String>,
+}
+
+/// `[fail_safe]`: the rules the filter applies to the sensors' clouds
+/// before the SEPF sees them, as the filter service does. Every sensor of
+/// the scenario is declared to the filter with its coverage (the simulator
+/// knows what each one sees).
+///
+/// ```toml
+/// [fail_safe]
+/// uncovered = "block"          # block | slow:SPEED (m/s) | allow; default block
+/// body_box = [-0.3, -0.3, -0.3, 0.3, 0.3, 0.1]   # self returns (body FLU, m); default none
+/// stray = "0.1:0.05:10"         # RADIUS_M:PER_M:NEAR_M or off; default the service's
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FailSafeSpec {
+    /// Commanded motion into space no fresh sensor covers.
+    pub uncovered: UncoveredPolicy,
+    /// Points inside are the vehicle's own (ignored and counted).
+    pub body_box: Option<BodyBox>,
+    /// The stray-return debounce, or none.
+    pub stray: Option<StrayRule>,
+}
+
+impl Default for FailSafeSpec {
+    /// The filter service's defaults.
+    fn default() -> Self {
+        Self {
+            uncovered: UncoveredPolicy::default(),
+            body_box: None,
+            stray: Some(StrayRule::default()),
+        }
+    }
+}
+
+impl RawFailSafe {
+    fn into_spec(self) -> Result<FailSafeSpec, FieldError> {
+        let mut spec = FailSafeSpec::default();
+        if let Some(u) = &self.uncovered {
+            spec.uncovered = u
+                .parse()
+                .map_err(|e: String| field_error("fail_safe.uncovered", e))?;
+        }
+        if let Some(b) = self.body_box {
+            let text = b.map(|x| x.to_string()).join(":");
+            spec.body_box = Some(BodyBox::parse(&text).map_err(|e| {
+                field_error(
+                    "fail_safe.body_box",
+                    format!("[xmin, ymin, zmin, xmax, ymax, zmax]: {e}"),
+                )
+            })?);
+        }
+        if let Some(r) = &self.stray {
+            spec.stray =
+                StrayRule::parse_or_off(r).map_err(|e| field_error("fail_safe.stray", e))?;
+        }
+        Ok(spec)
+    }
+}
+
 /// `[expected_failure]`: the `[expect]` checks describe the *desired*
 /// behaviour, which today's filter is known not to achieve. The suite runs
 /// the scenario, reports it as an expected failure with `reason`, and treats
@@ -245,6 +316,8 @@ struct RawScenario {
     #[serde(default)]
     lockstep: LockstepSpec,
     #[serde(default)]
+    fail_safe: RawFailSafe,
+    #[serde(default)]
     expected_failure: Option<ExpectedFailure>,
 }
 
@@ -284,6 +357,8 @@ pub struct Scenario {
     pub expect: Expectations,
     /// `[lockstep]`.
     pub lockstep: LockstepSpec,
+    /// `[fail_safe]`.
+    pub fail_safe: FailSafeSpec,
     /// `[expected_failure]`.
     pub expected_failure: Option<ExpectedFailure>,
 }
@@ -392,6 +467,7 @@ impl RawScenario {
         }
         validate_expect(&self.expect, duration)
             .map_err(|(field, rule)| field_error(format!("expect.{field}"), rule))?;
+        let fail_safe = self.fail_safe.into_spec()?;
         if let Some(x) = &self.expected_failure {
             if x.reason.trim().is_empty() {
                 return Err(field_error("expected_failure.reason", "must not be empty"));
@@ -435,6 +511,7 @@ impl RawScenario {
             commands: self.command,
             expect: self.expect,
             lockstep: self.lockstep,
+            fail_safe,
             expected_failure: self.expected_failure,
         })
     }

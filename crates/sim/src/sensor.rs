@@ -1,6 +1,6 @@
 //! Range sensors by ray casting against a [`World`]: a spinning lidar, a
 //! pinhole depth camera and a single-beam rangefinder, each with its mount
-//! on the vehicle and its coverage ([`SensorCoverage`]), plus the returns a
+//! on the vehicle and its coverage ([`Coverage`], the fail-safe layer's shape), plus the returns a
 //! real sensor gives that are not obstacles: spurious points (dust, rain,
 //! multipath) and self returns (the vehicle's own arms and legs).
 //!
@@ -64,7 +64,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal, Poisson};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use sepf_failsafe::coverage::{Coverage, Mount};
+use serde::Deserialize;
 
 use crate::world::{rotation_from_rpy_deg, SpecError, World};
 
@@ -149,29 +150,11 @@ pub struct SensorSpec {
     pub self_returns_m: Vec<[f32; 3]>,
 }
 
-/// What a sensor covers, in the shape every part of sepf uses (the
-/// fail-safe layer's field-of-view rules read the same names): the mount
-/// (sensor → body FLU) and, in the sensor's own frame (x forward, y left,
-/// z up), the azimuth, elevation and range intervals a return can come from.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct SensorCoverage {
-    /// Sensor origin in the body frame (FLU), m.
-    pub mount_position_m: [f32; 3],
-    /// Sensor → body rotation `[roll, pitch, yaw]`, degrees, intrinsic Z-Y-X.
-    pub mount_rpy_deg: [f32; 3],
-    /// Lowest azimuth about sensor z, degrees (0 = forward, CCW positive).
-    pub az_min_deg: f32,
-    /// Highest azimuth, degrees (`[-180, 180]` = all round).
-    pub az_max_deg: f32,
-    /// Lowest elevation, degrees (0 = horizontal, up positive).
-    pub el_min_deg: f32,
-    /// Highest elevation, degrees.
-    pub el_max_deg: f32,
-    /// Nearest return, m.
-    pub range_min_m: f32,
-    /// Farthest return, m (camera: depth along the optical axis).
-    pub range_max_m: f32,
-}
+/// Half-width of a rangefinder's beam, degrees, as its coverage: the ray
+/// is simulated as one line, but a real single-beam rangefinder (1-3 deg
+/// full angle) covers a narrow cone, and a zero-width cone would make
+/// "straight down" uncovered by rounding alone.
+pub const RANGEFINDER_BEAM_HALF_DEG: f32 = 1.0;
 
 impl Default for SensorSpec {
     fn default() -> Self {
@@ -249,8 +232,9 @@ impl SensorSpec {
         self.az_max_deg - self.az_min_deg >= 360.0
     }
 
-    /// What this sensor covers (mount, azimuth, elevation, range).
-    pub fn coverage(&self) -> SensorCoverage {
+    /// What this sensor covers (mount, azimuth, elevation, range), in the
+    /// shape the fail-safe layer's field-of-view rule reads.
+    pub fn coverage(&self) -> Coverage {
         let (az, el) = match self.kind {
             SensorKind::Lidar => (
                 [self.az_min_deg, self.az_max_deg],
@@ -263,11 +247,19 @@ impl SensorSpec {
                 let half_h = half_h.to_degrees();
                 ([-half_h, half_h], [-half_v, half_v])
             }
-            SensorKind::Range => ([0.0, 0.0], [0.0, 0.0]),
+            SensorKind::Range => {
+                let b = RANGEFINDER_BEAM_HALF_DEG;
+                ([-b, b], [-b, b])
+            }
         };
-        SensorCoverage {
-            mount_position_m: self.mount_offset,
-            mount_rpy_deg: self.mount_rpy_deg,
+        let [roll_deg, pitch_deg, yaw_deg] = self.mount_rpy_deg;
+        Coverage {
+            mount: Mount {
+                position_m: self.mount_offset,
+                roll_deg,
+                pitch_deg,
+                yaw_deg,
+            },
             az_min_deg: az[0],
             az_max_deg: az[1],
             el_min_deg: el[0],
@@ -518,7 +510,7 @@ impl Sensor {
     }
 
     /// The sensor's coverage (see [`SensorSpec::coverage`]).
-    pub fn coverage(&self) -> SensorCoverage {
+    pub fn coverage(&self) -> Coverage {
         self.spec.coverage()
     }
 

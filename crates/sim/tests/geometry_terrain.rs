@@ -368,7 +368,11 @@ fn a_mounted_camera_sees_only_its_side_and_reports_body_frame_points() {
     let c = rear.coverage();
     assert_eq!((c.az_min_deg, c.az_max_deg), (-43.5, 43.5));
     assert!((c.el_max_deg - (43.5f32.to_radians().tan() * 0.75).atan().to_degrees()).abs() < 1e-4);
-    assert_eq!(c.mount_rpy_deg, [0.0, 0.0, 180.0]);
+    assert_eq!(
+        (c.mount.roll_deg, c.mount.pitch_deg, c.mount.yaw_deg),
+        (0.0, 0.0, 180.0)
+    );
+    assert_eq!(c.mount.position_m, [-0.1, 0.0, 0.0]);
 }
 
 #[test]

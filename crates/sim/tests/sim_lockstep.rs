@@ -318,8 +318,8 @@ fn one_sensor_as_a_list_is_the_single_sensor_run() {
 }
 
 /// Two sensors at different rates: each scans on its own clock, the filter
-/// gets their concatenation at the union of the scan instants, and the run
-/// is deterministic.
+/// steps on their union at the union of the scan instants, and the run is
+/// deterministic.
 #[test]
 fn two_sensors_scan_on_their_own_clocks_into_one_union() {
     let text =
@@ -329,9 +329,9 @@ fn two_sensors_scan_on_their_own_clocks_into_one_union() {
     let a = simulate(&s, &RunOptions::default());
     let b = simulate(&s, &RunOptions::default());
     assert_eq!(bits(&a.trajectory), bits(&b.trajectory));
-    // Scan instants of 20 Hz and 30 Hz over 16 s: k/20 and k/30 s, of which
-    // those at multiples of 0.1 s coincide: 320 + 480 - 160 wake-ups.
-    assert_eq!(a.metrics.filter_steps, 640);
+    // Scan instants of 20 Hz and 30 Hz over 25 s: k/20 and k/30 s, of which
+    // those at multiples of 0.1 s coincide: 500 + 750 - 250 wake-ups.
+    assert_eq!(a.metrics.filter_steps, 1000);
     // The front camera (sensor 0) looks at empty space: every point of the
     // union is the rear camera's (sensor 1), and without it there are none.
     assert!(a.trajectory.iter().any(|t| t.points > 0));
@@ -339,12 +339,9 @@ fn two_sensors_scan_on_their_own_clocks_into_one_union() {
         &parse(builtin("camera_backwards.toml")),
         &RunOptions::default(),
     );
-    // (until it has flown through the wall and looks at its back face)
-    assert!(front_only
-        .trajectory
-        .iter()
-        .filter(|t| t.position.x > -5.5)
-        .all(|t| t.points == 0));
+    // (and the uncovered-space rule keeps it from flying backwards blind)
+    assert!(front_only.trajectory.iter().all(|t| t.points == 0));
+    assert!(front_only.metrics.final_position.x > -0.05);
     // Flying backwards, the rear camera's points stop it short of the wall.
     assert!(!a.metrics.collided);
     assert!(
@@ -359,8 +356,11 @@ fn two_sensors_scan_on_their_own_clocks_into_one_union() {
 /// does not.
 #[test]
 fn vertical_drift_counts_only_uncommanded_vertical_motion() {
-    let climb =
-        parse(&builtin("head_on.toml").replace("v = [2.0, 0.0, 0.0]", "v = [0.0, 0.0, 0.5]"));
+    // Straight up is outside the lidar's ±45 deg: `allow` lets it climb.
+    let climb = parse(&format!(
+        "{}\n[fail_safe]\nuncovered = \"allow\"\n",
+        builtin("head_on.toml").replace("v = [2.0, 0.0, 0.0]", "v = [0.0, 0.0, 0.5]")
+    ));
     let run = simulate(&climb, &RunOptions::default());
     assert!(run.metrics.final_position.z > 10.0);
     assert_eq!(run.metrics.vertical_drift_m, 0.0);
@@ -370,4 +370,55 @@ fn vertical_drift_counts_only_uncommanded_vertical_motion() {
         "{}",
         level.metrics.vertical_drift_m
     );
+}
+
+/// The uncovered-space rule runs in lockstep as in the filter service: a
+/// forward camera alone, the pilot flying backwards at a wall no sensor
+/// sees. `block` (the default) does not move into the unseen space; `allow`
+/// (today's behaviour before coverage existed) hits the wall.
+#[test]
+fn flying_backwards_blind_is_blocked_and_allow_hits_the_wall() {
+    let text = builtin("camera_backwards.toml");
+    let blocked = simulate(&parse(text), &RunOptions::default());
+    assert!(!blocked.metrics.collided);
+    assert!(
+        blocked.metrics.final_position.x > -0.05,
+        "{}",
+        blocked.metrics.final_position
+    );
+    let allow = parse(&format!("{text}\n[fail_safe]\nuncovered = \"allow\"\n"));
+    let run = simulate(&allow, &RunOptions::default());
+    assert!(run.metrics.collided, "allow flies blind into the wall");
+    let slow = parse(&format!("{text}\n[fail_safe]\nuncovered = \"slow:0.2\"\n"));
+    let run = simulate(&slow, &RunOptions::default());
+    let fastest_backwards = run
+        .trajectory
+        .iter()
+        .map(|t| -t.v_ref.x)
+        .fold(f32::NEG_INFINITY, f32::max);
+    assert!(
+        (0.19..=0.2001).contains(&fastest_backwards),
+        "slow:0.2 caps the reference into unseen space: {fastest_backwards}"
+    );
+}
+
+/// Self returns (the leg tips every scan) with the body box declared fly
+/// the run without self returns, bit for bit: the box removes them before
+/// any other rule. Without the box the legs are obstacles inside the
+/// vehicle sphere.
+#[test]
+fn a_declared_body_box_removes_self_returns_bit_for_bit() {
+    let clean = builtin("head_on.toml");
+    let legs = clean.replacen(
+        "[sensor]",
+        "[sensor]\nself_returns_m = [[0.2, 0.2, -0.25], [0.2, -0.2, -0.25], [-0.2, 0.2, -0.25], [-0.2, -0.2, -0.25]]",
+        1,
+    );
+    let boxed = format!("{legs}\n[fail_safe]\nbody_box = [-0.3, -0.3, -0.35, 0.3, 0.3, 0.1]\n");
+    let a = simulate(&parse(clean), &RunOptions::default());
+    let b = simulate(&parse(&boxed), &RunOptions::default());
+    assert_eq!(bits(&a.trajectory), bits(&b.trajectory));
+    assert_eq!(a.metrics, b.metrics);
+    let unboxed = simulate(&parse(&legs), &RunOptions::default());
+    assert_ne!(bits(&a.trajectory), bits(&unboxed.trajectory));
 }

@@ -223,6 +223,7 @@ fn builtin_suite_is_self_contained_and_valid() {
             + usize::from(x.progress_along.is_some())
             + usize::from(x.max_displacement_m.is_some())
             + usize::from(x.max_ref_deviation_mps.is_some())
+            + usize::from(x.max_vertical_drift_m.is_some())
             + x.speed_window.len()
             + x.clearance_window.len();
         assert!(
@@ -255,4 +256,57 @@ fn missing_fields_name_their_table() {
         "expect.final_position_within.max",
         "missing field `max`",
     );
+}
+
+/// `[fail_safe]`: the filter service's defaults when absent; each field
+/// parsed with the service's syntax, a bad value refused naming
+/// `fail_safe.<field>` and the rule.
+#[test]
+fn fail_safe_section_defaults_and_rules() {
+    use sepf_failsafe::sensors::UncoveredPolicy;
+    use sepf_failsafe::stray::StrayRule;
+    let s = parse(BASE).unwrap();
+    assert_eq!(s.fail_safe.uncovered, UncoveredPolicy::Block);
+    assert_eq!(s.fail_safe.stray, Some(StrayRule::default()));
+    assert!(s.fail_safe.body_box.is_none());
+
+    let with = |table: &str| format!("{BASE}\n[fail_safe]\n{table}\n");
+    let s = parse(&with(
+        "uncovered = \"slow:0.3\"\nbody_box = [-0.3, -0.3, -0.35, 0.3, 0.3, 0.1]\nstray = \"off\"",
+    ))
+    .unwrap();
+    assert_eq!(
+        s.fail_safe.uncovered,
+        UncoveredPolicy::Slow { speed_mps: 0.3 }
+    );
+    assert_eq!(s.fail_safe.stray, None);
+    let b = s.fail_safe.body_box.unwrap();
+    assert_eq!((b.min_m, b.max_m), ([-0.3, -0.3, -0.35], [0.3, 0.3, 0.1]));
+
+    assert_error(
+        &with("uncovered = \"fast\""),
+        "fail_safe.uncovered",
+        "block, allow or slow:SPEED",
+    );
+    assert_error(
+        &with("uncovered = \"slow:-1\""),
+        "fail_safe.uncovered",
+        "must be a number > 0",
+    );
+    assert_error(
+        &with("body_box = [0.3, -0.3, -0.35, -0.3, 0.3, 0.1]"),
+        "fail_safe.body_box",
+        "x: max",
+    );
+    assert_error(
+        &with("stray = \"0.1:0.05\""),
+        "fail_safe.stray",
+        "RADIUS_M:PER_M:NEAR_M",
+    );
+    assert_error(
+        &with("stray = \"0.1:-0.05:10\""),
+        "fail_safe.stray",
+        "must be finite and >= 0",
+    );
+    assert_error(&with("flavour = 1"), "fail_safe.flavour", "unknown field");
 }

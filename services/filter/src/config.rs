@@ -79,8 +79,9 @@ pub struct Args {
     pub body_box: Option<BodyBox>,
     /// Stray-return debounce: `RADIUS_M:PER_M:NEAR_M` (a point nearer than
     /// NEAR_M needs a neighbour within RADIUS_M + PER_M x distance in its
-    /// frame or the sensor's previous one) or `off`.
-    #[arg(long, value_name = "RULE", default_value = "0.1:0.05:4", value_parser = parse_stray)]
+    /// frame or the sensor's previous one) or `off`. Keep NEAR_M at least
+    /// `r_s` (10 m by default): the filter reacts to points that far ahead.
+    #[arg(long, value_name = "RULE", default_value = "0.1:0.05:10", value_parser = parse_stray)]
     pub stray: StrayArg,
 }
 
@@ -109,27 +110,7 @@ fn parse_body_box(s: &str) -> Result<BodyBox, String> {
 }
 
 fn parse_stray(s: &str) -> Result<StrayArg, String> {
-    if s == "off" {
-        return Ok(StrayArg(None));
-    }
-    let v: Vec<f32> = s
-        .split(':')
-        .map(|x| x.trim().parse::<f32>().map_err(|e| format!("`{x}`: {e}")))
-        .collect::<Result<_, _>>()?;
-    let [radius_m, radius_per_m, near_m] = v[..] else {
-        return Err(format!(
-            "expected RADIUS_M:PER_M:NEAR_M or off, got {} numbers",
-            v.len()
-        ));
-    };
-    let rule = StrayRule {
-        radius_m,
-        radius_per_m,
-        near_m,
-        ..StrayRule::default()
-    };
-    rule.validate()?;
-    Ok(StrayArg(Some(rule)))
+    StrayRule::parse_or_off(s).map(StrayArg)
 }
 
 fn parse_max_points(s: &str) -> Result<usize, String> {

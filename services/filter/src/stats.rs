@@ -331,8 +331,14 @@ mod tests {
         let doc = sensors_json(&m);
         assert_eq!(doc["uncovered_policy"], "block");
         let per = doc["per_sensor"].as_array().unwrap();
-        assert_eq!((per[0]["id"].as_u64(), per[0]["lost"].as_u64()), (Some(3), Some(0)));
-        assert_eq!((per[1]["id"].as_u64(), per[1]["lost"].as_u64()), (Some(4), Some(2)));
+        assert_eq!(
+            (per[0]["id"].as_u64(), per[0]["lost"].as_u64()),
+            (Some(3), Some(0))
+        );
+        assert_eq!(
+            (per[1]["id"].as_u64(), per[1]["lost"].as_u64()),
+            (Some(4), Some(2))
+        );
         assert_eq!(per[1]["declared"], false);
         assert!(per[1]["coverage"].is_null());
     }

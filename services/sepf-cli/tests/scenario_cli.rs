@@ -143,7 +143,14 @@ fn builtin_suite_passes_with_documented_json_and_one_picture_each() {
             assert_eq!(s["status"], "passed", "{}", s["name"]);
             assert_eq!(s["passed"], true);
             assert_eq!(s["collided"], false);
-            assert!(s["min_clearance_m"].as_f64().unwrap() > 0.0);
+            // `null`: nothing in the world (free flight), the JSON form of
+            // an infinite clearance.
+            let gap = &s["min_clearance_m"];
+            assert!(
+                gap.as_f64().is_some_and(|g| g > 0.0) || gap.is_null(),
+                "{}: min_clearance_m {gap}",
+                s["name"]
+            );
         }
         assert_eq!(s["final_position"].as_array().unwrap().len(), 3);
         let checks = s["checks"].as_array().unwrap();
