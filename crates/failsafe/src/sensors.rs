@@ -127,7 +127,7 @@ pub fn limit_uncovered(
     covered: impl Fn(Vec3) -> bool,
 ) -> (Vec3, UncoveredLimit) {
     let speed = v_ref.length();
-    if !(speed > 0.0) || !speed.is_finite() {
+    if !(speed.is_finite() && speed > 0.0) {
         return (v_ref, UncoveredLimit::Covered);
     }
     let d = v_ref / speed;
