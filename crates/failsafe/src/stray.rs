@@ -326,9 +326,9 @@ mod tests {
     fn a_lone_point_for_one_frame_is_dropped_a_repeated_one_kept() {
         let mut d = StrayDebounce::new(StrayRule::default());
         let stray = Vec3::new(1.0, 0.2, 0.0);
-        let far = Vec3::new(8.0, 0.0, 0.0);
+        let far = Vec3::new(12.0, 0.0, 0.0);
         let (out, o) = run(&mut d, &[stray, far], 0);
-        assert_eq!(out, vec![far], "the far point always passes");
+        assert_eq!(out, vec![far], "a point beyond NEAR_M (10 m) always passes");
         assert_eq!(o.dropped, 1);
         // The same spot in the next frame, 5 cm closer after 0.1 s at
         // 0.5 m/s: persistence supports it.

@@ -608,15 +608,26 @@ fn outputs(r: &VelocityReference) -> Vec<u32> {
 
 /// Feeds every recorded reference's inputs (the cloud, command and state it
 /// names by seq, the cloud's receive time as the reference says it, the
-/// others' as recorded) through the filter's own core at the reference's
-/// own instant, and compares.
+/// others' as recorded) through the filter's own fail-safe layer
+/// ([`MultiSensorFilter`](sepf_failsafe::sensors::MultiSensorFilter), with
+/// the recorded configuration's sensors, body box and stray debounce) at
+/// the reference's own instant, and compares. A named cloud is received
+/// once, when the first reference naming it comes, as the live filter took
+/// it (its stray debounce compares each cloud with the previous one it
+/// received). Clouds the filter received without a reference of their own,
+/// and the other sensors' clouds of a multi-sensor recording, are not fed:
+/// such steps may differ.
 pub fn replay(
     rec: &Recorded,
     config: &sepf_filter_service::FilterConfig,
 ) -> Result<Vec<StepDiff>, String> {
-    use sepf_failsafe::filter::{CloudInfo, FailSafeFilter, Timed};
+    use sepf_failsafe::filter::{CloudInfo, Timed};
+    use sepf_failsafe::sensors::MultiSensorFilter;
     let filter = sepf::Filter::new(config.params).map_err(|e| e.to_string())?;
-    let mut core = FailSafeFilter::new(filter, config.timeouts, config.max_points);
+    let mut core =
+        MultiSensorFilter::new(filter, config.timeouts, config.max_points, &config.sensors)?;
+    // (sensor id, seq) of the last cloud fed.
+    let mut fed: Option<(u32, u64)> = None;
     let mut steps = Vec::with_capacity(rec.references.len());
     for (log_time, recorded) in &rec.references {
         let mut step = StepDiff {
@@ -644,25 +655,33 @@ pub fn replay(
             steps.push(step);
             continue;
         };
-        core.inputs.cloud = cloud.map(|(_, h, points)| CloudInfo {
-            seq: h.seq,
-            stamp_taken_ns: h.stamp_taken_ns,
-            stamp_published_ns: h.stamp_published_ns,
-            received_ns: recorded.cloud_received_ns,
-            len: points.len(),
-            frame: h.frame,
-        });
-        core.inputs.command = command.map(|&(t, msg)| Timed {
-            msg,
-            received_ns: t,
-        });
-        core.inputs.state = state.map(|&(t, msg)| Timed {
-            msg,
-            received_ns: t,
-        });
-        let replayed = core
-            .compute(recorded.stamp_taken_ns, cloud.map(|(_, _, p)| p.as_slice()))
-            .reference;
+        if let Some((_, h, points)) = cloud {
+            if fed != Some((h.sensor_id, h.seq)) {
+                let info = CloudInfo {
+                    seq: h.seq,
+                    stamp_taken_ns: h.stamp_taken_ns,
+                    stamp_published_ns: h.stamp_published_ns,
+                    received_ns: recorded.cloud_received_ns,
+                    len: points.len(),
+                    frame: h.frame,
+                };
+                core.receive(h.sensor_id, info, points);
+                fed = Some((h.sensor_id, h.seq));
+            }
+        }
+        if let Some(&(t, msg)) = command {
+            core.set_command(Timed {
+                msg,
+                received_ns: t,
+            });
+        }
+        if let Some(&(t, msg)) = state {
+            core.set_state(Timed {
+                msg,
+                received_ns: t,
+            });
+        }
+        let replayed = core.compute(recorded.stamp_taken_ns).computed.reference;
         step.identical = outputs(recorded) == outputs(&replayed);
         step.v_ref[1] = replayed.v_ref;
         step.status[1] = replayed.status;
