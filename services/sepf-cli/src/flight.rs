@@ -612,11 +612,12 @@ fn outputs(r: &VelocityReference) -> Vec<u32> {
 /// ([`MultiSensorFilter`](sepf_failsafe::sensors::MultiSensorFilter), with
 /// the recorded configuration's sensors, body box and stray debounce) at
 /// the reference's own instant, and compares. A named cloud is received
-/// once, when the first reference naming it comes, as the live filter took
-/// it (its stray debounce compares each cloud with the previous one it
-/// received). Clouds the filter received without a reference of their own,
-/// and the other sensors' clouds of a multi-sensor recording, are not fed:
-/// such steps may differ.
+/// once, when the first reference naming it comes, after the recorded
+/// clouds of its sensor since the last named one (the live filter takes
+/// every queued cloud, and its stray debounce compares each with the
+/// previous one it received). A cloud the live filter lost is still fed,
+/// and the other sensors' clouds of a multi-sensor recording are not: such
+/// steps may differ.
 pub fn replay(
     rec: &Recorded,
     config: &sepf_filter_service::FilterConfig,
@@ -657,6 +658,29 @@ pub fn replay(
         };
         if let Some((_, h, points)) = cloud {
             if fed != Some((h.sensor_id, h.seq)) {
+                // The filter takes every queued cloud, so the ones recorded
+                // between the last named cloud of this sensor and this one
+                // went through its stray debounce too (as its previous
+                // frames), unless the filter lost them.
+                if let Some((_, last)) = fed.filter(|(id, _)| *id == h.sensor_id) {
+                    for list in rec.clouds.range(last + 1..h.seq).map(|(_, l)| l) {
+                        let Some((t, hh, pp)) = occurrence(Some(list), |c| c.0, *log_time) else {
+                            continue;
+                        };
+                        if hh.sensor_id != h.sensor_id {
+                            continue;
+                        }
+                        let info = CloudInfo {
+                            seq: hh.seq,
+                            stamp_taken_ns: hh.stamp_taken_ns,
+                            stamp_published_ns: hh.stamp_published_ns,
+                            received_ns: *t,
+                            len: pp.len(),
+                            frame: hh.frame,
+                        };
+                        core.receive(hh.sensor_id, info, pp);
+                    }
+                }
                 let info = CloudInfo {
                     seq: h.seq,
                     stamp_taken_ns: h.stamp_taken_ns,

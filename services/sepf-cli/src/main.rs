@@ -93,15 +93,12 @@ fn main() -> ExitCode {
             }
             match eval::eval(&input, file_params.as_ref(), path) {
                 Ok(out) => {
-                    if pretty {
-                        println!(
-                            "{}",
-                            serde_json::to_string_pretty(&out).expect("serialises")
-                        );
+                    let text = if pretty {
+                        serde_json::to_string_pretty(&out).expect("serialises")
                     } else {
-                        println!("{}", eval::response_json(&out));
-                    }
-                    ExitCode::SUCCESS
+                        eval::response_json(&out)
+                    };
+                    print_output(&text)
                 }
                 Err(e) => fail("eval", &e),
             }
@@ -115,6 +112,18 @@ fn main() -> ExitCode {
 }
 
 /// Prints `sepf <cmd>: error: ...` on stderr; exit status 2 (bad input).
+/// Writes a command's output and a newline to stdout. A reader that closed
+/// the pipe early (`sepf eval | head`) is not an error of the command.
+fn print_output(text: &str) -> ExitCode {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => fail("eval", &format!("cannot write stdout: {e}")),
+    }
+}
+
 fn fail(cmd: &str, e: &dyn std::fmt::Display) -> ExitCode {
     eprintln!("sepf {cmd}: error: {e}");
     ExitCode::from(2)

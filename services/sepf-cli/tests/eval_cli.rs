@@ -199,3 +199,30 @@ fn bad_input_is_refused_with_the_place_named() {
         }
     }
 }
+
+/// A reader that closed the pipe before the answer (`sepf eval | head -c0`)
+/// is not an error: exit 0, no panic on stderr.
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sepf"))
+        .args(["eval", "--pretty"])
+        .stdin(Stdio::piped())
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run sepf");
+    let request =
+        json!({"points": [[1.0, 0.0, 0.0]], "v": [0.5, 0.0, 0.0], "v_in": [1.0, 0.0, 0.0]});
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(request.to_string().as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
