@@ -40,8 +40,12 @@ def messages(path):
             # In file order: log_time order would read the whole file first,
             # and the cut at its end would then lose every message.
             yield from NonSeekingReader(stream).iter_messages(log_time_order=False)
-        except McapError:
-            return  # the cut after the last complete chunk
+        except (McapError, EOFError, OverflowError, ValueError, struct.error):
+            # The cut after the last complete chunk. A recorder killed while
+            # writing a chunk leaves its header with any length in it: the
+            # reader then fails in the read itself (OverflowError from a
+            # length beyond the file, a short read), not with McapError.
+            return
 
     return False, linear()
 
