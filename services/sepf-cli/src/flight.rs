@@ -629,6 +629,14 @@ pub fn replay(
         MultiSensorFilter::new(filter, config.timeouts, config.max_points, &config.sensors)?;
     // (sensor id, seq) of the last cloud fed.
     let mut fed: Option<(u32, u64)> = None;
+    let info_of = |h: &sepf_msgs::CloudHeader, received_ns: u64, len: usize| CloudInfo {
+        seq: h.seq,
+        stamp_taken_ns: h.stamp_taken_ns,
+        stamp_published_ns: h.stamp_published_ns,
+        received_ns,
+        len,
+        frame: h.frame,
+    };
     let mut steps = Vec::with_capacity(rec.references.len());
     for (log_time, recorded) in &rec.references {
         let mut step = StepDiff {
@@ -670,25 +678,10 @@ pub fn replay(
                         if hh.sensor_id != h.sensor_id {
                             continue;
                         }
-                        let info = CloudInfo {
-                            seq: hh.seq,
-                            stamp_taken_ns: hh.stamp_taken_ns,
-                            stamp_published_ns: hh.stamp_published_ns,
-                            received_ns: *t,
-                            len: pp.len(),
-                            frame: hh.frame,
-                        };
-                        core.receive(hh.sensor_id, info, pp);
+                        core.receive(hh.sensor_id, info_of(hh, *t, pp.len()), pp);
                     }
                 }
-                let info = CloudInfo {
-                    seq: h.seq,
-                    stamp_taken_ns: h.stamp_taken_ns,
-                    stamp_published_ns: h.stamp_published_ns,
-                    received_ns: recorded.cloud_received_ns,
-                    len: points.len(),
-                    frame: h.frame,
-                };
+                let info = info_of(h, recorded.cloud_received_ns, points.len());
                 core.receive(h.sensor_id, info, points);
                 fed = Some((h.sensor_id, h.seq));
             }
