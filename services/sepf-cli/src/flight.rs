@@ -56,7 +56,31 @@ pub enum FlightCmd {
         /// Write every step and the sum as JSON here.
         #[arg(long, value_name = "OUT")]
         json: Option<PathBuf>,
+        /// Aggregation rule for the re-run, over the recorded parameters
+        /// and `--params`: axial, extremal, sum or mean.
+        #[arg(long, value_name = "RULE", value_parser = parse_aggregate)]
+        aggregate: Option<sepf::Aggregate>,
+        /// Write SVG figures of recorded vs re-run over time (speed, v_ref
+        /// per axis, braking |v_ca|, nearest distance, |Δv_ref|) and
+        /// summary.txt into this directory (made if missing).
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
     },
+    /// Pictures of a recording: the path with the clouds in the world
+    /// frame, speed and clearance, v_in against v_ref, the filter's status,
+    /// latency, and an index.html showing them with the `flight info`.
+    Report {
+        /// The MCAP file (written by sepf-recorder).
+        file: PathBuf,
+        /// Directory for index.html and the SVGs (made if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+}
+
+/// `--aggregate`: one of the rule names of [`sepf::Aggregate`].
+fn parse_aggregate(s: &str) -> Result<sepf::Aggregate, String> {
+    s.parse()
 }
 
 /// Runs a `sepf flight` command.
@@ -79,8 +103,20 @@ pub fn run(cmd: FlightCmd) -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        FlightCmd::Replay { file, params, json } => {
-            match run_replay(&file, params.as_deref(), json.as_deref()) {
+        FlightCmd::Replay {
+            file,
+            params,
+            json,
+            aggregate,
+            plot,
+        } => {
+            let opts = ReplayOptions {
+                params: params.as_deref(),
+                json_out: json.as_deref(),
+                aggregate,
+                plot: plot.as_deref(),
+            };
+            match run_replay(&file, &opts) {
                 Ok(code) => code,
                 Err(e) => {
                     eprintln!("sepf flight replay: error: {e}");
@@ -88,26 +124,61 @@ pub fn run(cmd: FlightCmd) -> ExitCode {
                 }
             }
         }
+        FlightCmd::Report { file, out } => match crate::flight_plot::report(&file, &out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("sepf flight report: error: {e}");
+                ExitCode::from(2)
+            }
+        },
     }
+}
+
+/// What `sepf flight replay` was asked for besides the file.
+struct ReplayOptions<'a> {
+    params: Option<&'a Path>,
+    json_out: Option<&'a Path>,
+    aggregate: Option<sepf::Aggregate>,
+    plot: Option<&'a Path>,
 }
 
 /// `sepf flight replay`: prints the sum (and the first differing steps);
 /// exit 1 when the recorded parameters do not reproduce a reference.
-fn run_replay(
-    file: &Path,
-    params: Option<&Path>,
-    json_out: Option<&Path>,
-) -> Result<ExitCode, String> {
+fn run_replay(file: &Path, opts: &ReplayOptions<'_>) -> Result<ExitCode, String> {
+    let ReplayOptions {
+        params,
+        json_out,
+        aggregate,
+        plot,
+    } = *opts;
     let info = info(file).map_err(|e| e.to_string())?;
     let scratch = tempfile_dir()?;
-    let config = recorded_config(&info, params, &scratch)?;
+    let config = recorded_config(&info, params, &scratch);
     let _ = std::fs::remove_dir_all(&scratch);
+    let mut config = config?;
+    if let Some(rule) = aggregate {
+        config.params.aggregate = rule;
+        config
+            .params_source
+            .push_str(&format!(", --aggregate {rule}"));
+    }
     let recorded = read_recorded(file).map_err(|e| e.to_string())?;
     let steps = replay(&recorded, &config)?;
     let summary = replay_summary(&steps);
-    let params_used = match params {
-        None => "the recorded parameters".to_owned(),
-        Some(p) => format!("the recorded parameters with {} over them", p.display()),
+    let mut over = Vec::new();
+    if let Some(p) = params {
+        over.push(p.display().to_string());
+    }
+    if let Some(rule) = aggregate {
+        over.push(format!("--aggregate {rule}"));
+    }
+    let params_used = if over.is_empty() {
+        "the recorded parameters".to_owned()
+    } else {
+        format!(
+            "the recorded parameters with {} over them",
+            over.join(" and ")
+        )
     };
     println!(
         "{}: {} references replayed with {params_used} ({})",
@@ -129,12 +200,24 @@ fn run_replay(
         "{}",
         serde_json::to_string_pretty(&summary).expect("serialises")
     );
+    if let Some(dir) = plot {
+        let written = crate::flight_plot::replay_figures(file, &steps, &summary, dir)?;
+        for path in written {
+            eprintln!("wrote {}", path.display());
+        }
+    }
     if let Some(out) = json_out {
+        let t0 = steps.first().map_or(0, |s| s.t_ns);
         let rows: Vec<Value> = steps
             .iter()
             .map(|s| {
-                json!({"seq": s.seq, "t_ns": s.t_ns, "missing": s.missing, "identical": s.identical,
-                       "v_ref": s.v_ref, "status": s.status, "nearest_m": s.nearest_m})
+                json!({"seq": s.seq, "t_ns": s.t_ns, "t_s": s.t_s(t0), "missing": s.missing,
+                       "identical": s.identical, "v_ref": s.v_ref, "v_ca": s.v_ca,
+                       "status": s.status, "nearest_m": s.nearest_m,
+                       "speed_mps": s.speed(), "braking_mps": s.braking(),
+                       "diff": {"v_ref_mps": s.v_ref_diff(), "speed_mps": s.speed()[1] - s.speed()[0],
+                                "braking_mps": s.braking()[1] - s.braking()[0],
+                                "nearest_m": s.nearest_m[1] - s.nearest_m[0]}})
             })
             .collect();
         let doc = json!({"file": file.display().to_string(), "params": config.params,
@@ -143,12 +226,14 @@ fn run_replay(
             .map_err(|e| format!("--json {}: {e}", out.display()))?;
     }
     let differing = summary["differing"].as_u64().unwrap_or(0);
-    Ok(if params.is_none() && differing > 0 {
-        eprintln!("sepf flight replay: {differing} references not reproduced bit for bit with the recorded parameters");
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
-    })
+    Ok(
+        if params.is_none() && aggregate.is_none() && differing > 0 {
+            eprintln!("sepf flight replay: {differing} references not reproduced bit for bit with the recorded parameters");
+            ExitCode::from(1)
+        } else {
+            ExitCode::SUCCESS
+        },
+    )
 }
 
 /// A private scratch directory for the recorded parameter file.
@@ -572,6 +657,36 @@ pub struct StepDiff {
     pub status: [u32; 2],
     /// Recorded and replayed nearest distance, m.
     pub nearest_m: [f32; 2],
+    /// Recorded and replayed collision-avoidance vector `v_ca`, m/s.
+    pub v_ca: [[f32; 3]; 2],
+}
+
+/// `|v|` of a 3-vector.
+fn norm(v: [f32; 3]) -> f32 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+impl StepDiff {
+    /// Seconds since `t0_ns` (the first step's clock).
+    pub fn t_s(&self, t0_ns: u64) -> f64 {
+        (self.t_ns as i128 - t0_ns as i128) as f64 * 1e-9
+    }
+
+    /// Recorded and replayed speed `|v_ref|`, m/s (NaN: not replayed).
+    pub fn speed(&self) -> [f32; 2] {
+        self.v_ref.map(norm)
+    }
+
+    /// Recorded and replayed braking `|v_ca|`, m/s (NaN: not replayed).
+    pub fn braking(&self) -> [f32; 2] {
+        self.v_ca.map(norm)
+    }
+
+    /// `|v_ref replayed − v_ref recorded|`, m/s (NaN: not replayed).
+    pub fn v_ref_diff(&self) -> f32 {
+        let [a, b] = self.v_ref;
+        norm([b[0] - a[0], b[1] - a[1], b[2] - a[2]])
+    }
 }
 
 /// The outputs that must match bit for bit.
@@ -647,6 +762,7 @@ pub fn replay(
             v_ref: [recorded.v_ref, [f32::NAN; 3]],
             status: [recorded.status, u32::MAX],
             nearest_m: [recorded.nearest_distance_m, f32::NAN],
+            v_ca: [recorded.v_ca, [f32::NAN; 3]],
         };
         let cloud = named(recorded.cloud_seq, &rec.clouds, |c| c.0, *log_time);
         let command = named(recorded.command_seq, &rec.commands, |c| c.0, *log_time);
@@ -703,6 +819,7 @@ pub fn replay(
         step.v_ref[1] = replayed.v_ref;
         step.status[1] = replayed.status;
         step.nearest_m[1] = replayed.nearest_distance_m;
+        step.v_ca[1] = replayed.v_ca;
         steps.push(step);
     }
     Ok(steps)
@@ -747,41 +864,79 @@ pub fn recorded_config(
     Ok(config)
 }
 
+/// The mean and largest of `values` (`{"max": 0, "mean": 0}` for none).
+fn max_mean(values: impl Iterator<Item = f32>) -> Value {
+    let (mut max, mut sum, mut n) = (0.0f32, 0.0f32, 0usize);
+    for v in values.filter(|v| v.is_finite()) {
+        max = max.max(v);
+        sum += v;
+        n += 1;
+    }
+    json!({"max": max, "mean": if n == 0 { 0.0 } else { sum / n as f32 }})
+}
+
+/// How many of the largest `|Δv_ref|` steps the summary lists.
+pub const LARGEST_DIFFS: usize = 5;
+
 /// The sum of a replay: how many steps were identical, how far the others
-/// moved.
+/// moved (`v_ref`, speed `|v_ref|`, braking `|v_ca|`, nearest distance:
+/// max and mean of the absolute differences), and when: the span of the
+/// differing steps and the steps of the largest `|Δv_ref|`, in seconds
+/// since the first reference (`t_s`).
 pub fn replay_summary(steps: &[StepDiff]) -> Value {
+    let t0 = steps.first().map_or(0, |s| s.t_ns);
     let replayed: Vec<&StepDiff> = steps.iter().filter(|s| s.missing.is_none()).collect();
     let identical = replayed.iter().filter(|s| s.identical).count();
-    let dv = |s: &&StepDiff| {
-        let [a, b] = s.v_ref;
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    let max_dv = replayed.iter().map(dv).fold(0.0f32, f32::max);
-    let mean_dv = if replayed.is_empty() {
-        0.0
-    } else {
-        replayed.iter().map(dv).sum::<f32>() / replayed.len() as f32
-    };
     let braking = |status: u32| ReferenceStatus::try_from(status).is_ok_and(|s| s.is_braking());
-    let speed = |v: [f32; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let differing: Vec<&&StepDiff> = replayed.iter().filter(|s| !s.identical).collect();
+    let mut largest: Vec<&&StepDiff> = differing.clone();
+    largest.sort_by(|a, b| b.v_ref_diff().total_cmp(&a.v_ref_diff()));
+    let largest: Vec<Value> = largest
+        .iter()
+        .take(LARGEST_DIFFS)
+        .map(|s| {
+            json!({"seq": s.seq, "t_s": s.t_s(t0), "v_ref_diff_mps": s.v_ref_diff(),
+                        "speed_mps": s.speed(), "status": s.status})
+        })
+        .collect();
+    let span = match (differing.first(), differing.last()) {
+        (Some(a), Some(b)) => json!([a.t_s(t0), b.t_s(t0)]),
+        _ => Value::Null,
+    };
+    let abs_diff = |f: fn(&StepDiff) -> [f32; 2]| {
+        max_mean(replayed.iter().map(move |s| {
+            let [a, b] = f(s);
+            (b - a).abs()
+        }))
+    };
+    let mean = |f: &dyn Fn(&StepDiff) -> f32| {
+        replayed.iter().map(|s| f(s)).sum::<f32>() / replayed.len().max(1) as f32
+    };
+    let min_nearest = |k: usize| {
+        replayed
+            .iter()
+            .map(|s| s.nearest_m[k])
+            .filter(|d| d.is_finite())
+            .fold(f32::INFINITY, f32::min)
+    };
     json!({
         "references": steps.len(),
         "replayed": replayed.len(),
         "missing_inputs": steps.len() - replayed.len(),
         "identical": identical,
-        "differing": replayed.len() - identical,
+        "differing": differing.len(),
         "status_changed": replayed.iter().filter(|s| s.status[0] != s.status[1]).count(),
         "braking": [replayed.iter().filter(|s| braking(s.status[0])).count(),
                     replayed.iter().filter(|s| braking(s.status[1])).count()],
-        "v_ref_diff_mps": {"max": max_dv, "mean": mean_dv},
-        "mean_speed_mps": [
-            replayed.iter().map(|s| speed(s.v_ref[0])).sum::<f32>() / replayed.len().max(1) as f32,
-            replayed.iter().map(|s| speed(s.v_ref[1])).sum::<f32>() / replayed.len().max(1) as f32,
-        ],
-        "min_nearest_m": [
-            replayed.iter().map(|s| s.nearest_m[0]).filter(|d| d.is_finite()).fold(f32::INFINITY, f32::min),
-            replayed.iter().map(|s| s.nearest_m[1]).filter(|d| d.is_finite()).fold(f32::INFINITY, f32::min),
-        ],
+        "v_ref_diff_mps": max_mean(replayed.iter().map(|s| s.v_ref_diff())),
+        "speed_diff_mps": abs_diff(StepDiff::speed),
+        "braking_diff_mps": abs_diff(StepDiff::braking),
+        "nearest_diff_m": abs_diff(|s| s.nearest_m),
+        "mean_speed_mps": [mean(&|s| s.speed()[0]), mean(&|s| s.speed()[1])],
+        "mean_braking_mps": [mean(&|s| s.braking()[0]), mean(&|s| s.braking()[1])],
+        "min_nearest_m": [min_nearest(0), min_nearest(1)],
+        "differing_span_s": span,
+        "largest_v_ref_diffs": largest,
     })
 }
 

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 mod eval;
 mod flight;
+mod flight_plot;
 mod plot;
 mod scenario_cmd;
 mod services;

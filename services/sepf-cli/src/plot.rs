@@ -67,15 +67,15 @@ pub fn run(cmd: PlotCmd) -> ExitCode {
 }
 
 /// Turns any plotters error into a message.
-fn pe<E: std::fmt::Debug>(e: E) -> String {
+pub(crate) fn pe<E: std::fmt::Debug>(e: E) -> String {
     format!("drawing failed: {e:?}")
 }
 
-const CMD_COLOR: RGBColor = RGBColor(31, 90, 200);
-const CA_COLOR: RGBColor = RGBColor(210, 40, 40);
-const REF_COLOR: RGBColor = RGBColor(20, 150, 60);
-const TRAJ_COLOR: RGBColor = RGBColor(20, 20, 20);
-const OBST_COLOR: RGBColor = RGBColor(120, 120, 130);
+pub(crate) const CMD_COLOR: RGBColor = RGBColor(31, 90, 200);
+pub(crate) const CA_COLOR: RGBColor = RGBColor(210, 40, 40);
+pub(crate) const REF_COLOR: RGBColor = RGBColor(20, 150, 60);
+pub(crate) const TRAJ_COLOR: RGBColor = RGBColor(20, 20, 20);
+pub(crate) const OBST_COLOR: RGBColor = RGBColor(120, 120, 130);
 /// Arrow length per speed in scenario pictures, m per m/s (= seconds).
 const ARROW_S: f32 = 0.5;
 
@@ -243,14 +243,7 @@ fn field_svg(a: &FieldArgs) -> Result<(), String> {
         draw_surfaces(&mut chart, &plot, slice)?;
         draw_vehicle_and_command(&mut chart, &plot, (xr, yr))?;
         if !vertical {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 13))
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(pe)?;
+            legend_box(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     root.present().map_err(pe)
@@ -704,7 +697,7 @@ fn clip(poly: &[(f32, f32)], xr: (f32, f32), yr: (f32, f32)) -> Vec<(f32, f32)> 
 /// Ranges with equal scale on both axes for a chart in `area` with the
 /// given label areas and caption (pixels): the smaller range is widened
 /// about its centre.
-fn equal_aspect<DB: DrawingBackend>(
+pub(crate) fn equal_aspect<DB: DrawingBackend>(
     xr: (f32, f32),
     yr: (f32, f32),
     area: &DrawingArea<DB, plotters::coord::Shift>,
@@ -724,7 +717,7 @@ fn equal_aspect<DB: DrawingBackend>(
     )
 }
 
-type Chart<'a, 'b> = ChartContext<
+pub(crate) type Chart<'a, 'b> = ChartContext<
     'a,
     SVGBackend<'b>,
     Cartesian2d<plotters::coord::types::RangedCoordf32, plotters::coord::types::RangedCoordf32>,
@@ -881,7 +874,7 @@ fn picture_bounds(s: &Scenario, run: &Run, solids: &[Solid]) -> (Vec3, Vec3) {
 }
 
 /// The range `a..b` widened about its centre to at least `min`.
-fn widen(a: f32, b: f32, min: f32) -> (f32, f32) {
+pub(crate) fn widen(a: f32, b: f32, min: f32) -> (f32, f32) {
     let c = (a + b) / 2.0;
     let half = ((b - a) / 2.0).max(min / 2.0);
     (c - half, c + half)
@@ -1131,15 +1124,23 @@ fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<(), String> {
                 PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
             });
     }
+    legend_box(chart, SeriesLabelPosition::UpperLeft)
+}
+
+/// The legend box of every picture: the labelled series, white
+/// translucent background, black border.
+pub(crate) fn legend_box<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(position)
         .draw()
-        .map_err(pe)?;
-    Ok(())
+        .map_err(pe)
 }
 
 #[cfg(test)]
