@@ -192,8 +192,9 @@ fn run_replay(file: &Path, opts: &ReplayOptions<'_>) -> Result<ExitCode, String>
         .take(10)
     {
         println!(
-            "  reference seq {} at t={} ns: v_ref {:?} -> {:?}, status {} -> {}, nearest {} -> {} m",
-            s.seq, s.t_ns, s.v_ref[0], s.v_ref[1], s.status[0], s.status[1], s.nearest_m[0], s.nearest_m[1]
+            "  reference seq {} at t={} ns: v_ref {:?} -> {:?}, status {} -> {}, nearest {} -> {} m (differ: {})",
+            s.seq, s.t_ns, s.v_ref[0], s.v_ref[1], s.status[0], s.status[1], s.nearest_m[0], s.nearest_m[1],
+            s.differing_fields.join(", ")
         );
     }
     println!(
@@ -212,7 +213,7 @@ fn run_replay(file: &Path, opts: &ReplayOptions<'_>) -> Result<ExitCode, String>
             .iter()
             .map(|s| {
                 json!({"seq": s.seq, "t_ns": s.t_ns, "t_s": s.t_s(t0), "missing": s.missing,
-                       "identical": s.identical, "v_ref": s.v_ref, "v_ca": s.v_ca,
+                       "identical": s.identical, "differing_fields": s.differing_fields, "v_ref": s.v_ref, "v_ca": s.v_ca,
                        "status": s.status, "nearest_m": s.nearest_m,
                        "speed_mps": s.speed(), "braking_mps": s.braking(),
                        "diff": {"v_ref_mps": s.v_ref_diff(), "speed_mps": s.speed()[1] - s.speed()[0],
@@ -659,6 +660,8 @@ pub struct StepDiff {
     pub nearest_m: [f32; 2],
     /// Recorded and replayed collision-avoidance vector `v_ca`, m/s.
     pub v_ca: [[f32; 3]; 2],
+    /// The output fields that differ (contract names), empty when identical.
+    pub differing_fields: Vec<&'static str>,
 }
 
 /// `|v|` of a 3-vector.
@@ -689,36 +692,50 @@ impl StepDiff {
     }
 }
 
-/// The outputs that must match bit for bit.
-fn outputs(r: &VelocityReference) -> Vec<u32> {
-    let mut v: Vec<u32> = [r.v_ref, r.v_ca, r.v_in]
-        .iter()
-        .flatten()
-        .chain(
-            [
-                r.yaw_rate,
-                r.nearest_distance_m,
-                r.limiting_strength,
-                r.d_min_m,
-            ]
-            .iter(),
-        )
-        .chain(r.limiting_direction.iter())
-        .map(|x| x.to_bits())
-        .collect();
+/// The outputs that must match bit for bit, by name.
+fn outputs(r: &VelocityReference) -> Vec<(&'static str, u32)> {
+    let mut v: Vec<(&'static str, u32)> = Vec::with_capacity(32);
+    for (name, vec) in [("v_ref", r.v_ref), ("v_ca", r.v_ca), ("v_in", r.v_in)] {
+        v.extend(vec.map(|x| (name, x.to_bits())));
+    }
+    v.extend(
+        [
+            ("yaw_rate", r.yaw_rate),
+            ("nearest_distance_m", r.nearest_distance_m),
+            ("limiting_strength", r.limiting_strength),
+            ("d_min_m", r.d_min_m),
+        ]
+        .map(|(n, x)| (n, x.to_bits())),
+    );
+    v.extend(
+        r.limiting_direction
+            .map(|x| ("limiting_direction", x.to_bits())),
+    );
     v.extend([
-        r.status,
-        r.flags,
-        r.points_used,
-        r.points_skipped,
-        r.skipped_nonfinite,
-        r.skipped_far,
-        r.skipped_origin,
-        r.points_active,
-        r.points_truncated,
-        r.limiting_sepf,
+        ("status", r.status),
+        ("flags", r.flags),
+        ("points_used", r.points_used),
+        ("points_skipped", r.points_skipped),
+        ("skipped_nonfinite", r.skipped_nonfinite),
+        ("skipped_far", r.skipped_far),
+        ("skipped_origin", r.skipped_origin),
+        ("points_active", r.points_active),
+        ("points_truncated", r.points_truncated),
+        ("limiting_sepf", r.limiting_sepf),
     ]);
     v
+}
+
+/// The names of the outputs of `a` and `b` that differ, in contract order.
+fn differing_outputs(a: &VelocityReference, b: &VelocityReference) -> Vec<&'static str> {
+    let mut names: Vec<&'static str> = outputs(a)
+        .into_iter()
+        .zip(outputs(b))
+        .filter(|(x, y)| x.1 != y.1)
+        .map(|(x, _)| x.0)
+        .collect();
+    names.dedup();
+    names
 }
 
 /// Feeds every recorded reference's inputs (the cloud, command and state it
@@ -763,6 +780,7 @@ pub fn replay(
             status: [recorded.status, u32::MAX],
             nearest_m: [recorded.nearest_distance_m, f32::NAN],
             v_ca: [recorded.v_ca, [f32::NAN; 3]],
+            differing_fields: Vec::new(),
         };
         let cloud = named(recorded.cloud_seq, &rec.clouds, |c| c.0, *log_time);
         let command = named(recorded.command_seq, &rec.commands, |c| c.0, *log_time);
@@ -815,7 +833,8 @@ pub fn replay(
             });
         }
         let replayed = core.compute(recorded.stamp_taken_ns).computed.reference;
-        step.identical = outputs(recorded) == outputs(&replayed);
+        step.differing_fields = differing_outputs(recorded, &replayed);
+        step.identical = step.differing_fields.is_empty();
         step.v_ref[1] = replayed.v_ref;
         step.status[1] = replayed.status;
         step.nearest_m[1] = replayed.nearest_distance_m;

@@ -474,11 +474,25 @@ fn flight_replay_with_another_rule_plots_and_reports_the_differences() {
         let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         (doc, stderr)
     };
-    // The recorded rule (demo_room: axial) given again: bit for bit.
+    // The recorded rule (demo_room: axial) given again: the references of
+    // the plain replay, whose own fidelity the test above checks.
     let (same, _) = replay("axial", None);
     assert_eq!(same["params"]["aggregate"], "axial");
-    assert_eq!(same["summary"]["differing"], 0, "{}", same["summary"]);
-    assert_eq!(same["summary"]["speed_diff_mps"]["max"], 0.0);
+    let plain = dir.path().join("plain.json");
+    sepf(&[
+        "flight".as_ref(),
+        "replay".as_ref(),
+        demo.output.as_os_str(),
+        "--json".as_ref(),
+        plain.as_os_str(),
+    ]);
+    let plain: Value = serde_json::from_str(&std::fs::read_to_string(&plain).unwrap()).unwrap();
+    assert_eq!(same["steps"], plain["steps"]);
+    assert_eq!(
+        same["summary"]["v_ref_diff_mps"]["max"], 0.0,
+        "{}",
+        same["summary"]
+    );
 
     // The sum of all vectors: in the room there are always several active
     // points, so the references move.
@@ -486,7 +500,10 @@ fn flight_replay_with_another_rule_plots_and_reports_the_differences() {
     let (doc, stderr) = replay("sum", Some(&plot));
     assert_eq!(doc["params"]["aggregate"], "sum");
     let sum = &doc["summary"];
-    assert!(sum["differing"].as_u64().unwrap() > 0, "{sum}");
+    assert!(
+        sum["differing"].as_u64().unwrap() > same["summary"]["differing"].as_u64().unwrap(),
+        "{sum}"
+    );
     let max = |key: &str| sum[key]["max"].as_f64().unwrap();
     assert!(max("v_ref_diff_mps") > 0.0, "{sum}");
     assert!(max("braking_diff_mps") > 0.0, "{sum}");
@@ -538,10 +555,9 @@ fn flight_replay_with_another_rule_plots_and_reports_the_differences() {
         assert_svg(name, text);
         assert!(stderr.contains(&format!("wrote {}", plot.join(name).display())));
         if name != "replay-diff.svg" {
-            assert!(
-                text.contains(">recorded<") && text.contains(">re-run<"),
-                "{name}"
-            );
+            // plotters writes a text element's content on its own line.
+            let label = |l: &str| text.lines().any(|line| line.trim() == l);
+            assert!(label("recorded") && label("re-run"), "{name}");
         }
     }
     let diff = &svgs.iter().find(|(n, _)| n == "replay-diff.svg").unwrap().1;
