@@ -568,7 +568,7 @@ fn path_figure(f: &Flight<'_>, path: &Path) -> Result<Result<Figure, String>, St
         let mut x = (i as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
         x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (x ^ (x >> 31)) % every as u64 == 0
+        (x ^ (x >> 31)).is_multiple_of(every as u64)
     };
     let mut points: Vec<Vec3> = Vec::new();
     let mut index = 0usize;

@@ -201,13 +201,13 @@ fn the_demo_stack_recorded_reads_back_in_sepf_and_in_python() {
     // A cloud decoded from its contract bytes in Python is the cloud the
     // sensor published, point for point: the simulated room seen from
     // inside, every point finite and within the sensor's 10 m range.
-    let (seq, points) = first_cloud(&output);
+    let (seq, points) = first_cloud(output);
     assert!(!points.is_empty());
     for p in &points {
         let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
         assert!(r.is_finite() && r <= 10.0 + 1e-3, "{p:?}");
     }
-    assert_python_cloud_is(&python_read(&output, Some(seq)), seq, &points);
+    assert_python_cloud_is(&python_read(output, Some(seq)), seq, &points);
 
     // Re-run: the recorded parameters give back every reference bit for
     // bit; a larger safety distance changes them.
@@ -215,7 +215,7 @@ fn the_demo_stack_recorded_reads_back_in_sepf_and_in_python() {
         let out = dir.path().join("replay.json");
         let status = Command::new(SEPF)
             .args(["flight", "replay"])
-            .arg(&output)
+            .arg(output)
             .args(extra)
             .arg("--json")
             .arg(&out)
