@@ -322,8 +322,13 @@ pub struct SensorSlot {
     /// Its counters.
     pub counters: SensorCounters,
     next_seq: Option<u64>,
-    /// The newest cloud's points after the body box and the debounce.
+    /// The newest cloud's points after the body box and (once settled) the
+    /// debounce.
     points: Vec<Vec3>,
+    /// `stamp_taken_ns` of a cloud whose debounce is still to run: it runs
+    /// at the next step, with the velocity that step uses (or before the
+    /// next cloud of this sensor, if that comes first).
+    pending_debounce: Option<u64>,
     /// Points of the newest cloud beyond the cap.
     truncated: usize,
     debounce: Option<StrayDebounce>,
@@ -346,8 +351,24 @@ impl SensorSlot {
             next_seq: None,
             points: Vec::with_capacity(cap),
             truncated: 0,
+            pending_debounce: None,
             debounce: stray.map(StrayDebounce::new),
         }
+    }
+
+    /// Runs the debounce of the cloud received last, if it has not run,
+    /// with `velocity` (body FLU, m/s), `scratch` as its output buffer.
+    fn settle(&mut self, velocity: Vec3, scratch: &mut Vec<Vec3>) {
+        let (Some(stamp_ns), Some(d)) = (self.pending_debounce.take(), self.debounce.as_mut())
+        else {
+            return;
+        };
+        scratch.clear();
+        let StrayOutcome { dropped, unchecked } =
+            d.filter(&self.points, stamp_ns, velocity, scratch);
+        self.counters.stray_points += dropped;
+        self.counters.stray_unchecked += unchecked;
+        std::mem::swap(&mut self.points, scratch);
     }
 
     fn observe_seq(&mut self, seq: u64) -> SeqNote {
@@ -504,13 +525,12 @@ impl MultiSensorFilter {
         };
         let new_sensor = !self.slots[index].declared && self.slots[index].info.is_none();
         let timeout = self.core.timeouts().cloud;
-        let velocity = self
-            .core
-            .inputs
-            .state
-            .map_or(Vec3::ZERO, |s| s.msg.velocity_body_vec3());
+        let velocity = self.velocity();
         let body_box = self.body_box;
         let slot = &mut self.slots[index];
+        // The previous cloud's debounce, if no step ran since: it must see
+        // that cloud before this one.
+        slot.settle(velocity, &mut self.union);
         let seq = slot.observe_seq(info.seq);
         if seq == SeqNote::OutOfOrder {
             return Receipt::Ignored;
@@ -529,21 +549,19 @@ impl MultiSensorFilter {
             (None, None) => slot.points.extend_from_slice(kept),
             (debounce, body_box) => {
                 // The body box first (self returns are not strays: they
-                // support each other), into the slot's buffer; then the
-                // debounce in place through the union buffer as scratch.
+                // support each other), into the slot's buffer; the debounce
+                // runs at the step ([`SensorSlot::settle`]), with the
+                // velocity of the state the step uses: the newest one, which
+                // the reference names (`state_seq`), so a replay of the
+                // recorded inputs gives the same points.
                 let before = kept.len();
                 match body_box {
                     Some(b) => slot.points.extend(kept.iter().filter(|p| !b.contains(**p))),
                     None => slot.points.extend_from_slice(kept),
                 }
                 slot.counters.body_box_points += (before - slot.points.len()) as u64;
-                if let Some(d) = debounce {
-                    self.union.clear();
-                    let StrayOutcome { dropped, unchecked } =
-                        d.filter(&slot.points, info.stamp_taken_ns, velocity, &mut self.union);
-                    slot.counters.stray_points += dropped;
-                    slot.counters.stray_unchecked += unchecked;
-                    std::mem::swap(&mut slot.points, &mut self.union);
+                if debounce.is_some() {
+                    slot.pending_debounce = Some(info.stamp_taken_ns);
                 }
             }
         }
@@ -604,6 +622,15 @@ impl MultiSensorFilter {
         })
     }
 
+    /// The newest state's body velocity (zero before one): the motion the
+    /// stray debounce compensates between two frames.
+    fn velocity(&self) -> Vec3 {
+        self.core
+            .inputs
+            .state
+            .map_or(Vec3::ZERO, |s| s.msg.velocity_body_vec3())
+    }
+
     /// The single-cloud assessment at `now_ns` of the representative cloud
     /// (what [`Self::compute`] will report as status).
     pub fn assess(&mut self, now_ns: u64) -> crate::filter::Assessment {
@@ -616,6 +643,10 @@ impl MultiSensorFilter {
     pub fn compute(&mut self, now_ns: u64) -> MultiComputed {
         let timeout = self.core.timeouts().cloud;
         let cap = self.core.max_points();
+        let velocity = self.velocity();
+        for slot in &mut self.slots {
+            slot.settle(velocity, &mut self.union);
+        }
         self.core.inputs.cloud = self.representative(now_ns);
         self.union.clear();
         let mut truncated = 0usize;
@@ -961,6 +992,40 @@ mod tests {
             .unwrap_err()
             .contains("x: max 0"));
         assert!(BodyBox::parse("1:2").unwrap_err().contains("expected 6"));
+    }
+
+    #[test]
+    fn the_debounce_compensates_the_motion_of_the_state_the_step_uses() {
+        // A fixed point 3 m ahead, seen again 100 ms later at 2.5 m: the
+        // vehicle flies at 5 m/s. Matched against the previous frame moved
+        // by 0.5 m it is supported; moved by nothing (the state before the
+        // wake said hover) it is 0.5 m from its old place and dropped.
+        let run = |state_before_step: [f32; 3]| {
+            let mut m = multi(&SensorsConfig {
+                stray: Some(StrayRule::default()),
+                ..SensorsConfig::default()
+            });
+            m.set_command(command([1.0, 0.0, 0.0], T0));
+            m.set_state(state([5.0, 0.0, 0.0], T0));
+            m.receive(0, info(0, T0, 1), &[Vec3::new(3.0, 0.0, 0.0)]);
+            m.compute(T0 + MS);
+            // The next cloud comes while the newest state still says hover
+            // (the service takes clouds first in a wake, then states) ...
+            m.set_state(state([0.0, 0.0, 0.0], T0 + 90 * MS));
+            let later = T0 + 100 * MS;
+            m.receive(0, info(1, later, 1), &[Vec3::new(2.5, 0.0, 0.0)]);
+            // ... and the state of the step comes after it.
+            m.set_state(state(state_before_step, later));
+            m.compute(later + MS).computed.reference.points_used
+        };
+        // The step's state decides, as the reference names it (`state_seq`):
+        // what a replay of the recorded inputs can reproduce.
+        assert_eq!(
+            run([5.0, 0.0, 0.0]),
+            1,
+            "moved by the step's velocity: kept"
+        );
+        assert_eq!(run([0.0, 0.0, 0.0]), 0, "no motion: dropped as a stray");
     }
 
     #[test]

@@ -345,3 +345,56 @@ pub fn python_venv(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf
     drop(lock);
     python
 }
+
+/// The repository's test Node.js packages (`ROOT/.node`, with
+/// `node_modules/` in it) with `packages` (name, exact version) installed
+/// by npm on first use; returns `ROOT/.node`. A script copied there
+/// resolves its imports from them (ES modules ignore `NODE_PATH`).
+///
+/// Runs under an exclusive `flock` on `ROOT/.node.lock`, like
+/// [`python_venv`]. Panics with what is missing (node and npm, the npm
+/// registry once).
+pub fn node_packages(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf {
+    use std::os::fd::AsRawFd;
+    let lock_path = root.join(".node.lock");
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .unwrap_or_else(|e| panic!("cannot open {}: {e}", lock_path.display()));
+    // SAFETY: as in `python_venv`: flock on a descriptor owned for the call.
+    let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+    assert_eq!(rc, 0, "flock {}", lock_path.display());
+
+    let dir = root.join(".node");
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let installed = |name: &str, version: &str| {
+        std::fs::read_to_string(dir.join("node_modules").join(name).join("package.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .is_some_and(|v| v["version"] == version)
+    };
+    let missing: Vec<String> = packages
+        .iter()
+        .filter(|(name, version)| !installed(name, version))
+        .map(|(name, version)| format!("{name}@{version}"))
+        .collect();
+    if !missing.is_empty() {
+        let out = Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--silent", "--prefix"])
+            .arg(&dir)
+            .args(&missing)
+            .output()
+            .unwrap_or_else(|e| panic!("npm is required by this test and could not be run: {e}"));
+        assert!(
+            out.status.success(),
+            "npm install {} into {} failed (needs the npm registry once): {}",
+            missing.join(" "),
+            dir.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    drop(lock);
+    dir
+}

@@ -22,7 +22,10 @@ pub mod terrain;
 pub mod world;
 
 pub use dynamics::{Command, VehicleModel, VehicleState};
-pub use lockstep::{effective_params, run_scenario, simulate, Run, RunOptions, SensorCloud};
+pub use lockstep::{
+    effective_params, run_scenario, simulate, simulate_observed, Run, RunObserver, RunOptions,
+    SensorCloud,
+};
 pub use metrics::{Check, Metrics, Sample, ScenarioResult, Status};
 pub use scenario::{builtin_scenarios, builtin_suite, Scenario, ScenarioError};
 pub use sensor::{Sensor, SensorSpec};

@@ -63,7 +63,10 @@ use sepf_failsafe::coverage::Coverage;
 use sepf_failsafe::filter::{CloudInfo, PublishSchedule, Timed, Timeouts};
 use sepf_failsafe::sensors::{MultiSensorFilter, SensorDecl, SensorsConfig};
 use sepf_failsafe::vehicle::ReferenceHold;
-use sepf_msgs::{OperatorCommand, VelocityReference, COMMAND_FLAG_VALID, FRAME_BODY_FLU};
+use sepf_msgs::{
+    CloudHeader, OperatorCommand, VelocityReference, COMMAND_FLAG_VALID, FRAME_BODY_FLU,
+    STATE_FLAG_COLLIDED, STATE_FLAG_SIMULATED,
+};
 use serde::Serialize;
 
 use crate::dynamics::VehicleState;
@@ -155,8 +158,38 @@ pub fn run_scenario(scenario: &Scenario, opts: &RunOptions) -> ScenarioResult {
     simulate(scenario, opts).result
 }
 
+/// What a lockstep run publishes, sample by sample, in the shapes the
+/// stack's services publish them: each sensor's cloud, and at each filter
+/// wake the command, the vehicle state and (when one is published) the
+/// reference. For recording a run (`sepf scenario run --record`); every
+/// method has an empty default.
+pub trait RunObserver {
+    /// A sensor's new cloud: its `sensor/points` header and its points,
+    /// body FLU, m.
+    fn cloud(&mut self, _header: &CloudHeader, _points: &[Vec3]) {}
+    /// The operator command the filter took at this wake.
+    fn command(&mut self, _command: &OperatorCommand) {}
+    /// The vehicle state the filter took at this wake, with the simulated
+    /// clearance and [`STATE_FLAG_SIMULATED`].
+    fn state(&mut self, _state: &sepf_msgs::VehicleState) {}
+    /// A reference the filter published.
+    fn reference(&mut self, _reference: &VelocityReference) {}
+}
+
+/// Observes nothing.
+impl RunObserver for () {}
+
 /// Runs `scenario`, keeping the metrics and the trajectory.
 pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
+    simulate_observed(scenario, opts, &mut ())
+}
+
+/// [`simulate`], telling `observer` every sample the run publishes.
+pub fn simulate_observed(
+    scenario: &Scenario,
+    opts: &RunOptions,
+    observer: &mut dyn RunObserver,
+) -> Run {
     let params = effective_params(scenario, opts);
     // Both were validated when the scenario was loaded.
     let filter = Filter::new(params).expect("scenario filter parameters were validated at load");
@@ -234,6 +267,7 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
     );
     let mut fifo: VecDeque<(f64, VelocityReference)> = VecDeque::new();
     let mut wakes: u64 = 0;
+    let mut collided = false;
     let outage = opts.sensor_outage_s;
 
     for i in 0..steps {
@@ -262,24 +296,44 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                         frame: FRAME_BODY_FLU,
                     };
                     guard.receive(s.cloud.sensor_id, info, &s.cloud.points);
+                    observer.cloud(
+                        &CloudHeader {
+                            seq: info.seq,
+                            stamp_taken_ns: now_ns,
+                            stamp_published_ns: now_ns,
+                            num_points: s.cloud.points.len() as u32,
+                            sensor_id: s.cloud.sensor_id,
+                            frame: FRAME_BODY_FLU,
+                            flags: 0,
+                        },
+                        &s.cloud.points,
+                    );
                     new_cloud = true;
                 }
             }
             let (v_in, yaw_rate) = scenario.command_at(t);
+            let command = OperatorCommand {
+                seq: wakes - 1,
+                stamp_taken_ns: now_ns,
+                stamp_published_ns: now_ns,
+                v_in: v_in.to_array(),
+                yaw_rate,
+                flags: COMMAND_FLAG_VALID,
+                ..Default::default()
+            };
+            observer.command(&command);
             guard.set_command(Timed {
-                msg: OperatorCommand {
-                    seq: wakes - 1,
-                    stamp_taken_ns: now_ns,
-                    stamp_published_ns: now_ns,
-                    v_in: v_in.to_array(),
-                    yaw_rate,
-                    flags: COMMAND_FLAG_VALID,
-                    ..Default::default()
-                },
+                msg: command,
                 received_ns: now_ns,
             });
+            let mut state_msg = state_message(&state, wakes - 1, now_ns);
+            state_msg.clearance_m = world.clearance(state.position, r_u);
+            // Sticky, as the dynamics service's flag.
+            collided |= state_msg.clearance_m < 0.0;
+            state_msg.flags = STATE_FLAG_SIMULATED | if collided { STATE_FLAG_COLLIDED } else { 0 };
+            observer.state(&state_msg);
             guard.set_state(Timed {
-                msg: state_message(&state, wakes - 1, now_ns),
+                msg: state_msg,
                 received_ns: now_ns,
             });
             let assessment = guard.assess(now_ns);
@@ -292,6 +346,10 @@ pub fn simulate(scenario: &Scenario, opts: &RunOptions) -> Run {
                     reference.v_ref = v_in.to_array();
                     reference.v_ca = [0.0; 3];
                 }
+                // As the filter service's publisher sets them.
+                reference.seq = trajectory.len() as u64;
+                reference.stamp_published_ns = now_ns;
+                observer.reference(&reference);
                 let sample = Sample {
                     t,
                     position: state.position,

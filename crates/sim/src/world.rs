@@ -592,6 +592,43 @@ impl World {
         self.obstacles.is_empty()
     }
 
+    /// Every obstacle as triangles in the world frame, for drawing (the
+    /// recorded scenario's scene): vertices, m, and index triples. Balls
+    /// and cylinders are tessellated (16 segments); a shape parry cannot
+    /// tessellate is drawn as its bounding box.
+    pub fn triangles(&self) -> Vec<(Vec<Vec3>, Vec<[u32; 3]>)> {
+        self.obstacles
+            .iter()
+            .zip(&self.aabbs)
+            .map(|(o, aabb)| {
+                let shape = o.shape.as_ref();
+                let (vertices, indices) = if let Some(c) = shape.as_cuboid() {
+                    c.to_trimesh()
+                } else if let Some(b) = shape.as_ball() {
+                    b.to_trimesh(16, 8)
+                } else if let Some(c) = shape.as_cylinder() {
+                    c.to_trimesh(16)
+                } else if let Some(m) = shape.as_trimesh() {
+                    (m.vertices().to_vec(), m.indices().to_vec())
+                } else if let Some(h) = shape.as_heightfield() {
+                    h.to_trimesh()
+                } else if let Some(c) = shape.as_convex_polyhedron() {
+                    c.to_trimesh()
+                } else {
+                    // Already in the world frame: no pose to apply.
+                    let (v, i) = parry3d::shape::Cuboid::new(aabb.half_extents()).to_trimesh();
+                    let center = aabb.center();
+                    return (v.into_iter().map(|p| p + center).collect(), i);
+                };
+                let world = vertices
+                    .into_iter()
+                    .map(|p| o.pose.transform_point(p))
+                    .collect();
+                (world, indices)
+            })
+            .collect()
+    }
+
     /// Obstacle `i`'s shape and parry pose (for a cylinder, the pre-rotated
     /// parry pose).
     pub fn obstacle(&self, i: usize) -> Option<(&SharedShape, &Pose)> {
@@ -685,6 +722,39 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn triangles_sit_on_the_obstacles_in_the_world_frame() {
+        let boxed = (
+            SharedShape::cuboid(1.0, 2.0, 0.5),
+            Pose::from_parts(Vec3::new(5.0, 0.0, 1.0), Quat::IDENTITY),
+        );
+        let pole = (
+            SharedShape::cylinder(2.0, 0.25),
+            cylinder_pose(Pose::from_parts(Vec3::new(0.0, -3.0, 2.0), Quat::IDENTITY)),
+        );
+        let world = World::new(vec![boxed, pole]);
+        let tris = world.triangles();
+        assert_eq!(tris.len(), 2);
+        let (v, i) = &tris[0];
+        assert_eq!(i.len(), 12, "a box: 6 faces, 2 triangles each");
+        for p in v {
+            assert_eq!((p.x - 5.0).abs(), 1.0, "{p}");
+            assert_eq!(p.y.abs(), 2.0, "{p}");
+            assert_eq!((p.z - 1.0).abs(), 0.5, "{p}");
+        }
+        // The pole stands upright: z from 0 to 4, within 0.25 of its axis.
+        let (v, i) = &tris[1];
+        assert!(!i.is_empty());
+        assert!(i.iter().flatten().all(|&k| (k as usize) < v.len()));
+        for p in v {
+            assert!((-1e-5..=4.0 + 1e-5).contains(&p.z), "{p}");
+            assert!(
+                Vec3::new(p.x, p.y + 3.0, 0.0).length() <= 0.25 + 1e-5,
+                "{p}"
+            );
+        }
+    }
 
     /// The cylinder of the exact ray cast: axis y, h = 2, r = 0.5.
     fn toi(o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {

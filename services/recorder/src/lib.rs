@@ -10,6 +10,17 @@
 //! bounded queue ([`writer`]): the subscriber loop never waits for the disk,
 //! and a full queue drops the sample and counts it.
 //!
+//! Beside each contract channel, the file gets the sample's Foxglove
+//! messages (`sepf_foxglove`: point clouds, the pose, velocity arrows,
+//! JSON diagnostics, health logs), made on the writer thread, so a viewer
+//! opens the recording without plugins (`--no-foxglove` leaves them out).
+//! `--view HOST:PORT` serves the same messages live on the Foxglove
+//! WebSocket protocol (Foxglove's SDK server), plus the SEPF surfaces; with
+//! `--view` alone nothing is written. The view is fed from the writer
+//! thread through per-client queues that drop a slow client's oldest
+//! messages: a stalled viewer never holds up the recorder, and the
+//! recorder never holds up the flight.
+//!
 //! MCAP times: `log_time` is when the recorder received the sample,
 //! `publish_time` the sample's `stamp_published_ns`, both `CLOCK_MONOTONIC`
 //! nanoseconds (the contract's clock; a viewer shows them as times since
@@ -31,7 +42,8 @@
 //! limits leave room for it in the demo stack (`vehicle/state`: sensor,
 //! filter, supervisor monitor, recorder = its 4), not next to the keyboard
 //! operator's view as well: there the recorder's setup fails (exit 3,
-//! naming the topic) and the flight goes on without it.
+//! naming the topic) and the flight goes on without it. That is why the
+//! live view lives in this process and not in one of its own.
 //!
 //! # Stats file
 //! At a clean exit with `SEPF_STATS_DIR` set: `$SEPF_STATS_DIR/<id>.<pid>.json`
@@ -57,7 +69,9 @@ use sepf_node::service::{
 use sepf_node::{exit_code, EventLoop, Flow, Message, Received, SeqStats, Subscriber};
 
 use crate::channels::{header_bytes, payload_bytes, point_bytes, CONTRACT_CHANNELS};
-use crate::writer::{Record, RecordQueue, Times, WriterOptions, FIXED_MAX};
+use crate::writer::{FoxgloveOutput, Record, RecordQueue, Times, WriterOptions, FIXED_MAX};
+use sepf_foxglove::SurfaceOptions;
+use std::sync::Arc;
 
 /// The service's name: the default process id and the stats file's
 /// `service`.
@@ -78,8 +92,23 @@ pub struct Args {
     #[command(flatten)]
     pub identity: IdentityArgs,
     /// The MCAP file to write (an existing one is kept: NAME-1.mcap, ... is written instead).
-    #[arg(long, value_name = "FILE")]
-    pub output: PathBuf,
+    #[arg(long, value_name = "FILE", required_unless_present = "view")]
+    pub output: Option<PathBuf>,
+    /// Serve a live view on the Foxglove WebSocket protocol at HOST:PORT
+    /// (port 0: any free port, logged); open it in Foxglove with "Open connection".
+    #[arg(long, value_name = "HOST:PORT")]
+    pub view: Option<String>,
+    /// Keep only the contract channels in the file (no Foxglove channels).
+    #[arg(long)]
+    pub no_foxglove: bool,
+    /// Niceness the recorder runs at (0..=19; 0 leaves it): on a loaded machine it
+    /// falls behind, and drops what it cannot keep (counted), before the flight does.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: i32,
+    /// The filter's parameters (TOML, as the filter's --params; unnamed ones are the
+    /// defaults): the view draws the SEPF surfaces with them. Attached to the recording.
+    #[arg(long, value_name = "P.toml")]
+    pub sepf_params: Option<PathBuf>,
     /// Longest time between two finished chunks, ms: at most this much is lost when killed.
     #[arg(long, default_value_t = 1000)]
     pub chunk_ms: u64,
@@ -114,8 +143,16 @@ pub struct Config {
     pub id: String,
     /// Heartbeat period.
     pub heartbeat: Duration,
-    /// The file asked for.
-    pub output: PathBuf,
+    /// The file asked for, when recording.
+    pub output: Option<PathBuf>,
+    /// Where the live view listens: (host, port).
+    pub view: Option<(String, u16)>,
+    /// Whether the file also gets the Foxglove channels.
+    pub foxglove_in_file: bool,
+    /// The filter's parameters for the view's SEPF surfaces.
+    pub sepf_params: sepf::Params,
+    /// Niceness to take before any thread starts.
+    pub nice: i32,
     /// How the writer thread runs.
     pub chunk_period: Duration,
     /// Queue length, samples.
@@ -158,10 +195,34 @@ impl Config {
             )
             .into());
         }
-        if args.output.as_os_str().is_empty() {
+        if args
+            .output
+            .as_ref()
+            .is_some_and(|o| o.as_os_str().is_empty())
+        {
             return Err(ArgError::invalid("--output", "must name a file").into());
         }
+        let view = args.view.as_deref().map(parse_view).transpose()?;
         let mut attachments = Vec::new();
+        let mut sepf_params = sepf::Params::default();
+        if let Some(path) = &args.sepf_params {
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                ArgError::invalid(
+                    "--sepf-params",
+                    format!("{}: cannot be read: {e}", path.display()),
+                )
+            })?;
+            sepf_params = toml::from_str::<sepf::Params>(&text)
+                .map_err(|e| e.to_string())
+                .and_then(|p| p.validate().map(|()| p).map_err(|e| e.to_string()))
+                .map_err(|e| {
+                    ArgError::invalid(
+                        "--sepf-params",
+                        format!("{}: {}", path.display(), e.trim_end().replace('\n', " ")),
+                    )
+                })?;
+            attachments.push((path.display().to_string(), text.into_bytes()));
+        }
         for path in &args.attach {
             let data = std::fs::read(path).map_err(|e| {
                 ArgError::invalid(
@@ -185,6 +246,10 @@ impl Config {
             id,
             heartbeat,
             output: args.output,
+            view,
+            foxglove_in_file: !args.no_foxglove,
+            sepf_params,
+            nice: args.nice,
             chunk_period: Duration::from_millis(args.chunk_ms),
             queue: args.queue,
             cloud_buffers: args.cloud_buffers,
@@ -193,6 +258,25 @@ impl Config {
             stats_dir: stats_dir(&env),
         })
     }
+}
+
+/// `HOST:PORT` of `--view` (`[::1]:PORT` for IPv6); the host must not be
+/// empty, the port is 0 (any free one) to 65535.
+fn parse_view(addr: &str) -> Result<(String, u16), ArgError> {
+    let bad = |why: &str| ArgError::invalid("--view", format!("{addr:?}: {why}"));
+    let (host, port) = addr
+        .rsplit_once(':')
+        .ok_or_else(|| bad("must be HOST:PORT, e.g. 127.0.0.1:8765"))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    if host.is_empty() {
+        return Err(bad(
+            "the host is empty (127.0.0.1 serves this machine only)",
+        ));
+    }
+    let port = port
+        .parse::<u16>()
+        .map_err(|_| bad("the port must be a number in 0..=65535"))?;
+    Ok((host.to_owned(), port))
 }
 
 /// What a clean run ended with.
@@ -291,24 +375,62 @@ fn port_error(topic: &'static str) -> impl Fn(sepf_node::PortError) -> RunError 
     move |e| RunError::setup(topic, e)
 }
 
-/// Runs the recorder until SIGINT/SIGTERM (or a write error); finishes the
-/// file and writes the stats file at a clean exit. Never blocks outside the
-/// `EventLoop`.
-pub fn run(config: &Config) -> Result<Report, RunError> {
-    let start_ns = monotonic_ns();
-    let (path, file) = create_output(&config.output).map_err(|e| {
+/// The view's SEPF surfaces at most this often (10 Hz): enough to watch,
+/// a few hundred kB/s at most to a viewer.
+pub const VIEW_SURFACES_PERIOD_NS: u64 = 100_000_000;
+
+/// The live view: the Foxglove context its channels log into, and the
+/// WebSocket server sending them.
+struct View {
+    context: Arc<foxglove::Context>,
+    server: foxglove::WebSocketServerHandle,
+}
+
+/// The file to record into, created (`None` without `--output`).
+fn open_output(config: &Config) -> Result<Option<(PathBuf, File)>, RunError> {
+    let Some(output) = &config.output else {
+        return Ok(None);
+    };
+    let (path, file) = create_output(output).map_err(|e| {
         RunError::Usage(format!(
             "--output {}: cannot be created: {e}",
-            config.output.display()
+            output.display()
         ))
     })?;
-    if path != config.output {
+    if path != *output {
         tracing::warn!(
             "{} exists: recording to {} instead",
-            config.output.display(),
+            output.display(),
             path.display()
         );
     }
+    Ok(Some((path, file)))
+}
+
+/// The live view's server, listening (`None` without `--view`). Its
+/// clients get messages from per-client queues that drop the oldest when a
+/// client falls behind, so a stalled viewer never holds the recorder up.
+fn start_view(config: &Config) -> Result<Option<View>, RunError> {
+    let Some((host, port)) = &config.view else {
+        return Ok(None);
+    };
+    let context = foxglove::Context::new();
+    let server = foxglove::WebSocketServer::new()
+        .name(format!("sepf ({})", config.domain))
+        .bind(host.clone(), *port)
+        .context(&context)
+        .start_blocking()
+        .map_err(|e| RunError::Usage(format!("--view {host}:{port}: cannot listen: {e}")))?;
+    tracing::info!(
+        "view: ws://{host}:{} (Foxglove: Open connection; layout in deploy/foxglove/)",
+        server.port()
+    );
+    Ok(Some(View { context, server }))
+}
+
+/// The `sepf.recording` metadata record: the `--meta` pairs, and what a
+/// reader needs to know about the recording.
+fn recording_metadata(config: &Config, start_ns: u64) -> BTreeMap<String, String> {
     let mut recording = config.meta.clone();
     recording.insert("domain".into(), config.domain.clone());
     recording.insert("recorder_id".into(), config.id.clone());
@@ -322,18 +444,61 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
             .into(),
     );
     recording.insert("start_ns".into(), start_ns.to_string());
+    recording.insert(
+        "foxglove".into(),
+        if config.foxglove_in_file {
+            "channels /sepf/... and /tf (Foxglove schemas) beside the contract channels".into()
+        } else {
+            "off (--no-foxglove): contract channels only".into()
+        },
+    );
+    recording
+}
+
+/// Runs the recorder until SIGINT/SIGTERM (or a write error); finishes the
+/// file and writes the stats file at a clean exit. Never blocks outside the
+/// `EventLoop`.
+pub fn run(config: &Config) -> Result<Report, RunError> {
+    let start_ns = monotonic_ns();
+    if config.nice > 0 {
+        // Before any thread: Linux keeps a niceness per thread, and the
+        // writer thread and the view's server threads inherit this one.
+        // SAFETY: setpriority takes plain integers; `who = 0` is this thread.
+        let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, config.nice) };
+        if rc != 0 {
+            tracing::warn!(
+                "--nice {}: {} (running at the inherited priority)",
+                config.nice,
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    let output = open_output(config)?;
+    let path = output.as_ref().map(|(p, _)| p.clone());
+    let view = start_view(config)?;
     let options = WriterOptions {
         queue_len: config.queue,
         cloud_buffers: config.cloud_buffers,
         chunk_period: config.chunk_period,
-        metadata: vec![(RECORDING_METADATA.to_owned(), recording)],
+        metadata: vec![(
+            RECORDING_METADATA.to_owned(),
+            recording_metadata(config, start_ns),
+        )],
         attachments: config
             .attachments
             .iter()
             .map(|(name, data)| (name.clone(), "text/plain".to_owned(), data.clone()))
             .collect(),
+        foxglove: FoxgloveOutput {
+            in_file: config.foxglove_in_file,
+            view: view.as_ref().map(|v| Arc::clone(&v.context)),
+            surfaces: view.as_ref().map(|_| SurfaceOptions {
+                params: config.sepf_params,
+                min_period_ns: VIEW_SURFACES_PERIOD_NS,
+            }),
+        },
     };
-    let (queue, handle) = writer::spawn(file, &path, options)
+    let (queue, handle) = writer::spawn(output.map(|(p, f)| (f, p)), options)
         .map_err(|e| RunError::Runtime(format!("recording stopped: {e}")))?;
 
     let Some(ctx) =
@@ -380,13 +545,25 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     let mut counts = [TopicCounts::default(); CONTRACT_CHANNELS.len()];
     let mut fatal: Option<RunError> = None;
     event_loop.set_ready();
-    tracing::info!(
-        "started: domain {} id {} recording to {} (zstd chunks every {} ms at most)",
-        config.domain,
-        config.id,
-        path.display(),
-        config.chunk_period.as_millis()
-    );
+    match &path {
+        Some(path) => tracing::info!(
+            "started: domain {} id {} recording to {} (zstd chunks every {} ms at most{})",
+            config.domain,
+            config.id,
+            path.display(),
+            config.chunk_period.as_millis(),
+            if config.foxglove_in_file {
+                ", Foxglove channels too"
+            } else {
+                ", contract channels only"
+            }
+        ),
+        None => tracing::info!(
+            "started: domain {} id {} live view only (no --output: nothing is recorded)",
+            config.domain,
+            config.id
+        ),
+    }
     tracing::info!("ready");
 
     let exit = event_loop.run(|wake| {
@@ -480,12 +657,22 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
             }),
         );
     }
-    let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    let view_port = view.as_ref().map(|v| v.server.port());
+    if let Some(view) = view {
+        view.server.stop().wait_blocking();
+    }
+    let file_bytes = path
+        .as_ref()
+        .and_then(|p| std::fs::metadata(p).ok())
+        .map_or(0, |m| m.len());
+    let file = path.as_ref().map(|p| p.display().to_string());
     let stats = json!({
         "id": config.id,
         "pid": std::process::id(),
         "service": SERVICE,
-        "file": path.display().to_string(),
+        "file": file,
+        "view_port": view_port,
+        "foxglove_written": written.foxglove_written,
         "duration_s": duration_s,
         "topics": topics,
         "chunks": written.chunks_flushed,
@@ -495,7 +682,7 @@ pub fn run(config: &Config) -> Result<Report, RunError> {
     });
     tracing::info!(
         "stopped ({exit:?}) after {duration_s:.1} s: {} written ({} bytes), recorded {:?}, dropped {:?}",
-        path.display(),
+        file.as_deref().unwrap_or("nothing"),
         file_bytes,
         written.written,
         counts.map(|c| c.dropped),
@@ -553,6 +740,47 @@ mod tests {
         let c = resolve(&["--meta", "a=b=c"]).unwrap();
         assert_eq!(c.meta["a"], "b=c");
         assert_eq!(c.chunk_period, Duration::from_secs(1));
+    }
+
+    #[test]
+    fn view_and_parameter_flags_are_checked_and_named() {
+        let c = resolve(&["--view", "127.0.0.1:0"]).unwrap();
+        assert_eq!(c.view, Some(("127.0.0.1".to_owned(), 0)));
+        assert!(c.foxglove_in_file);
+        assert_eq!(
+            resolve(&["--view", "[::1]:8765"]).unwrap().view,
+            Some(("::1".to_owned(), 8765))
+        );
+        for bad in ["8765", ":8765", "host:99999", "host:x"] {
+            let e = resolve(&["--view", bad]).unwrap_err().to_string();
+            assert!(e.starts_with("--view"), "{bad}: {e}");
+        }
+        // A view alone needs no file; neither is refused by clap.
+        let view_only = Args::try_parse_from(["sepf-recorder", "--domain", "d", "--view", "h:1"]);
+        assert!(view_only.unwrap().output.is_none());
+        assert!(Args::try_parse_from(["sepf-recorder", "--domain", "d"]).is_err());
+
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("p.toml");
+        std::fs::write(&good, "d_s = 0.8\naggregate = \"sum\"\n").unwrap();
+        let c = resolve(&["--sepf-params", good.to_str().unwrap()]).unwrap();
+        assert_eq!(c.sepf_params.d_s, 0.8);
+        assert_eq!(c.sepf_params.r_u, sepf::Params::default().r_u);
+        assert_eq!(c.attachments.len(), 1, "the parameters are attached");
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, "d_s = -1.0\n").unwrap();
+        let e = resolve(&["--sepf-params", bad.to_str().unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("--sepf-params") && e.contains("bad.toml") && e.contains("d_s"),
+            "{e}"
+        );
+        std::fs::write(&bad, "no_such = 1\n").unwrap();
+        let e = resolve(&["--sepf-params", bad.to_str().unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no_such"), "{e}");
     }
 
     #[test]

@@ -172,9 +172,19 @@ fn every_sample_is_recorded_as_its_contract_bytes() {
     let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
     let counts = &summary.stats.as_ref().unwrap().channel_message_counts;
     let mut recorded: BTreeMap<String, u64> = BTreeMap::new();
+    let mut foxglove: BTreeMap<String, (u64, String)> = BTreeMap::new();
     for (id, channel) in &summary.channels {
-        recorded.insert(channel.topic.clone(), counts.get(id).copied().unwrap_or(0));
-        assert_eq!(channel.message_encoding, "sepf-contract");
+        let n = counts.get(id).copied().unwrap_or(0);
+        if channel.message_encoding != "sepf-contract" {
+            let schema = channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default();
+            foxglove.insert(channel.topic.clone(), (n, schema));
+            continue;
+        }
+        recorded.insert(channel.topic.clone(), n);
         let schema = channel.schema.as_ref().unwrap();
         let want = match channel.topic.as_str() {
             "sensor/points" => CLOUD_SCHEMA_NAME,
@@ -186,7 +196,30 @@ fn every_sample_is_recorded_as_its_contract_bytes() {
         };
         assert_eq!(schema.name, want);
     }
-    assert_eq!(recorded.len(), 5, "one channel per topic");
+    assert_eq!(recorded.len(), 5, "one contract channel per topic");
+    // Beside them, each sample's Foxglove messages (crates/foxglove).
+    for (contract, viewer, schema) in [
+        ("sensor/points", "/sepf/cloud/0", "foxglove.PointCloud"),
+        ("vehicle/state", "/tf", "foxglove.FrameTransforms"),
+        ("vehicle/state", "/sepf/vehicle", "sepf.VehicleState.json"),
+        (
+            "operator/command",
+            "/sepf/command",
+            "sepf.OperatorCommand.json",
+        ),
+    ] {
+        let (n, name) = foxglove.get(viewer).cloned().unwrap_or_default();
+        assert_eq!(
+            n, recorded[contract],
+            "{viewer} vs {contract}: {foxglove:?}"
+        );
+        assert_eq!(name, schema, "{viewer}");
+    }
+    assert_eq!(
+        stats["foxglove_written"].as_u64(),
+        Some(foxglove.values().map(|(n, _)| n).sum::<u64>()),
+        "{stats}"
+    );
     for (topic, n) in &recorded {
         assert_eq!(
             stats["topics"][topic]["recorded"].as_u64(),

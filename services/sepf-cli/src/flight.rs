@@ -409,7 +409,11 @@ pub fn info(path: &Path) -> Result<FlightInfo, FlightError> {
         t.count += 1;
         t.last_ns = t.last_ns.max(message.log_time);
         t.bytes += message.data.len() as u64;
-        // Every contract payload (and the cloud's header) starts with seq.
+        // Every contract payload (and the cloud's header) starts with seq;
+        // the Foxglove channels beside them carry no seq of their own.
+        if message.channel.message_encoding != sepf_recorder::channels::CONTRACT_MESSAGE_ENCODING {
+            continue;
+        }
         let Some(seq) = message
             .data
             .get(0..8)
@@ -799,8 +803,7 @@ mod tests {
         let mut meta = BTreeMap::new();
         meta.insert("filter.scenario".to_owned(), "builtin:demo_room".to_owned());
         let (queue, handle) = spawn(
-            file,
-            &path,
+            Some((file, path.clone())),
             WriterOptions {
                 queue_len: 64,
                 cloud_buffers: 1,
@@ -811,6 +814,7 @@ mod tests {
                     "text/plain".into(),
                     b"n = 4.0\n".to_vec(),
                 )],
+                foxglove: Default::default(),
             },
         )
         .unwrap();

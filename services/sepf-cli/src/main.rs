@@ -8,7 +8,9 @@ use std::process::ExitCode;
 mod eval;
 mod flight;
 mod plot;
+mod recording;
 mod scenario_cmd;
+mod scenario_record;
 mod services;
 mod up;
 

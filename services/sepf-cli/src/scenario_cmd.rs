@@ -204,6 +204,11 @@ pub struct RunArgs {
     /// moves vertically) into this directory.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// Write one MCAP per scenario into this directory, as `sepf up --record`
+    /// writes a flight (contract and Foxglove channels, the world as a scene),
+    /// on the simulated clock.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
     /// Replaces every file's `[sensor] seed` (noise and dropout draws).
     #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
@@ -386,7 +391,7 @@ fn run_files(a: RunArgs) -> ExitCode {
         Ok(s) => s,
         Err(e) => return fail(&e),
     };
-    if let Some(dir) = &a.plot {
+    for dir in [&a.plot, &a.record].into_iter().flatten() {
         if let Err(e) = fs::create_dir_all(dir) {
             return fail(&format!("{}: cannot create: {e}", dir.display()));
         }
@@ -394,16 +399,38 @@ fn run_files(a: RunArgs) -> ExitCode {
     let opts = Rule::options(a.aggregate, a.seed);
     let show_progress = !a.quiet && scenarios.len() > 1;
     let keep_trajectory = a.plot.is_some();
+    let stems = crate::scenario_record::unique_stems(&scenarios);
+    let jobs: Vec<(&Scenario, &String)> = scenarios.iter().zip(&stems).collect();
+    let record_errors = std::sync::Mutex::new(Vec::new());
     let runs: Vec<Run> = par_run(
-        &scenarios,
-        |s| {
-            let mut run = simulate(s, &opts);
+        &jobs,
+        |(s, stem)| {
+            let mut run = match &a.record {
+                None => simulate(s, &opts),
+                Some(dir) => {
+                    let path = crate::scenario_record::record_path(dir, stem);
+                    let params = sepf_sim::effective_params(s, &opts);
+                    match crate::scenario_record::ScenarioRecorder::create(&path, s, &params) {
+                        Ok(mut recorder) => {
+                            let run = sepf_sim::simulate_observed(s, &opts, &mut recorder);
+                            if let Err(e) = recorder.finish() {
+                                record_errors.lock().unwrap().push(e);
+                            }
+                            run
+                        }
+                        Err(e) => {
+                            record_errors.lock().unwrap().push(e);
+                            simulate(s, &opts)
+                        }
+                    }
+                }
+            };
             if !keep_trajectory {
                 run.trajectory = Vec::new();
             }
             run
         },
-        |k, n, s, r, secs| {
+        |k, n, (s, _), r, secs| {
             if show_progress {
                 eprintln!(
                     "[{k}/{n}] {} … {} ({secs:.1} s)",
@@ -414,15 +441,19 @@ fn run_files(a: RunArgs) -> ExitCode {
         },
     );
 
+    let record_errors = record_errors.into_inner().unwrap_or_default();
+    if !record_errors.is_empty() {
+        return fail(&record_errors.join("; "));
+    }
+    if let (Some(dir), false) = (&a.record, a.quiet) {
+        eprintln!(
+            "recorded {} scenarios into {} (open a file in Foxglove; layout deploy/foxglove/sepf-layout.json)",
+            runs.len(),
+            dir.display()
+        );
+    }
     if let Some(dir) = &a.plot {
-        let mut names = std::collections::HashSet::new();
-        for (s, r) in scenarios.iter().zip(&runs) {
-            let mut stem = plot::file_stem(s);
-            let mut i = 2;
-            while !names.insert(stem.clone()) {
-                stem = format!("{}-{i}", plot::file_stem(s));
-                i += 1;
-            }
+        for ((s, r), stem) in scenarios.iter().zip(&runs).zip(&stems) {
             let path = dir.join(format!("{stem}.svg"));
             if let Err(e) = plot::scenario_svg(s, r, &path) {
                 return fail(&format!("{}: {e}", path.display()));

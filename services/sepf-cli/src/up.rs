@@ -48,6 +48,16 @@ pub struct UpArgs {
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
+    /// Record every topic into FILE.mcap (adds `sepf-recorder`, or points the
+    /// stack's own recorder there): contract bytes for `sepf flight replay`,
+    /// Foxglove channels for viewing.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Serve a live view for Foxglove (WebSocket) at ADDR
+    /// (default 127.0.0.1:8765): cloud, pose, v_in/v_ref/v_ca, SEPF surfaces.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::recording::DEFAULT_VIEW)]
+    pub view: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -672,6 +682,15 @@ pub enum UpError {
         /// The process.
         id: String,
     },
+    /// `--record`/`--view` cannot describe the stack's filter to the
+    /// recorder.
+    #[error("{file}: --record/--view: {message}")]
+    Record {
+        /// The stack file.
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
     /// The domain is taken or in use (one domain, one stack).
     #[error(transparent)]
     Claim(#[from] ClaimError),
@@ -959,10 +978,23 @@ pub fn up(args: UpArgs) -> ExitCode {
 
 /// The steps of `sepf up`; whether the run was clean.
 fn run_up(args: &UpArgs) -> Result<bool, UpError> {
-    let stack = resolve_stack(args)?;
+    let mut stack = resolve_stack(args)?;
     // One domain, one stack: before anything is made or removed.
     let claim = DomainClaim::acquire(&stack.domain)?;
     let stats_dir = make_stats_dir(args)?;
+    let request = crate::recording::RecordRequest {
+        record: args.record.clone(),
+        view: args.view.clone(),
+    };
+    // The filter's parameter file goes with the report when there is one
+    // (it is what the recording was made with), else with the run's stats.
+    let scratch = args.report.as_deref().unwrap_or(&stats_dir);
+    crate::recording::add_recorder(&mut stack, &request, scratch).map_err(|message| {
+        UpError::Record {
+            file: stack.file.clone(),
+            message,
+        }
+    })?;
     let sink = open_log_sink(&stack, args)?;
     let log = Arc::new(Mutex::new(StatusAwareLog {
         out: sink.out,
