@@ -9,7 +9,9 @@ mod eval;
 mod flight;
 mod flight_plot;
 mod plot;
+mod recording;
 mod scenario_cmd;
+mod scenario_record;
 mod services;
 mod up;
 
