@@ -751,7 +751,11 @@ fn differing_outputs(a: &VelocityReference, b: &VelocityReference) -> Vec<&'stat
 /// once, when the first reference naming it comes, after the recorded
 /// clouds of its sensor since the last named one (the live filter takes
 /// every queued cloud, and its stray debounce compares each with the
-/// previous one it received). A cloud the live filter lost is still fed,
+/// previous one it received). Before a sensor's first named cloud, the
+/// recording cannot say whether the live filter took the cloud before it
+/// (one published while the filter was starting): both histories are run
+/// and the one the recorded reference agrees with is kept. A cloud the live
+/// filter lost is still fed,
 /// and the other sensors' clouds of a multi-sensor recording are not: such
 /// steps may differ.
 pub fn replay(
@@ -765,6 +769,8 @@ pub fn replay(
         MultiSensorFilter::new(filter, config.timeouts, config.max_points, &config.sensors)?;
     // (sensor id, seq) of the last cloud fed.
     let mut fed: Option<(u32, u64)> = None;
+    // Sensors whose first named cloud was fed.
+    let mut started = std::collections::BTreeSet::new();
     let info_of = |h: &sepf_msgs::CloudHeader, received_ns: u64, len: usize| CloudInfo {
         seq: h.seq,
         stamp_taken_ns: h.stamp_taken_ns,
@@ -802,6 +808,8 @@ pub fn replay(
             steps.push(step);
             continue;
         };
+        // A second history, tried once per sensor (below).
+        let mut alternative: Option<MultiSensorFilter> = None;
         if let Some((_, h, points)) = cloud {
             if fed != Some((h.sensor_id, h.seq)) {
                 // The filter takes every queued cloud, so the ones recorded
@@ -818,26 +826,58 @@ pub fn replay(
                         }
                         core.receive(hh.sensor_id, info_of(hh, *t, pp.len()), pp);
                     }
+                } else if started.insert(h.sensor_id) {
+                    // This sensor's first named cloud. Whether the live
+                    // filter also took the cloud before it (published while
+                    // the filter was starting: taken or not, no reference
+                    // names it) the recording cannot say, and the stray
+                    // debounce compares each cloud with the one before. Both
+                    // histories are run; the one the recorded reference
+                    // agrees with is kept.
+                    let before = h
+                        .seq
+                        .checked_sub(1)
+                        .and_then(|seq| occurrence(rec.clouds.get(&seq), |c| c.0, *log_time))
+                        .filter(|(_, hh, _)| hh.sensor_id == h.sensor_id);
+                    if let Some((t, hh, pp)) = before {
+                        let mut alt = core.clone();
+                        alt.receive(hh.sensor_id, info_of(hh, *t, pp.len()), pp);
+                        alternative = Some(alt);
+                    }
                 }
                 let info = info_of(h, recorded.cloud_received_ns, points.len());
                 core.receive(h.sensor_id, info, points);
+                if let Some(alt) = alternative.as_mut() {
+                    alt.receive(h.sensor_id, info, points);
+                }
                 fed = Some((h.sensor_id, h.seq));
             }
         }
-        if let Some(&(t, msg)) = command {
-            core.set_command(Timed {
-                msg,
-                received_ns: t,
-            });
+        for core in std::iter::once(&mut core).chain(alternative.as_mut()) {
+            if let Some(&(t, msg)) = command {
+                core.set_command(Timed {
+                    msg,
+                    received_ns: t,
+                });
+            }
+            if let Some(&(t, msg)) = state {
+                core.set_state(Timed {
+                    msg,
+                    received_ns: t,
+                });
+            }
         }
-        if let Some(&(t, msg)) = state {
-            core.set_state(Timed {
-                msg,
-                received_ns: t,
-            });
-        }
-        let replayed = core.compute(recorded.stamp_taken_ns).computed.reference;
+        let mut replayed = core.compute(recorded.stamp_taken_ns).computed.reference;
         step.differing_fields = differing_outputs(recorded, &replayed);
+        if let Some(mut alt) = alternative.filter(|_| !step.differing_fields.is_empty()) {
+            let other = alt.compute(recorded.stamp_taken_ns).computed.reference;
+            let other_fields = differing_outputs(recorded, &other);
+            if other_fields.is_empty() {
+                core = alt;
+                replayed = other;
+                step.differing_fields = other_fields;
+            }
+        }
         step.identical = step.differing_fields.is_empty();
         step.v_ref[1] = replayed.v_ref;
         step.status[1] = replayed.status;
