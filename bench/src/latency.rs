@@ -36,6 +36,9 @@ use crate::latency_report::{print_table, Counts, LatencyReport, Targets};
 /// The services the stack needs besides the harness's own publisher.
 const SERVICES: [&str; 2] = ["sepf-filter", "sepf-dynamics"];
 
+/// The flight recorder, in the stack with `--record`.
+pub const RECORDER: &str = "sepf-recorder";
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct LatencyArgs {
     /// Points per cloud.
@@ -92,6 +95,26 @@ pub struct LatencyArgs {
     /// Keep the stack's log and stats files in this directory.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Add `sepf-recorder` to the stack (started first, SCHED_OTHER, never
+    /// pinned), recording every topic into FILE_OR_DIR: a directory (one
+    /// that exists, or a path ending in `/`) gets `latency-<domain>.mcap`;
+    /// without a value the file goes into the run's work directory (removed
+    /// at the end unless --keep). The report gets the recorder's stats.
+    #[arg(long, value_name = "FILE_OR_DIR", num_args = 0..=1)]
+    pub record: Option<Option<PathBuf>>,
+    /// Runs the benchmark 2×N times, recorder off and on alternating (off,
+    /// on, on, off, off, on, ...), each run a full one (baseline, stack,
+    /// kernel); reports the median of each arm and the ratio on / off.
+    /// With --record, the recordings go where it says.
+    #[arg(long, value_name = "N")]
+    pub record_ab: Option<usize>,
+    /// The recorder's nice value (-20..=19), set by the bench on its threads
+    /// [default: 0, as `sepf up` runs it].
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    pub record_nice: i32,
+    /// Extra argument for `sepf-recorder` (repeat for more).
+    #[arg(long = "recorder-arg", allow_hyphen_values = true)]
+    pub recorder_args: Vec<String>,
 }
 
 /// How the stack's services are started.
@@ -101,7 +124,7 @@ struct Services {
     multi_call: Option<PathBuf>,
 }
 
-fn locate_services(bin_dir: Option<&Path>) -> Result<Services> {
+fn locate_services(bin_dir: Option<&Path>, recorder: bool) -> Result<Services> {
     let dir = match bin_dir {
         Some(d) => d.to_path_buf(),
         None => std::env::current_exe()?
@@ -109,7 +132,12 @@ fn locate_services(bin_dir: Option<&Path>) -> Result<Services> {
             .map(Path::to_path_buf)
             .ok_or_else(|| anyhow!("the executable has no directory"))?,
     };
-    if SERVICES.iter().all(|s| dir.join(s).is_file()) {
+    let needed: Vec<&str> = SERVICES
+        .iter()
+        .copied()
+        .chain(recorder.then_some(RECORDER))
+        .collect();
+    if needed.iter().all(|s| dir.join(s).is_file()) {
         return Ok(Services {
             bin_dirs: vec![dir],
             multi_call: None,
@@ -124,9 +152,9 @@ fn locate_services(bin_dir: Option<&Path>) -> Result<Services> {
     }
     Err(anyhow!(
         "cannot find {} in {} (nor the multi-call `sepf` there): build them first, e.g. \
-         `cargo build --release -p sepf-filter -p sepf-dynamics` (same profile and target dir \
-         as sepf-bench), or pass --bin-dir",
-        SERVICES.join(" and "),
+         `cargo build --workspace --release` (same profile and target dir as sepf-bench), or \
+         pass --bin-dir",
+        needed.join(" and "),
         dir.display()
     ))
 }
@@ -147,10 +175,33 @@ fn toml_list(items: &[String]) -> String {
     )
 }
 
-/// The stack file of one run: filter first, then the dynamics (so its
-/// state is there before the first cloud), then the sensor. No restarts: a
-/// crash must end the benchmark, not hide in it.
-pub fn stack_toml(args: &LatencyArgs, domain: &str, exe: &Path) -> String {
+/// Where the recorder of a run writes: `None` without `--record`; `--record`
+/// alone: `work/recording.mcap`; a directory (existing, or ending in `/`):
+/// `latency-<domain>.mcap` in it; anything else: that file (the recorder
+/// never overwrites: an existing one gets `-1`, `-2`, ...).
+pub fn recording_path(record: Option<Option<&Path>>, domain: &str, work: &Path) -> Option<PathBuf> {
+    let Some(given) = record? else {
+        return Some(work.join("recording.mcap"));
+    };
+    let dir_like = given.is_dir() || given.as_os_str().to_string_lossy().ends_with('/');
+    Some(if dir_like {
+        given.join(format!("latency-{domain}.mcap"))
+    } else {
+        given.to_path_buf()
+    })
+}
+
+/// The stack file of one run: with a `recording`, the recorder first (its
+/// subscribers are there before the first sample), then the filter, then
+/// the dynamics (so its state is there before the first cloud), then the
+/// sensor. No restarts: a crash (the recorder's too) must end the
+/// benchmark, not hide in it.
+pub fn stack_toml(
+    args: &LatencyArgs,
+    domain: &str,
+    exe: &Path,
+    recording: Option<&Path>,
+) -> String {
     let mut filter_args = vec!["--max-points".to_string(), args.points.to_string()];
     filter_args.extend(args.filter_args.iter().cloned());
     let dynamics_args: Vec<String> = vec![
@@ -171,6 +222,24 @@ pub fn stack_toml(args: &LatencyArgs, domain: &str, exe: &Path) -> String {
     if args.write_at_schedule {
         sensor_args.push("--write-at-schedule".into());
     }
+    let recorder = match recording {
+        Some(path) => {
+            let mut recorder_args = vec!["--output".to_string(), path.display().to_string()];
+            recorder_args.extend(args.recorder_args.iter().cloned());
+            format!(
+                r#"
+[[process]]
+id = "recorder"
+bin = {}
+args = {}
+critical = true
+"#,
+                toml_str(RECORDER),
+                toml_list(&recorder_args)
+            )
+        }
+        None => String::new(),
+    };
     format!(
         r#"name = "latency-bench"
 domain = {domain}
@@ -178,7 +247,7 @@ domain = {domain}
 [defaults]
 restart = {{ policy = "never" }}
 health = {{ startup_timeout_ms = 20000, heartbeat_timeout_ms = 3000, stop_grace_ms = 3000 }}
-
+{recorder}
 [[process]]
 id = "filter"
 bin = "sepf-filter"
@@ -341,7 +410,7 @@ pub fn run(args: &LatencyArgs) -> Result<LatencyReport> {
         return Err(anyhow!("--duration-s must be > 0"));
     }
     let exe = std::env::current_exe().context("locating sepf-bench")?;
-    let services = locate_services(args.bin_dir.as_deref())?;
+    let services = locate_services(args.bin_dir.as_deref(), args.record.is_some())?;
     let domain = format!(
         "sepfbench_{}_{}",
         std::process::id(),
@@ -391,7 +460,11 @@ fn run_in(
     std::thread::sleep(Duration::from_millis(300));
     let baseline_s = args.baseline_s.unwrap_or(args.duration_s.min(10.0));
     let baseline = run_baseline(args, exe, domain, baseline_s)?;
-    let run = run_stack(args, exe, services, domain, work)?;
+    let recording = recording_path(args.record.as_ref().map(Option::as_deref), domain, work);
+    if let Some(dir) = recording.as_deref().and_then(Path::parent) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let run = run_stack(args, exe, services, domain, work, recording.as_deref())?;
     let measured = measure(args, &run)?;
     let kernel_us = run_kernel(args)?;
     drop(load);
@@ -412,6 +485,7 @@ fn run_in(
         counts: analysis.counts,
         targets,
         config,
+        recorder: measured.recorder,
     })
 }
 
@@ -456,6 +530,8 @@ struct StackRun {
     report: sepf_stack::Report,
     observed: crate::latency_monitor::Observed,
     stats_dir: PathBuf,
+    /// Whether the recorder was in the stack.
+    recording: bool,
 }
 
 /// The supervisor's options for the generated stack: its bin dirs (or the
@@ -479,8 +555,7 @@ fn stack_options(
         .insert("SEPF_STATS_DIR".into(), stats_dir.display().to_string());
     if let Some(sepf) = services.multi_call.clone() {
         opts.bin_fallback = Some(Arc::new(move |bin: &str| {
-            SERVICES
-                .contains(&bin)
+            (SERVICES.contains(&bin) || bin == RECORDER)
                 .then(|| (sepf.clone(), vec!["__service".to_string(), bin.to_string()]))
         }));
     }
@@ -489,15 +564,18 @@ fn stack_options(
 
 /// Step 2: the real stack under the supervisor, watched by the monitor;
 /// with --rt-prio every spawned process gets the priority, with --pin-cpu
-/// their threads are pinned once the sensor is ready.
+/// their threads are pinned once the sensor is ready. The recorder is left
+/// out of both (it stays SCHED_OTHER on every CPU, as a background process
+/// should be); --record-nice sets its nice value.
 fn run_stack(
     args: &LatencyArgs,
     exe: &Path,
     services: &Services,
     domain: &str,
     work: &Path,
+    recording: Option<&Path>,
 ) -> Result<StackRun> {
-    let text = stack_toml(args, domain, exe);
+    let text = stack_toml(args, domain, exe, recording);
     std::fs::write(work.join("stack.toml"), &text)?;
     let stack = sepf_stack::parse_stack(&text, "<latency bench stack>", work)
         .map_err(|e| anyhow!("generated stack: {e}"))?;
@@ -510,7 +588,18 @@ fn run_stack(
     let started = Instant::now();
     let mut rt_errors = Vec::new();
     let mut pids: Vec<u32> = Vec::new();
+    let mut recorder_pid: Option<u32> = None;
     let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
+        Event::Spawned { id, pid } if id == "recorder" => {
+            recorder_pid = Some(*pid);
+            if args.record_nice != 0 {
+                // Its main thread now (threads made later inherit it), every
+                // thread again once it is ready.
+                if let Err(e) = crate::latency_ipc::set_nice(*pid, args.record_nice) {
+                    rt_errors.push(format!("{id}: {e}"));
+                }
+            }
+        }
         Event::Spawned { id, pid } => {
             pids.push(*pid);
             if let Some(prio) = args.rt_prio {
@@ -525,6 +614,13 @@ fn run_stack(
                 after.as_secs_f64(),
                 started.elapsed().as_secs_f64()
             );
+            if let (Some(pid), "recorder", true) =
+                (recorder_pid, id.as_str(), args.record_nice != 0)
+            {
+                if let Err(e) = crate::latency_ipc::set_nice_all_threads(pid, args.record_nice) {
+                    rt_errors.push(format!("{id}: {e}"));
+                }
+            }
             if let (Some(cpu), "sensor") = (args.pin_cpu, id.as_str()) {
                 pin_later(pids.clone(), cpu);
             }
@@ -542,7 +638,10 @@ fn run_stack(
     drop(health);
     let observed = monitor.finish()?;
     if !rt_errors.is_empty() {
-        return Err(anyhow!("--rt-prio: {}", rt_errors.join("; ")));
+        return Err(anyhow!(
+            "--rt-prio / --record-nice: {}",
+            rt_errors.join("; ")
+        ));
     }
     if !report.reason.is_clean() || !report.killed_at_stop.is_empty() {
         return Err(anyhow!(
@@ -555,6 +654,7 @@ fn run_stack(
         report,
         observed,
         stats_dir,
+        recording: recording.is_some(),
     })
 }
 
@@ -576,6 +676,7 @@ fn pin_later(pids: Vec<u32>, cpu: usize) {
 struct Measured {
     analysis: Analysis,
     end_to_end: Option<Summary>,
+    recorder: Option<crate::latency_record::RecorderStats>,
 }
 
 /// Step 3: the hops from the monitor's references and the stats files.
@@ -608,9 +709,18 @@ fn measure(args: &LatencyArgs, run: &StackRun) -> Result<Measured> {
     if let Ok(s) = serde_json::from_value::<Summary>(sensor["late_us"].clone()) {
         analysis.hops.entry("sensor_send_delay".into()).or_insert(s);
     }
+    let recorder = match run.recording {
+        true => Some(crate::latency_record::RecorderStats::of_stats_json(
+            &stats_of(stats_dir, "recorder").ok_or_else(|| {
+                anyhow!("no stats file from the recorder in {}", stats_dir.display())
+            })?,
+        )?),
+        false => None,
+    };
     Ok(Measured {
         analysis,
         end_to_end,
+        recorder,
     })
 }
 
@@ -671,6 +781,12 @@ fn run_config(
         "dynamics_rate_hz": args.dynamics_rate_hz,
         "rt_prio": args.rt_prio,
         "pin_cpu": args.pin_cpu,
+        "record": args.record.as_ref().map(|p| p.as_ref().map_or_else(
+            || "(work directory)".to_string(),
+            |p| p.display().to_string()
+        )),
+        "record_nice": args.record_nice,
+        "recorder_args": args.recorder_args,
         "services": if services.multi_call.is_some() { "sepf __service" } else { "binaries" },
         "machine": crate::kernel::machine(),
         "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string()),
@@ -678,8 +794,12 @@ fn run_config(
     })
 }
 
-/// `sepf-bench latency`: run, print, write JSON and plot.
+/// `sepf-bench latency`: run, print, write JSON and plot (with
+/// --record-ab: the interleaved runs, their medians and ratios).
 pub fn main(args: &LatencyArgs) -> Result<()> {
+    if args.record_ab.is_some() {
+        return crate::latency_record::main_ab(args);
+    }
     let report = run(args)?;
     print_table(&report)?;
     if let Some(path) = &args.json {
@@ -719,7 +839,7 @@ mod tests {
     #[test]
     fn the_generated_stack_is_valid_and_ordered() {
         let exe = Path::new("/opt/bench/sepf-bench");
-        let text = stack_toml(&args(), "bench_dom", exe);
+        let text = stack_toml(&args(), "bench_dom", exe, None);
         let stack = sepf_stack::parse_stack(&text, "gen", Path::new("/tmp")).unwrap();
         let ids: Vec<&str> = stack.processes.iter().map(|p| p.id.as_str()).collect();
         assert_eq!(ids, ["filter", "dynamics", "sensor"]);
@@ -730,6 +850,83 @@ mod tests {
             .args
             .contains(&"--cloud-timeout-ms=300".to_string()));
         assert!(stack.processes.iter().all(|p| p.critical));
+    }
+
+    #[test]
+    fn the_generated_stack_with_the_recorder_starts_it_first() {
+        let exe = Path::new("/opt/bench/sepf-bench");
+        let mut a = args();
+        a.recorder_args = vec!["--chunk-ms".into(), "500".into()];
+        let out = Path::new("/data/rec \"x\"/flight.mcap");
+        let text = stack_toml(&a, "bench_dom", exe, Some(out));
+        let stack = sepf_stack::parse_stack(&text, "gen", Path::new("/tmp")).unwrap();
+        let ids: Vec<&str> = stack.processes.iter().map(|p| p.id.as_str()).collect();
+        assert_eq!(ids, ["recorder", "filter", "dynamics", "sensor"]);
+        let rec = &stack.processes[0];
+        assert_eq!(rec.bin, RECORDER);
+        assert_eq!(
+            rec.args,
+            [
+                "--output",
+                "/data/rec \"x\"/flight.mcap",
+                "--chunk-ms",
+                "500"
+            ]
+        );
+        assert!(stack.processes.iter().all(|p| p.critical));
+        // The rest is the stack without the recorder.
+        let plain = sepf_stack::parse_stack(
+            &stack_toml(&a, "bench_dom", exe, None),
+            "gen",
+            Path::new("/tmp"),
+        )
+        .unwrap();
+        for (p, q) in stack.processes[1..].iter().zip(&plain.processes) {
+            assert_eq!((&p.id, &p.bin, &p.args), (&q.id, &q.bin, &q.args));
+        }
+    }
+
+    #[test]
+    fn the_recording_goes_to_the_file_or_into_the_directory() {
+        let work = Path::new("/w");
+        assert_eq!(recording_path(None, "d", work), None);
+        assert_eq!(
+            recording_path(Some(None), "d", work),
+            Some(PathBuf::from("/w/recording.mcap"))
+        );
+        assert_eq!(
+            recording_path(Some(Some(Path::new("/nonexistent/out/"))), "d", work),
+            Some(PathBuf::from("/nonexistent/out/latency-d.mcap"))
+        );
+        let tmp = std::env::temp_dir();
+        assert_eq!(
+            recording_path(Some(Some(&tmp)), "d", work),
+            Some(tmp.join("latency-d.mcap"))
+        );
+        assert_eq!(
+            recording_path(Some(Some(Path::new("/nonexistent/f.mcap"))), "d", work),
+            Some(PathBuf::from("/nonexistent/f.mcap"))
+        );
+    }
+
+    #[test]
+    fn record_parses_with_and_without_a_value() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Wrap {
+            #[command(flatten)]
+            a: LatencyArgs,
+        }
+        let a = Wrap::parse_from(["x", "--record", "--points", "10"]).a;
+        assert_eq!(a.record, Some(None));
+        assert_eq!(a.points, 10);
+        let a = Wrap::parse_from(["x", "--points", "10", "--record"]).a;
+        assert_eq!(a.record, Some(None));
+        let a = Wrap::parse_from(["x", "--record", "/tmp/r.mcap", "--record-ab", "3"]).a;
+        assert_eq!(a.record, Some(Some(PathBuf::from("/tmp/r.mcap"))));
+        assert_eq!(a.record_ab, Some(3));
+        let a = Wrap::parse_from(["x"]).a;
+        assert_eq!((a.record, a.record_ab, a.record_nice), (None, None, 0));
     }
 
     fn reference(seq: u64, cloud_seq: u64, period: u64) -> VelocityReference {

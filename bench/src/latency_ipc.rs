@@ -259,3 +259,34 @@ pub fn pin_thread(tid: u32, cpu: usize) -> Result<()> {
         ))
     }
 }
+
+/// Sets the nice value of thread `tid` (a process's main thread when `tid`
+/// is its pid: on Linux `setpriority(PRIO_PROCESS)` acts on one thread;
+/// threads it makes later inherit it). Raising it needs no privilege.
+pub fn set_nice(tid: u32, nice: i32) -> Result<()> {
+    // SAFETY: setpriority takes integers only.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "setpriority(tid {tid}, nice {nice}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+/// [`set_nice`] on every thread of process `pid` (`/proc/PID/task`).
+pub fn set_nice_all_threads(pid: u32, nice: i32) -> Result<()> {
+    let dir = format!("/proc/{pid}/task");
+    for entry in std::fs::read_dir(&dir).map_err(|e| anyhow!("{dir}: {e}"))? {
+        let tid = entry
+            .map_err(|e| anyhow!("{dir}: {e}"))?
+            .file_name()
+            .to_string_lossy()
+            .parse::<u32>()
+            .map_err(|e| anyhow!("{dir}: {e}"))?;
+        set_nice(tid, nice)?;
+    }
+    Ok(())
+}

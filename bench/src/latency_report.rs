@@ -10,6 +10,7 @@ use serde_json::Value;
 
 use crate::latency_baseline::BaselineReport;
 use crate::latency_ipc::Summary;
+use crate::latency_record::RecorderStats;
 
 /// Everything a run measured (the `--json` document).
 #[derive(Debug, Clone, Serialize)]
@@ -29,6 +30,8 @@ pub struct LatencyReport {
     pub counts: Counts,
     pub targets: Targets,
     pub config: Value,
+    /// With `--record`: what the recorder wrote (its stats file).
+    pub recorder: Option<RecorderStats>,
 }
 
 /// Samples and losses, by seq.
@@ -134,6 +137,9 @@ pub fn print_table(r: &LatencyReport) -> std::io::Result<()> {
         k.references_lost_by_dynamics,
         k.monitor_missed
     )?;
+    if let Some(rec) = &r.recorder {
+        rec.print(&mut out)?;
+    }
     let t = &r.targets;
     let verdict = |b: Option<bool>| match b {
         Some(true) => "ok",

@@ -13,6 +13,7 @@ mod latency_ipc;
 mod latency_monitor;
 mod latency_plot;
 mod latency_publisher;
+mod latency_record;
 mod latency_report;
 
 #[derive(Parser)]
