@@ -8,11 +8,20 @@ use glam::Vec3;
 /// major) from a vehicle at the origin of a room x ∈ [-6, 12], y ∈ [-4, 5],
 /// z ∈ [-1.5, 2.5] (m), with ±1 cm deterministic jitter.
 pub fn room_scan(n: usize) -> Vec<Vec3> {
+    room_scan_seeded(n, 0)
+}
+
+/// [`room_scan`] with the jitter drawn from `seed` (0: `room_scan`'s): the
+/// same walls, other noise, as consecutive scans of a real lidar differ.
+pub fn room_scan_seeded(n: usize, seed: u64) -> Vec<Vec3> {
     const RINGS: usize = 32;
     let lo = Vec3::new(-6.0, -4.0, -1.5);
     let hi = Vec3::new(12.0, 5.0, 2.5);
     let columns = n.div_ceil(RINGS).max(1);
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ seed.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    if state == 0 {
+        state = 1;
+    }
     let mut jitter = move || {
         state ^= state << 13;
         state ^= state >> 7;
@@ -60,5 +69,13 @@ mod tests {
                 || (p.z + 1.5).abs() < 0.03;
             assert!(on_wall, "{p:?}");
         }
+    }
+
+    #[test]
+    fn seeds_change_the_noise_only() {
+        let (a, b) = (room_scan(1000), room_scan_seeded(1000, 1));
+        assert_eq!(a, room_scan_seeded(1000, 0));
+        assert!(a.iter().zip(&b).all(|(p, q)| (*p - *q).length() < 0.03));
+        assert!(a.iter().zip(&b).filter(|(p, q)| p != q).count() > 990);
     }
 }

@@ -76,6 +76,11 @@ pub struct LatencyArgs {
     /// wake-up alone is ~50-60 µs late on this VM class; 0: sleep only).
     #[arg(long, default_value_t = 150)]
     pub spin_us: u64,
+    /// Sensor: send N different scans in turn (same room, other jitter),
+    /// not one cloud again and again, which zstd (the recorder's) stores
+    /// almost for free; 3 defeats zstd's window at the default level.
+    #[arg(long, default_value_t = 1)]
+    pub distinct_clouds: usize,
     /// Extra argument for `sepf-filter` (repeat for more).
     #[arg(long = "filter-arg", allow_hyphen_values = true)]
     pub filter_args: Vec<String>,
@@ -221,6 +226,9 @@ pub fn stack_toml(
     ];
     if args.write_at_schedule {
         sensor_args.push("--write-at-schedule".into());
+    }
+    if args.distinct_clouds > 1 {
+        sensor_args.extend(["--distinct-clouds".into(), args.distinct_clouds.to_string()]);
     }
     let recorder = match recording {
         Some(path) => {
@@ -777,6 +785,7 @@ fn run_config(
         "baseline_s": baseline_s,
         "write_at_schedule": args.write_at_schedule,
         "spin_us": args.spin_us,
+        "distinct_clouds": args.distinct_clouds,
         "filter_args": args.filter_args,
         "dynamics_rate_hz": args.dynamics_rate_hz,
         "rt_prio": args.rt_prio,

@@ -46,6 +46,11 @@ pub struct PublishArgs {
     /// Heartbeat period, ms.
     #[arg(long, default_value_t = 100)]
     pub heartbeat_ms: u64,
+    /// Send N different scans in turn (same walls, other jitter) instead of
+    /// one cloud again and again (which a compressor, e.g. the recorder's
+    /// zstd, stores almost for free).
+    #[arg(long, default_value_t = 1)]
+    pub distinct_clouds: usize,
 }
 
 fn env(key: &str) -> Result<String> {
@@ -105,7 +110,8 @@ struct CloudSchedule<'c, 'a> {
     cloud_event: iceoryx2::port::notifier::Notifier<sepf_node::Ipc>,
     commands: sepf_node::Publisher<OperatorCommand>,
     heartbeat: HeartbeatPublisher,
-    points: Vec<Point>,
+    /// The scans sent in turn (`--distinct-clouds`), all of `--points`.
+    clouds_to_send: Vec<Vec<Point>>,
     command: OperatorCommand,
     period_ns: u64,
     beat_ns: u64,
@@ -127,9 +133,13 @@ impl<'c, 'a> CloudSchedule<'c, 'a> {
             .publisher::<OperatorCommand>()
             .map_err(|e| anyhow!("{e}"))?;
         let heartbeat = HeartbeatPublisher::new(ctx).map_err(|e| anyhow!("{e}"))?;
-        let points: Vec<Point> = crate::cloud::room_scan(args.points)
-            .into_iter()
-            .map(Point::from)
+        let clouds_to_send = (0..args.distinct_clouds.max(1) as u64)
+            .map(|seed| {
+                crate::cloud::room_scan_seeded(args.points, seed)
+                    .into_iter()
+                    .map(Point::from)
+                    .collect()
+            })
             .collect();
         Ok(Self {
             ctx,
@@ -138,7 +148,7 @@ impl<'c, 'a> CloudSchedule<'c, 'a> {
             cloud_event,
             commands,
             heartbeat,
-            points,
+            clouds_to_send,
             command: OperatorCommand {
                 v_in: [args.command_v, 0.0, 0.0],
                 flags: COMMAND_FLAG_VALID,
@@ -206,7 +216,7 @@ impl<'c, 'a> CloudSchedule<'c, 'a> {
         let header = CloudHeader {
             seq: k,
             stamp_taken_ns: due,
-            num_points: self.points.len() as u32,
+            num_points: self.args.points as u32,
             frame: FRAME_BODY_FLU,
             ..Default::default()
         };
@@ -247,12 +257,13 @@ impl<'c, 'a> CloudSchedule<'c, 'a> {
 
     /// A loaned sample with `header` and the cloud written into it.
     fn write_cloud(&self, header: CloudHeader) -> Result<latency_ipc::CloudSample> {
+        let points = &self.clouds_to_send[header.seq as usize % self.clouds_to_send.len()];
         let mut s = self
             .clouds
-            .loan_slice_uninit(self.points.len())
+            .loan_slice_uninit(points.len())
             .map_err(|e| anyhow!("loan: {e:?}"))?;
         *s.user_header_mut() = header;
-        Ok(s.write_from_slice(&self.points))
+        Ok(s.write_from_slice(points))
     }
 
     /// The stats file (`$SEPF_STATS_DIR/<id>.<pid>.json`) the bench reads
@@ -270,6 +281,7 @@ impl<'c, 'a> CloudSchedule<'c, 'a> {
             "t0_ns": t0,
             "period_ns": self.period_ns,
             "write_at_schedule": self.args.write_at_schedule,
+            "distinct_clouds": self.clouds_to_send.len(),
             "late_us": Summary::of_ns(&self.late),
         });
         tracing::info!("stopping: {sent} clouds sent, {send_errors} send errors");
