@@ -117,6 +117,11 @@ pub struct LatencyArgs {
     /// [default: 0, as `sepf up` runs it].
     #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     pub record_nice: i32,
+    /// The recorder's scheduling policy, set by the bench on its threads:
+    /// `other` (as `sepf up` runs it), `batch` or `idle` (SCHED_IDLE: a
+    /// waking normal thread, the filter's, always preempts it).
+    #[arg(long, default_value = "other", value_parser = ["other", "batch", "idle"])]
+    pub record_sched: String,
     /// Extra argument for `sepf-recorder` (repeat for more).
     #[arg(long = "recorder-arg", allow_hyphen_values = true)]
     pub recorder_args: Vec<String>,
@@ -600,12 +605,10 @@ fn run_stack(
     let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
         Event::Spawned { id, pid } if id == "recorder" => {
             recorder_pid = Some(*pid);
-            if args.record_nice != 0 {
-                // Its main thread now (threads made later inherit it), every
-                // thread again once it is ready.
-                if let Err(e) = crate::latency_ipc::set_nice(*pid, args.record_nice) {
-                    rt_errors.push(format!("{id}: {e}"));
-                }
+            // Its main thread now (threads made later inherit it), every
+            // thread again once it is ready.
+            if let Err(e) = set_recorder_priority(args, *pid, false) {
+                rt_errors.push(format!("{id}: {e}"));
             }
         }
         Event::Spawned { id, pid } => {
@@ -622,10 +625,8 @@ fn run_stack(
                 after.as_secs_f64(),
                 started.elapsed().as_secs_f64()
             );
-            if let (Some(pid), "recorder", true) =
-                (recorder_pid, id.as_str(), args.record_nice != 0)
-            {
-                if let Err(e) = crate::latency_ipc::set_nice_all_threads(pid, args.record_nice) {
+            if let (Some(pid), "recorder") = (recorder_pid, id.as_str()) {
+                if let Err(e) = set_recorder_priority(args, pid, true) {
                     rt_errors.push(format!("{id}: {e}"));
                 }
             }
@@ -664,6 +665,33 @@ fn run_stack(
         stats_dir,
         recording: recording.is_some(),
     })
+}
+
+/// `--record-sched` and `--record-nice` on the recorder's main thread, or
+/// on every thread of it (nothing to do for the defaults).
+fn set_recorder_priority(args: &LatencyArgs, pid: u32, all_threads: bool) -> Result<()> {
+    let policy = match args.record_sched.as_str() {
+        "batch" => Some(libc::SCHED_BATCH),
+        "idle" => Some(libc::SCHED_IDLE),
+        _ => None,
+    };
+    if policy.is_none() && args.record_nice == 0 {
+        return Ok(());
+    }
+    let tids = if all_threads {
+        crate::latency_ipc::threads_of(pid)?
+    } else {
+        vec![pid]
+    };
+    for tid in tids {
+        if let Some(policy) = policy {
+            crate::latency_ipc::set_policy(tid, policy)?;
+        }
+        if args.record_nice != 0 {
+            crate::latency_ipc::set_nice(tid, args.record_nice)?;
+        }
+    }
+    Ok(())
 }
 
 /// Pins every thread of `pids` to `cpu`, half a second from now (once the
@@ -795,6 +823,7 @@ fn run_config(
             |p| p.display().to_string()
         )),
         "record_nice": args.record_nice,
+        "record_sched": args.record_sched,
         "recorder_args": args.recorder_args,
         "services": if services.multi_call.is_some() { "sepf __service" } else { "binaries" },
         "machine": crate::kernel::machine(),

@@ -276,17 +276,34 @@ pub fn set_nice(tid: u32, nice: i32) -> Result<()> {
     }
 }
 
-/// [`set_nice`] on every thread of process `pid` (`/proc/PID/task`).
-pub fn set_nice_all_threads(pid: u32, nice: i32) -> Result<()> {
-    let dir = format!("/proc/{pid}/task");
-    for entry in std::fs::read_dir(&dir).map_err(|e| anyhow!("{dir}: {e}"))? {
-        let tid = entry
-            .map_err(|e| anyhow!("{dir}: {e}"))?
-            .file_name()
-            .to_string_lossy()
-            .parse::<u32>()
-            .map_err(|e| anyhow!("{dir}: {e}"))?;
-        set_nice(tid, nice)?;
+/// Sets thread `tid` to the non-real-time `policy` (SCHED_OTHER,
+/// SCHED_BATCH, SCHED_IDLE; priority 0). Needs no privilege.
+pub fn set_policy(tid: u32, policy: libc::c_int) -> Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: a valid sched_param; tid is one of our children's threads.
+    let rc = unsafe { libc::sched_setscheduler(tid as libc::pid_t, policy, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "sched_setscheduler(tid {tid}, policy {policy}): {}",
+            std::io::Error::last_os_error()
+        ))
     }
-    Ok(())
+}
+
+/// The thread ids of process `pid` (`/proc/PID/task`).
+pub fn threads_of(pid: u32) -> Result<Vec<u32>> {
+    let dir = format!("/proc/{pid}/task");
+    std::fs::read_dir(&dir)
+        .map_err(|e| anyhow!("{dir}: {e}"))?
+        .map(|entry| {
+            entry
+                .map_err(|e| anyhow!("{dir}: {e}"))?
+                .file_name()
+                .to_string_lossy()
+                .parse::<u32>()
+                .map_err(|e| anyhow!("{dir}: {e}"))
+        })
+        .collect()
 }
