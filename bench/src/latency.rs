@@ -100,8 +100,8 @@ pub struct LatencyArgs {
     /// Keep the stack's log and stats files in this directory.
     #[arg(long)]
     pub keep: Option<PathBuf>,
-    /// Add `sepf-recorder` to the stack (started first, SCHED_OTHER, never
-    /// pinned), recording every topic into FILE_OR_DIR: a directory (one
+    /// Add `sepf-recorder` to the stack (started first; never made FIFO by
+    /// --rt-prio nor pinned by --pin-cpu; see --record-sched), recording every topic into FILE_OR_DIR: a directory (one
     /// that exists, or a path ending in `/`) gets `latency-<domain>.mcap`;
     /// without a value the file goes into the run's work directory (removed
     /// at the end unless --keep). The report gets the recorder's stats.
