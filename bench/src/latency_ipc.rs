@@ -259,3 +259,51 @@ pub fn pin_thread(tid: u32, cpu: usize) -> Result<()> {
         ))
     }
 }
+
+/// Sets the nice value of thread `tid` (a process's main thread when `tid`
+/// is its pid: on Linux `setpriority(PRIO_PROCESS)` acts on one thread;
+/// threads it makes later inherit it). Raising it needs no privilege.
+pub fn set_nice(tid: u32, nice: i32) -> Result<()> {
+    // SAFETY: setpriority takes integers only.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "setpriority(tid {tid}, nice {nice}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+/// Sets thread `tid` to the non-real-time `policy` (SCHED_OTHER,
+/// SCHED_BATCH, SCHED_IDLE; priority 0). Needs no privilege.
+pub fn set_policy(tid: u32, policy: libc::c_int) -> Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: a valid sched_param; tid is one of our children's threads.
+    let rc = unsafe { libc::sched_setscheduler(tid as libc::pid_t, policy, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(anyhow!(
+            "sched_setscheduler(tid {tid}, policy {policy}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+/// The thread ids of process `pid` (`/proc/PID/task`).
+pub fn threads_of(pid: u32) -> Result<Vec<u32>> {
+    let dir = format!("/proc/{pid}/task");
+    std::fs::read_dir(&dir)
+        .map_err(|e| anyhow!("{dir}: {e}"))?
+        .map(|entry| {
+            entry
+                .map_err(|e| anyhow!("{dir}: {e}"))?
+                .file_name()
+                .to_string_lossy()
+                .parse::<u32>()
+                .map_err(|e| anyhow!("{dir}: {e}"))
+        })
+        .collect()
+}

@@ -13,6 +13,7 @@ mod latency_ipc;
 mod latency_monitor;
 mod latency_plot;
 mod latency_publisher;
+mod latency_record;
 mod latency_report;
 
 #[derive(Parser)]
@@ -22,6 +23,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once at start: the size of the latency arguments does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Filter throughput: naive, scalar, batched, parallel, beside a plain
