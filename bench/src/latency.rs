@@ -117,10 +117,11 @@ pub struct LatencyArgs {
     /// [default: 0, as `sepf up` runs it].
     #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     pub record_nice: i32,
-    /// The recorder's scheduling policy, set by the bench on its threads:
-    /// `other` (as `sepf up` runs it), `batch` or `idle` (SCHED_IDLE: a
-    /// waking normal thread, the filter's, always preempts it).
-    #[arg(long, default_value = "other", value_parser = ["other", "batch", "idle"])]
+    /// The recorder's scheduling policy, passed as its `--sched`: `idle`
+    /// (SCHED_IDLE: a waking normal thread, the filter's, always preempts
+    /// it; the recorder's own default, as `sepf up` runs it), `batch` or
+    /// `other` (normal priority).
+    #[arg(long, default_value = "idle", value_parser = ["other", "batch", "idle"])]
     pub record_sched: String,
     /// Extra argument for `sepf-recorder` (repeat for more).
     #[arg(long = "recorder-arg", allow_hyphen_values = true)]
@@ -668,25 +669,22 @@ fn run_stack(
 }
 
 /// `--record-sched` and `--record-nice` on the recorder's main thread, or
-/// on every thread of it (nothing to do for the defaults).
+/// on every thread of it.
 fn set_recorder_priority(args: &LatencyArgs, pid: u32, all_threads: bool) -> Result<()> {
+    // Set on every thread even when it is the recorder's own default, so
+    // the arm measured is the one named in the report.
     let policy = match args.record_sched.as_str() {
-        "batch" => Some(libc::SCHED_BATCH),
-        "idle" => Some(libc::SCHED_IDLE),
-        _ => None,
+        "batch" => libc::SCHED_BATCH,
+        "idle" => libc::SCHED_IDLE,
+        _ => libc::SCHED_OTHER,
     };
-    if policy.is_none() && args.record_nice == 0 {
-        return Ok(());
-    }
     let tids = if all_threads {
         crate::latency_ipc::threads_of(pid)?
     } else {
         vec![pid]
     };
     for tid in tids {
-        if let Some(policy) = policy {
-            crate::latency_ipc::set_policy(tid, policy)?;
-        }
+        crate::latency_ipc::set_policy(tid, policy)?;
         if args.record_nice != 0 {
             crate::latency_ipc::set_nice(tid, args.record_nice)?;
         }

@@ -101,9 +101,13 @@ pub struct Args {
     /// Keep only the contract channels in the file (no Foxglove channels).
     #[arg(long)]
     pub no_foxglove: bool,
-    /// Niceness the recorder runs at (0..=19; 0 leaves it): on a loaded machine it
-    /// falls behind, and drops what it cannot keep (counted), before the flight does.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    /// Scheduling policy of every recorder thread: `idle` (SCHED_IDLE: any waking
+    /// thread of the flight preempts it; on a loaded machine the recorder falls
+    /// behind and drops, counted, before the flight does), `batch` or `other`.
+    #[arg(long, default_value = "idle", value_parser = ["idle", "batch", "other"])]
+    pub sched: String,
+    /// Niceness (0..=19) with `--sched batch` or `other`.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
     pub nice: i32,
     /// The filter's parameters (TOML, as the filter's --params; unnamed ones are the
     /// defaults): the view draws the SEPF surfaces with them. Attached to the recording.
@@ -151,8 +155,9 @@ pub struct Config {
     pub foxglove_in_file: bool,
     /// The filter's parameters for the view's SEPF surfaces.
     pub sepf_params: sepf::Params,
-    /// Niceness to take before any thread starts.
-    pub nice: i32,
+    /// Scheduling policy (`libc::SCHED_*`) and niceness to take before any
+    /// thread starts.
+    pub sched: (i32, i32),
     /// How the writer thread runs.
     pub chunk_period: Duration,
     /// Queue length, samples.
@@ -249,7 +254,14 @@ impl Config {
             view,
             foxglove_in_file: !args.no_foxglove,
             sepf_params,
-            nice: args.nice,
+            sched: (
+                match args.sched.as_str() {
+                    "idle" => libc::SCHED_IDLE,
+                    "batch" => libc::SCHED_BATCH,
+                    _ => libc::SCHED_OTHER,
+                },
+                args.nice,
+            ),
             chunk_period: Duration::from_millis(args.chunk_ms),
             queue: args.queue,
             cloud_buffers: args.cloud_buffers,
@@ -375,6 +387,33 @@ fn port_error(topic: &'static str) -> impl Fn(sepf_node::PortError) -> RunError 
     move |e| RunError::setup(topic, e)
 }
 
+/// Takes `(policy, nice)` for this thread before any other starts: Linux
+/// keeps both per thread, and the writer thread and the view's server
+/// threads inherit them. SCHED_IDLE is the default because a recorder at
+/// normal priority on two cores moved the filter's end-to-end p99 by x1.87
+/// at 100k points, 30 Hz (bench/README.md); at SCHED_IDLE by x0.90, the
+/// recorder dropping 1.7 % of the clouds instead. A failure is logged, not
+/// fatal: the recording matters less than the flight, not more.
+fn set_priority((policy, nice): (i32, i32)) {
+    if policy != libc::SCHED_OTHER {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: `param` is a valid sched_param for the call's duration;
+        // pid 0 is this thread.
+        if unsafe { libc::sched_setscheduler(0, policy, &param) } != 0 {
+            tracing::warn!(
+                "--sched: {} (running at the inherited policy)",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if nice > 0 {
+        // SAFETY: setpriority takes plain integers; `who = 0` is this thread.
+        if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) } != 0 {
+            tracing::warn!("--nice {nice}: {}", std::io::Error::last_os_error());
+        }
+    }
+}
+
 /// The view's SEPF surfaces at most this often (10 Hz): enough to watch,
 /// a few hundred kB/s at most to a viewer.
 pub const VIEW_SURFACES_PERIOD_NS: u64 = 100_000_000;
@@ -460,19 +499,7 @@ fn recording_metadata(config: &Config, start_ns: u64) -> BTreeMap<String, String
 /// `EventLoop`.
 pub fn run(config: &Config) -> Result<Report, RunError> {
     let start_ns = monotonic_ns();
-    if config.nice > 0 {
-        // Before any thread: Linux keeps a niceness per thread, and the
-        // writer thread and the view's server threads inherit this one.
-        // SAFETY: setpriority takes plain integers; `who = 0` is this thread.
-        let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, config.nice) };
-        if rc != 0 {
-            tracing::warn!(
-                "--nice {}: {} (running at the inherited priority)",
-                config.nice,
-                std::io::Error::last_os_error()
-            );
-        }
-    }
+    set_priority(config.sched);
     let output = open_output(config)?;
     let path = output.as_ref().map(|(p, _)| p.clone());
     let view = start_view(config)?;

@@ -320,7 +320,8 @@ fn the_live_view_reaches_a_foxglove_client_and_a_stalled_one_costs_the_flight_no
     assert!(watched["firstReference"]["status"].is_string(), "{watched}");
 
     // The frozen client cost the flight nothing: the filter lost no
-    // input, the recorder (the view's process) dropped nothing.
+    // queued input. (The recorder runs at SCHED_IDLE: on a busy machine it
+    // may drop samples itself, counted; that is its design, not the view's.)
     let summary = json_of(
         &std::fs::read_to_string(report.join("summary.json")).unwrap(),
         "summary.json",
@@ -344,9 +345,6 @@ fn the_live_view_reaches_a_foxglove_client_and_a_stalled_one_costs_the_flight_no
         Value::Null,
         "a view without --record writes no file"
     );
-    for (topic, t) in recorder["topics"].as_object().unwrap() {
-        assert_eq!(t["dropped"], 0, "recorder dropped {topic}: {recorder}");
-    }
     // Clouds are latest-wins (a busy debug build may skip one); commands
     // and states are queued: none may be lost.
     let filter = stats_of("filter");
