@@ -54,7 +54,7 @@ pub struct Converter {
 }
 
 /// A `Timestamp` of monotonic nanoseconds.
-fn timestamp(ns: u64) -> fx::Timestamp {
+pub(crate) fn timestamp(ns: u64) -> fx::Timestamp {
     fx::Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 

@@ -89,10 +89,7 @@ pub fn world_scene(obstacles: &[(Vec<glam::Vec3>, Vec<[u32; 3]>)], stamp_ns: u64
     let update = fx::SceneUpdate {
         deletions: Vec::new(),
         entities: vec![fx::SceneEntity {
-            timestamp: Some(fx::Timestamp::new(
-                (stamp_ns / 1_000_000_000) as u32,
-                (stamp_ns % 1_000_000_000) as u32,
-            )),
+            timestamp: Some(convert::timestamp(stamp_ns)),
             frame_id: WORLD_FRAME.to_owned(),
             id: "world".to_owned(),
             triangles,

@@ -269,6 +269,23 @@ impl ChildProcess {
     }
 }
 
+/// `path` opened (created if missing) and locked with an exclusive
+/// `flock`, waiting for another holder; unlocked when the file is dropped.
+fn exclusive_lock(path: &std::path::Path) -> std::fs::File {
+    use std::os::fd::AsRawFd;
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)
+        .unwrap_or_else(|e| panic!("cannot open {}: {e}", path.display()));
+    // SAFETY: flock on a descriptor the returned file owns; the lock is
+    // released when that file is dropped (closed).
+    let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+    assert_eq!(rc, 0, "flock {}", path.display());
+    lock
+}
+
 /// The repository's test venv (`ROOT/.venv`) with `packages` (name,
 /// exact version) installed, created on first use; its `python`.
 ///
@@ -278,18 +295,7 @@ impl ChildProcess {
 /// venv without a working pip (one cut short by a killed run) is made again.
 /// Panics with what is missing (python3, its venv module, PyPI access once).
 pub fn python_venv(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf {
-    use std::os::fd::AsRawFd;
-    let lock_path = root.join(".venv.lock");
-    let lock = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&lock_path)
-        .unwrap_or_else(|e| panic!("cannot open {}: {e}", lock_path.display()));
-    // SAFETY: flock on a descriptor this function owns for the whole call;
-    // the lock is released when `lock` is dropped (closed) at the end.
-    let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
-    assert_eq!(rc, 0, "flock {}", lock_path.display());
+    let lock = exclusive_lock(&root.join(".venv.lock"));
 
     let venv = root.join(".venv");
     let python = venv.join("bin/python");
@@ -355,17 +361,7 @@ pub fn python_venv(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf
 /// [`python_venv`]. Panics with what is missing (node and npm, the npm
 /// registry once).
 pub fn node_packages(root: &std::path::Path, packages: &[(&str, &str)]) -> PathBuf {
-    use std::os::fd::AsRawFd;
-    let lock_path = root.join(".node.lock");
-    let lock = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&lock_path)
-        .unwrap_or_else(|e| panic!("cannot open {}: {e}", lock_path.display()));
-    // SAFETY: as in `python_venv`: flock on a descriptor owned for the call.
-    let rc = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
-    assert_eq!(rc, 0, "flock {}", lock_path.display());
+    let lock = exclusive_lock(&root.join(".node.lock"));
 
     let dir = root.join(".node");
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));

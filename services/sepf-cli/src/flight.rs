@@ -538,33 +538,11 @@ pub struct Recorded {
     pub references: Vec<(u64, VelocityReference)>,
 }
 
-/// Reads a fixed-size contract payload out of its bytes.
-fn decode<T: Copy + Default>(data: &[u8]) -> Option<T> {
-    if data.len() != core::mem::size_of::<T>() {
-        return None;
-    }
-    let mut value = T::default();
-    // SAFETY: `T` is one of the contract payloads: `#[repr(C)]`, plain
-    // numbers without padding, for which every bit pattern is a value; the
-    // length is checked above, and the copy goes into an owned, aligned `T`.
-    unsafe {
-        core::ptr::copy_nonoverlapping(
-            data.as_ptr(),
-            (&mut value as *mut T).cast::<u8>(),
-            data.len(),
-        );
-    }
-    Some(value)
-}
+use sepf_foxglove::contract::from_bytes as decode;
 
 /// The cloud of a `sensor/points` message: its header and points.
 fn decode_cloud(data: &[u8]) -> Option<(CloudHeader, Vec<Vec3>)> {
-    let header_len = core::mem::size_of::<CloudHeader>();
-    let header: CloudHeader = decode(data.get(..header_len)?)?;
-    let body = &data[header_len..];
-    if !body.len().is_multiple_of(12) {
-        return None;
-    }
+    let (header, body) = sepf_foxglove::contract::split_cloud(data)?;
     let f = |c: &[u8]| f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
     let points = body
         .chunks_exact(12)

@@ -14,30 +14,12 @@ use std::time::Duration;
 use sepf_node::testing::{poll, ServiceProcess, TestDomain};
 use serde_json::Value;
 
+mod common;
+use common::{repo_root, run_ok};
+
 const SEPF: &str = env!("CARGO_BIN_EXE_sepf");
 /// The reader library's version the example is written against.
 const MCAP_PY_VERSION: &str = "1.6.0";
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()
-        .expect("repository root")
-}
-
-fn run_ok(cmd: &mut Command, what: &str) -> String {
-    let out = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot run {cmd:?}: {e}"));
-    assert!(
-        out.status.success(),
-        "{what} failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 /// The venv's python with `mcap` installed (the venv made on first use).
 fn venv_python() -> PathBuf {
