@@ -145,7 +145,7 @@ impl Grid {
         }
     }
 
-    #[cfg(test)]
+    /// Points it holds at most.
     pub(crate) fn capacity(&self) -> usize {
         self.points.capacity()
     }
@@ -274,11 +274,18 @@ impl StrayDebounce {
         let cell = rule.radius_at(rule.near_m);
         std::mem::swap(&mut self.current, &mut self.previous);
         self.current.reset(cell);
-        let mut overflow = false;
-        for p in frame.iter().filter(|p| is_near(p)) {
-            if !self.current.insert(*p) {
-                overflow = true;
-                break;
+        // Counted first: a frame over the grid's capacity is passed
+        // unchecked, and filling the grid up to the overflow would cost the
+        // most exactly when nothing is checked (2.4 ms of 2.8 for a 100k
+        // point room scan, all nearer than `near_m`: examples/sensors_cost).
+        // Such a frame leaves the grid empty: the next one is checked in
+        // itself only, not against an arbitrary part of this one.
+        let overflow = frame.iter().filter(|p| is_near(p)).count() > self.current.capacity();
+        if !overflow {
+            for p in frame.iter().filter(|p| is_near(p)) {
+                // Room for every near point: counted above.
+                let inserted = self.current.insert(*p);
+                debug_assert!(inserted);
             }
         }
         let mut outcome = StrayOutcome::default();
@@ -368,6 +375,12 @@ mod tests {
         let (out, o) = run(&mut d, &pts, 0);
         assert_eq!(out.len(), 3);
         assert_eq!((o.dropped, o.unchecked), (0, 3));
+        // The next frame (within capacity) is not checked against a part of
+        // the unchecked one: a lone point near where one of them was is a
+        // stray all the same.
+        let (out, o) = run(&mut d, &[Vec3::new(1.0, 0.0, 0.0)], 50 * MS);
+        assert!(out.is_empty());
+        assert_eq!((o.dropped, o.unchecked), (1, 0));
     }
 
     #[test]
