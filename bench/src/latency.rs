@@ -113,9 +113,9 @@ pub struct LatencyArgs {
     /// With --record, the recordings go where it says.
     #[arg(long, value_name = "N")]
     pub record_ab: Option<usize>,
-    /// The recorder's nice value (-20..=19), set by the bench on its threads
+    /// The recorder's nice value (0..=19), passed as its `--nice`
     /// [default: 0, as `sepf up` runs it].
-    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
     pub record_nice: i32,
     /// The recorder's scheduling policy, passed as its `--sched`: `idle`
     /// (SCHED_IDLE: a waking normal thread, the filter's, always preempts
@@ -239,6 +239,14 @@ pub fn stack_toml(
     let recorder = match recording {
         Some(path) => {
             let mut recorder_args = vec!["--output".to_string(), path.display().to_string()];
+            // The recorder takes its policy itself, before any of its
+            // threads starts; its defaults (idle, nice 0) need no flag.
+            if args.record_sched != "idle" {
+                recorder_args.extend(["--sched".to_string(), args.record_sched.clone()]);
+            }
+            if args.record_nice != 0 {
+                recorder_args.extend(["--nice".to_string(), args.record_nice.to_string()]);
+            }
             recorder_args.extend(args.recorder_args.iter().cloned());
             format!(
                 r#"
@@ -602,16 +610,10 @@ fn run_stack(
     let started = Instant::now();
     let mut rt_errors = Vec::new();
     let mut pids: Vec<u32> = Vec::new();
-    let mut recorder_pid: Option<u32> = None;
     let report = sepf_stack::run(&stack, &mut health, &opts, |ev| match ev {
-        Event::Spawned { id, pid } if id == "recorder" => {
-            recorder_pid = Some(*pid);
-            // Its main thread now (threads made later inherit it), every
-            // thread again once it is ready.
-            if let Err(e) = set_recorder_priority(args, *pid, false) {
-                rt_errors.push(format!("{id}: {e}"));
-            }
-        }
+        // The recorder sets its own policy (`--sched`, `--nice`): it is
+        // neither made FIFO nor pinned.
+        Event::Spawned { id, .. } if id == "recorder" => {}
         Event::Spawned { id, pid } => {
             pids.push(*pid);
             if let Some(prio) = args.rt_prio {
@@ -626,11 +628,6 @@ fn run_stack(
                 after.as_secs_f64(),
                 started.elapsed().as_secs_f64()
             );
-            if let (Some(pid), "recorder") = (recorder_pid, id.as_str()) {
-                if let Err(e) = set_recorder_priority(args, pid, true) {
-                    rt_errors.push(format!("{id}: {e}"));
-                }
-            }
             if let (Some(cpu), "sensor") = (args.pin_cpu, id.as_str()) {
                 pin_later(pids.clone(), cpu);
             }
@@ -666,30 +663,6 @@ fn run_stack(
         stats_dir,
         recording: recording.is_some(),
     })
-}
-
-/// `--record-sched` and `--record-nice` on the recorder's main thread, or
-/// on every thread of it.
-fn set_recorder_priority(args: &LatencyArgs, pid: u32, all_threads: bool) -> Result<()> {
-    // Set on every thread even when it is the recorder's own default, so
-    // the arm measured is the one named in the report.
-    let policy = match args.record_sched.as_str() {
-        "batch" => libc::SCHED_BATCH,
-        "idle" => libc::SCHED_IDLE,
-        _ => libc::SCHED_OTHER,
-    };
-    let tids = if all_threads {
-        crate::latency_ipc::threads_of(pid)?
-    } else {
-        vec![pid]
-    };
-    for tid in tids {
-        crate::latency_ipc::set_policy(tid, policy)?;
-        if args.record_nice != 0 {
-            crate::latency_ipc::set_nice(tid, args.record_nice)?;
-        }
-    }
-    Ok(())
 }
 
 /// Pins every thread of `pids` to `cpu`, half a second from now (once the

@@ -88,6 +88,37 @@ fn quaternion(q: Quat) -> fx::Quaternion {
     }
 }
 
+/// The pose at the frame's origin, unrotated.
+fn identity_pose() -> fx::Pose {
+    fx::Pose {
+        position: Some(vector3(Vec3::ZERO)),
+        orientation: Some(quaternion(Quat::IDENTITY)),
+    }
+}
+
+/// One mesh in its entity's frame: `vertices`, m, and `indices` three per
+/// triangle, in one colour.
+pub(crate) fn triangle_list(
+    vertices: &[Vec3],
+    indices: Vec<u32>,
+    rgba: fx::Color,
+) -> fx::TriangleListPrimitive {
+    fx::TriangleListPrimitive {
+        pose: Some(identity_pose()),
+        points: vertices
+            .iter()
+            .map(|p| fx::Point3 {
+                x: p.x as f64,
+                y: p.y as f64,
+                z: p.z as f64,
+            })
+            .collect(),
+        color: Some(rgba),
+        colors: Vec::new(),
+        indices,
+    }
+}
+
 /// An arrow from the body origin along `v` (1 m per m/s); `None` for a
 /// vector too short to draw.
 fn arrow(v: Vec3, rgba: fx::Color) -> Option<fx::ArrowPrimitive> {
@@ -304,10 +335,7 @@ impl Converter {
         let head = fx::PointCloud {
             timestamp: Some(timestamp(header.stamp_taken_ns)),
             frame_id: BODY_FRAME.to_owned(),
-            pose: Some(fx::Pose {
-                position: Some(vector3(Vec3::ZERO)),
-                orientation: Some(quaternion(Quat::IDENTITY)),
-            }),
+            pose: Some(identity_pose()),
             point_stride: POINT_BYTES as u32,
             fields: vec![field("x", 0), field("y", 4), field("z", 8)],
             data: Default::default(),
@@ -448,24 +476,9 @@ impl Converter {
                 (&sepf.outer, color(1.0, 0.7, 0.1, 0.12)),
             ] {
                 let mesh = surface_mesh(sepf, surface, options.params.n);
-                entity.triangles.push(fx::TriangleListPrimitive {
-                    pose: Some(fx::Pose {
-                        position: Some(vector3(Vec3::ZERO)),
-                        orientation: Some(quaternion(Quat::IDENTITY)),
-                    }),
-                    points: mesh
-                        .vertices
-                        .iter()
-                        .map(|p| fx::Point3 {
-                            x: p.x as f64,
-                            y: p.y as f64,
-                            z: p.z as f64,
-                        })
-                        .collect(),
-                    color: Some(rgba),
-                    colors: Vec::new(),
-                    indices: mesh.indices,
-                });
+                entity
+                    .triangles
+                    .push(triangle_list(&mesh.vertices, mesh.indices, rgba));
             }
         }
         let update = fx::SceneUpdate {

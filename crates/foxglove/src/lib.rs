@@ -60,30 +60,14 @@ pub use convert::{Converter, SurfaceOptions};
 pub fn world_scene(obstacles: &[(Vec<glam::Vec3>, Vec<[u32; 3]>)], stamp_ns: u64) -> Vec<u8> {
     let triangles = obstacles
         .iter()
-        .map(|(vertices, indices)| fx::TriangleListPrimitive {
-            pose: Some(fx::Pose {
-                position: Some(fx::Vector3::default()),
-                orientation: Some(fx::Quaternion {
-                    w: 1.0,
-                    ..Default::default()
-                }),
-            }),
-            points: vertices
-                .iter()
-                .map(|p| fx::Point3 {
-                    x: p.x as f64,
-                    y: p.y as f64,
-                    z: p.z as f64,
-                })
-                .collect(),
-            color: Some(fx::Color {
+        .map(|(vertices, indices)| {
+            let grey = fx::Color {
                 r: 0.55,
                 g: 0.58,
                 b: 0.62,
                 a: 0.85,
-            }),
-            colors: Vec::new(),
-            indices: indices.iter().flatten().copied().collect(),
+            };
+            convert::triangle_list(vertices, indices.iter().flatten().copied().collect(), grey)
         })
         .collect();
     let update = fx::SceneUpdate {

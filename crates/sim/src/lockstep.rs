@@ -236,7 +236,10 @@ pub fn simulate_observed(
 
     let start = scenario.vehicle.start;
     let mut state = VehicleState::at_rest(start, scenario.vehicle.yaw_deg.to_radians());
-    let mut rec = Recorder::new(start, world.clearance(start, r_u), params.v_max);
+    // The gap at the current position: measured once per dynamics step
+    // (and at the start), then read by the wake that follows.
+    let mut clearance = world.clearance(start, r_u);
+    let mut rec = Recorder::new(start, clearance, params.v_max);
     let mut trajectory = Vec::with_capacity((scenario.duration_s / period) as usize + 2);
     // The stack's fail-safe rules with their default timeouts; every
     // sensor declared with its coverage; room for every sensor's full scan.
@@ -327,7 +330,7 @@ pub fn simulate_observed(
                 received_ns: now_ns,
             });
             let mut state_msg = state_message(&state, wakes - 1, now_ns);
-            state_msg.clearance_m = world.clearance(state.position, r_u);
+            state_msg.clearance_m = clearance;
             // Sticky, as the dynamics service's flag.
             collided |= state_msg.clearance_m < 0.0;
             state_msg.flags = STATE_FLAG_SIMULATED | if collided { STATE_FLAG_COLLIDED } else { 0 };
@@ -358,7 +361,7 @@ pub fn simulate_observed(
                     v_in,
                     v_ca: Vec3::from_array(reference.v_ca),
                     v_ref: Vec3::from_array(reference.v_ref),
-                    clearance: world.clearance(state.position, r_u),
+                    clearance,
                     points: if computed.assessment.cloud_usable {
                         (out.diagnostics.points_used + out.diagnostics.points_skipped) as u32
                     } else {
@@ -386,12 +389,8 @@ pub fn simulate_observed(
         let (v_in_now, _) = scenario.command_at(t);
         rec.vertical_step(v_in_now.z.abs() > COMMAND_EPS, state.position.z - z_before);
         let t_next = (i + 1) as f64 * dt;
-        rec.dynamics_step(
-            t_next,
-            state.position,
-            state.velocity,
-            world.clearance(state.position, r_u),
-        );
+        clearance = world.clearance(state.position, r_u);
+        rec.dynamics_step(t_next, state.position, state.velocity, clearance);
     }
 
     let metrics = rec.finish();

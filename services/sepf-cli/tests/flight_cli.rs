@@ -50,21 +50,10 @@ fn flight_info(file: &Path) -> Value {
 /// The first cloud of the recording as the `mcap` crate reads it: seq and
 /// points.
 fn first_cloud(file: &Path) -> (u64, Vec<[f32; 3]>) {
-    let bytes = std::fs::read(file).unwrap();
-    let options = mcap::read::Options::IgnoreEndMagic.into();
-    for message in mcap::MessageStream::new_with_options(&bytes, options).unwrap() {
-        let Ok(message) = message else { break };
-        if message.channel.topic == "sensor/points" {
-            let seq = u64::from_le_bytes(message.data[0..8].try_into().unwrap());
-            let n = u32::from_le_bytes(message.data[24..28].try_into().unwrap()) as usize;
-            let f = |at: usize| f32::from_le_bytes(message.data[at..at + 4].try_into().unwrap());
-            let points = (0..n)
-                .map(|i| [0, 4, 8].map(|o| f(40 + 12 * i + o)))
-                .collect();
-            return (seq, points);
-        }
-    }
-    panic!("no cloud in {}", file.display());
+    common::contract_clouds(file)
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| panic!("no cloud in {}", file.display()))
 }
 
 fn assert_python_cloud_is(python: &Value, seq: u64, points: &[[f32; 3]]) {

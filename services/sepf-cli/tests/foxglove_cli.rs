@@ -7,7 +7,6 @@
 //! next to a client that stops reading.
 
 use std::collections::BTreeSet;
-use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
@@ -15,7 +14,7 @@ use sepf_node::testing::{ServiceProcess, TestDomain};
 use serde_json::Value;
 
 mod common;
-use common::{repo_root, run_ok};
+use common::{contract_clouds, repo_root, run_ok};
 
 const SEPF: &str = env!("CARGO_BIN_EXE_sepf");
 
@@ -29,25 +28,6 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 
 fn json_of(text: &str, what: &str) -> Value {
     serde_json::from_str(text).unwrap_or_else(|e| panic!("{what}: not JSON ({e}): {text}"))
-}
-
-/// The first cloud of the recording, from its contract bytes: seq, points.
-fn contract_clouds(file: &Path) -> Vec<(u64, Vec<[f32; 3]>)> {
-    let bytes = std::fs::read(file).unwrap();
-    let mut out = Vec::new();
-    for message in mcap::MessageStream::new(&bytes).unwrap() {
-        let message = message.unwrap();
-        if message.channel.topic == "sensor/points" {
-            let seq = u64::from_le_bytes(message.data[0..8].try_into().unwrap());
-            let n = u32::from_le_bytes(message.data[24..28].try_into().unwrap()) as usize;
-            let f = |at: usize| f32::from_le_bytes(message.data[at..at + 4].try_into().unwrap());
-            let points = (0..n)
-                .map(|i| [0, 4, 8].map(|o| f(40 + 12 * i + o)))
-                .collect();
-            out.push((seq, points));
-        }
-    }
-    out
 }
 
 #[test]
