@@ -478,15 +478,27 @@ fn large_clouds_at_a_high_rate_are_stepped_in_place() {
             )
         })
         .collect();
+    // Until ten clouds are stepped (a loaded CI machine once stepped 2 in
+    // the one second this test used to give), up to a deadline that only
+    // a filter that stopped stepping reaches.
     let mut sent = 0;
-    peer.pump(Duration::from_millis(1000), |p, k| {
-        p.state([0.5, 0.0, 0.0]);
-        if k.is_multiple_of(2) {
-            p.command([1.0, 0.0, 0.0], 0.0, true);
-        }
-        p.cloud(&points);
-        sent += 1;
-    });
+    let ok_count = |got: &[Got]| {
+        got.iter()
+            .filter(|g| status(g) == ReferenceStatus::Ok)
+            .count()
+    };
+    peer.pump_until(
+        Duration::from_secs(30),
+        |p, k| {
+            p.state([0.5, 0.0, 0.0]);
+            if k.is_multiple_of(2) {
+                p.command([1.0, 0.0, 0.0], 0.0, true);
+            }
+            p.cloud(&points);
+            sent += 1;
+        },
+        |got| ok_count(got) >= 10,
+    );
     let ok: Vec<&Got> = peer
         .got
         .iter()

@@ -233,10 +233,23 @@ impl Peer {
 
     /// Runs `tick(self, k)` every 10 ms for `duration` (k = tick number
     /// from 0), collecting references in between.
-    pub fn pump(&mut self, duration: Duration, mut tick: impl FnMut(&Self, u64)) {
+    pub fn pump(&mut self, duration: Duration, tick: impl FnMut(&Self, u64)) {
+        self.pump_until(duration, tick, |_| false);
+    }
+
+    /// [`Self::pump`] that also stops as soon as `done` holds for the
+    /// references received so far: a test that needs `n` of something waits
+    /// for them (up to `duration`) instead of counting what a fixed time
+    /// gave on a loaded machine.
+    pub fn pump_until(
+        &mut self,
+        duration: Duration,
+        mut tick: impl FnMut(&Self, u64),
+        done: impl Fn(&[Got]) -> bool,
+    ) {
         let start = Instant::now();
         let mut k = 0;
-        while start.elapsed() < duration {
+        while start.elapsed() < duration && !done(&self.got) {
             tick(self, k);
             k += 1;
             let next = start + Duration::from_millis(10 * k);
