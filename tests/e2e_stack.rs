@@ -322,3 +322,51 @@ fn every_carried_service_runs_from_the_multi_call_entry() {
         assert!(text.contains(name), "{name} --help printed {text:?}");
     }
 }
+
+/// Several sensors, one process each: `deploy/stacks/camera-pair.toml` runs
+/// a front and a rear camera as two `sepf-sensor-sim --sensor ID`
+/// processes. The pilot flies backwards: only the rear camera's clouds make
+/// that space covered (with the front camera alone, `block` keeps the
+/// vehicle from backing at all), and only they show the wall behind, where
+/// it stops. The filter's stats list both sensors, declared, with clouds
+/// from each.
+#[test]
+fn the_camera_pair_stack_flies_backwards_on_its_rear_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = fresh_domain("campair");
+    let stack = repo_root().join("deploy/stacks/camera-pair.toml");
+    let run = up(Some(&stack), &domain, 14.0, dir.path());
+    assert_clean_end(&run, &domain);
+    let s = &run.summary;
+    assert_eq!(s["collisions"], 0, "{s}");
+    let x = s["final_position"][0].as_f64().expect("final position");
+    assert!(
+        x < -4.0,
+        "backed more than 4 m towards the wall: x {x} ({s})"
+    );
+    assert!(
+        x > -8.0 + 0.3,
+        "stopped before the wall face at x = -8: x {x}"
+    );
+    let stats_dir = dir.path().join("stats");
+    let filter: Value = std::fs::read_dir(&stats_dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("filter."))
+        })
+        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
+        .next()
+        .expect("the filter's stats file");
+    let per = filter["sensors"]["per_sensor"]
+        .as_array()
+        .unwrap_or_else(|| panic!("per-sensor stats: {filter}"));
+    let ids: Vec<u64> = per.iter().filter_map(|p| p["id"].as_u64()).collect();
+    assert_eq!(ids, [0, 1], "{per:?}");
+    for p in per {
+        assert_eq!(p["declared"], true, "{p}");
+        assert!(p["received"].as_u64().unwrap_or(0) > 0, "{p}");
+    }
+}

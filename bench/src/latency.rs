@@ -683,7 +683,7 @@ fn pin_later(pids: Vec<u32>, cpu: usize) {
 struct Measured {
     analysis: Analysis,
     end_to_end: Option<Summary>,
-    recorder: Option<crate::latency_record::RecorderStats>,
+    recorder: Option<crate::latency_report::RecorderStats>,
 }
 
 /// Step 3: the hops from the monitor's references and the stats files.
@@ -717,7 +717,7 @@ fn measure(args: &LatencyArgs, run: &StackRun) -> Result<Measured> {
         analysis.hops.entry("sensor_send_delay".into()).or_insert(s);
     }
     let recorder = match run.recording {
-        true => Some(crate::latency_record::RecorderStats::of_stats_json(
+        true => Some(crate::latency_report::RecorderStats::of_stats_json(
             &stats_of(stats_dir, "recorder").ok_or_else(|| {
                 anyhow!("no stats file from the recorder in {}", stats_dir.display())
             })?,
@@ -803,12 +803,9 @@ fn run_config(
     })
 }
 
-/// `sepf-bench latency`: run, print, write JSON and plot (with
-/// --record-ab: the interleaved runs, their medians and ratios).
+/// `sepf-bench latency` without `--record-ab`: run, print, write JSON and
+/// plot (`--record-ab` is [`crate::latency_record::main_ab`]).
 pub fn main(args: &LatencyArgs) -> Result<()> {
-    if args.record_ab.is_some() {
-        return crate::latency_record::main_ab(args);
-    }
     let report = run(args)?;
     print_table(&report)?;
     if let Some(path) = &args.json {

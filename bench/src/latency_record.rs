@@ -3,7 +3,7 @@
 //!
 //! - `--record [FILE_OR_DIR]` adds `sepf-recorder` to the generated stack
 //!   ([`crate::latency::stack_toml`]); the report gets its stats file
-//!   ([`RecorderStats`]: per topic received / recorded / dropped, file bytes,
+//!   ([`RecorderStats`](crate::latency_report::RecorderStats): per topic received / recorded / dropped, file bytes,
 //!   MB/s and MB/min).
 //! - `--record-ab N` runs the whole benchmark 2×N times in one invocation,
 //!   recorder off and on alternating in ABBA order (off, on, on, off, ...),
@@ -20,104 +20,6 @@ use serde_json::Value;
 
 use crate::latency::{self, LatencyArgs};
 use crate::latency_report::LatencyReport;
-
-/// One topic in the recorder's stats file.
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct TopicStats {
-    /// Samples the recorder's subscriber received.
-    pub received: u64,
-    /// Written to the file.
-    pub recorded: u64,
-    /// Dropped by the recorder (its queue or cloud pool full).
-    pub dropped: u64,
-    /// Seq gaps seen by its subscriber (missed before it could read them).
-    pub lost: u64,
-}
-
-/// What the recorder of a run wrote, from its stats file.
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct RecorderStats {
-    pub file: String,
-    pub file_bytes: u64,
-    /// The recorder's whole run (it starts first and stops last).
-    pub duration_s: f64,
-    /// `file_bytes / duration_s`, 10⁶ bytes per second.
-    pub mb_per_s: f64,
-    /// The same per minute.
-    pub mb_per_min: f64,
-    pub chunks: u64,
-    /// Whether the file has its summary (a clean end).
-    pub finished: bool,
-    pub topics: BTreeMap<String, TopicStats>,
-}
-
-impl RecorderStats {
-    /// Reads `sepf-recorder`'s stats file (see `services/recorder`).
-    pub fn of_stats_json(v: &Value) -> Result<Self> {
-        let u = |v: &Value| v.as_u64().unwrap_or(0);
-        let topics = v["topics"]
-            .as_object()
-            .ok_or_else(|| anyhow!("recorder stats without topics: {v}"))?
-            .iter()
-            .map(|(name, t)| {
-                (
-                    name.clone(),
-                    TopicStats {
-                        received: u(&t["received"]),
-                        recorded: u(&t["recorded"]),
-                        dropped: u(&t["dropped"]),
-                        lost: u(&t["lost"]),
-                    },
-                )
-            })
-            .collect();
-        let file_bytes = u(&v["file_bytes"]);
-        let duration_s = v["duration_s"].as_f64().unwrap_or(0.0);
-        let mb_per_s = if duration_s > 0.0 {
-            file_bytes as f64 / duration_s / 1e6
-        } else {
-            0.0
-        };
-        Ok(Self {
-            file: v["file"].as_str().unwrap_or("").to_owned(),
-            file_bytes,
-            duration_s,
-            mb_per_s,
-            mb_per_min: mb_per_s * 60.0,
-            chunks: u(&v["chunks"]),
-            finished: v["finished"].as_bool().unwrap_or(false),
-            topics,
-        })
-    }
-
-    /// Samples dropped by the recorder over every topic.
-    pub fn dropped(&self) -> u64 {
-        self.topics.values().map(|t| t.dropped).sum()
-    }
-
-    /// The lines of the human table.
-    pub fn print(&self, out: &mut impl Write) -> std::io::Result<()> {
-        writeln!(
-            out,
-            "  recorder: {} bytes in {:.1} s ({:.2} MB/s, {:.1} MB/min), {} chunks, finished {}: {}",
-            self.file_bytes,
-            self.duration_s,
-            self.mb_per_s,
-            self.mb_per_min,
-            self.chunks,
-            self.finished,
-            self.file
-        )?;
-        for (name, t) in &self.topics {
-            writeln!(
-                out,
-                "    {name:<18} received {:>6} recorded {:>6} dropped {:>4} lost {:>4}",
-                t.received, t.recorded, t.dropped, t.lost
-            )?;
-        }
-        Ok(())
-    }
-}
 
 /// The median of `xs` (the mean of the middle two for an even count).
 pub fn median(xs: &[f64]) -> Option<f64> {
@@ -410,6 +312,7 @@ pub fn main_ab(args: &LatencyArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::latency_report::RecorderStats;
     use serde_json::json;
 
     #[test]

@@ -63,6 +63,9 @@ fn run() -> Result<()> {
                 tracing::info!("kernel: wrote {}", path.display());
             }
         }
+        // `--record-ab`: the interleaved runs with and without the
+        // recorder, their medians and ratios.
+        Command::Latency(args) if args.record_ab.is_some() => latency_record::main_ab(&args)?,
         Command::Latency(args) => latency::main(&args)?,
         Command::PublishClouds(args) => latency_publisher::run(&args)?,
         Command::PingpongEcho(args) => latency_baseline::echo(&args)?,

@@ -10,9 +10,13 @@
 //! - `two sensors`: the cloud split over two sensors (two receives, one
 //!   union).
 //!
-//! `cargo run -p sepf-failsafe --example sensors_cost [POINTS] [ROUNDS]`
-//! (the dev profile is optimised). The cloud is a room scan: a box 8 x 6 x
-//! 3 m around the vehicle, points on its walls, floor and ceiling.
+//! `cargo run -p sepf-failsafe --example sensors_cost [POINTS] [ROUNDS]
+//! [room|lidar|wall]` (the dev profile is optimised). `room` (the default)
+//! is a room scan: a box 8 x 6 x 3 m around the vehicle, points on its
+//! walls, floor and ceiling in no particular order. `lidar` is the same room
+//! in a spinning lidar's order (32 rings, azimuth major: consecutive points
+//! are neighbours). `wall` is a wall 4 m ahead scanned at 1 cm, 320 points
+//! a row (a depth camera close up: the densest cloud the debounce meets).
 
 use std::time::Instant;
 
@@ -43,6 +47,37 @@ fn room(n: usize) -> Vec<Vec3> {
         .collect()
 }
 
+fn wall(n: usize) -> Vec<Vec3> {
+    (0..n)
+        .map(|i| {
+            Vec3::new(
+                4.0 + (i % 7) as f32 * 0.01,
+                (i % 320) as f32 * 0.01 - 1.6,
+                (i / 320) as f32 * 0.01 - 1.6,
+            )
+        })
+        .collect()
+}
+
+/// The same room as `room`, as a spinning lidar at its centre returns it:
+/// 32 rings over [-45, 45] deg, azimuth major, so consecutive points are
+/// neighbours on the walls (the order real scans arrive in).
+fn lidar(n: usize) -> Vec<Vec3> {
+    const RINGS: usize = 32;
+    let half = Vec3::new(4.0, 3.0, 1.5);
+    let columns = n.div_ceil(RINGS);
+    (0..n)
+        .map(|i| {
+            let az = (i / RINGS) as f32 / columns as f32 * std::f32::consts::TAU;
+            let el = (-45.0 + 90.0 * (i % RINGS) as f32 / (RINGS - 1) as f32).to_radians();
+            let ray = Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+            // The nearest face along the ray (the centre is inside).
+            let t = (half / ray.abs()).min_element();
+            ray * t
+        })
+        .collect()
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -52,7 +87,12 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let points: usize = args.next().map_or(300_000, |s| s.parse().expect("POINTS"));
     let rounds: usize = args.next().map_or(15, |s| s.parse().expect("ROUNDS"));
-    let cloud = room(points);
+    let cloud = match args.next().as_deref() {
+        None | Some("room") => room(points),
+        Some("wall") => wall(points),
+        Some("lidar") => lidar(points),
+        Some(other) => panic!("scene {other}: expected room, lidar or wall"),
+    };
     let now = 1_000_000_000;
     let state = Timed {
         msg: VehicleState {

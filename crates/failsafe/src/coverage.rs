@@ -236,6 +236,28 @@ impl Coverage {
         c.validate().map_err(|e| e.to_string())?;
         Ok(c)
     }
+
+    /// The `--sensor` coverage syntax of this coverage, every key written
+    /// (`az=..,el=..,range=..,pos=..,rpy=..`): [`Coverage::parse_fields`]
+    /// reads it back to the same value, bit for bit (each number is
+    /// written as the shortest text that parses back to it; an unbounded
+    /// range as `inf`).
+    pub fn to_fields(&self) -> String {
+        let m = &self.mount;
+        let [x, y, z] = m.position_m;
+        format!(
+            "az={}:{},el={}:{},range={}:{},pos={x}:{y}:{z},rpy={}:{}:{}",
+            self.az_min_deg,
+            self.az_max_deg,
+            self.el_min_deg,
+            self.el_max_deg,
+            self.range_min_m,
+            self.range_max_m,
+            m.roll_deg,
+            m.pitch_deg,
+            m.yaw_deg,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -327,7 +349,41 @@ mod tests {
         assert_eq!(c, camera());
     }
 
+    #[test]
+    fn to_fields_is_read_back_by_parse_fields() {
+        assert_eq!(
+            camera().to_fields(),
+            "az=-43.5:43.5,el=-29:29,range=0.2:10,pos=0.1:0:0,rpy=0:10:0"
+        );
+        let all = Coverage::ALL_ROUND.to_fields();
+        assert!(all.contains("range=0:inf"), "{all}");
+        assert_eq!(Coverage::parse_fields(&all), Ok(Coverage::ALL_ROUND));
+    }
+
     proptest! {
+        /// What [`Coverage::to_fields`] writes, [`Coverage::parse_fields`]
+        /// reads back to the same coverage, for any valid one.
+        #[test]
+        fn to_fields_round_trips(
+            az_lo in -180.0f32..180.0, az_w in 0.0f32..360.0,
+            el_lo in -90.0f32..90.0, el_w in 0.0f32..1.0,
+            r_lo in 0.0f32..5.0, r_w in 0.001f32..100.0,
+            px in -1.0f32..1.0, py in -1.0f32..1.0, pz in -1.0f32..1.0,
+            roll in -180.0f32..180.0, pitch in -90.0f32..90.0, yaw in -360.0f32..360.0,
+        ) {
+            let c = Coverage {
+                mount: Mount { position_m: [px, py, pz], roll_deg: roll, pitch_deg: pitch, yaw_deg: yaw },
+                az_min_deg: az_lo,
+                az_max_deg: az_lo + az_w,
+                el_min_deg: el_lo,
+                el_max_deg: el_lo + el_w * (90.0 - el_lo),
+                range_min_m: r_lo,
+                range_max_m: r_lo + r_w,
+            };
+            prop_assume!(c.validate().is_ok());
+            prop_assert_eq!(Coverage::parse_fields(&c.to_fields()), Ok(c));
+        }
+
         /// The covered set does not depend on how the azimuth range is
         /// written: shifting both ends by 360 degrees covers the same points.
         #[test]

@@ -84,7 +84,7 @@ pub enum CensusError {
 /// `domain`: what every node of the domain is made with.
 pub fn domain_config(domain: &str) -> Result<Config, DomainError> {
     let prefix = iceoryx2_prefix(domain)?;
-    crate::context::quiet_iceoryx2_logs();
+    crate::logging::quiet_iceoryx2_logs();
     let mut config = Config::global_config().clone();
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| DomainError::InvalidCharacter('?'))?;

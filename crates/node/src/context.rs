@@ -125,17 +125,6 @@ pub(crate) fn check_domain_files(
     check_entries(&root.join("services"))
 }
 
-/// iceoryx2 logs a warning at every start when no config file exists (the
-/// defaults are what sepf wants) and prints its own diagnostics on stderr:
-/// only errors by default; `IOX2_LOG_LEVEL=warn` (or `info`, `debug`) shows
-/// more. Done once per process, before the first iceoryx2 call.
-pub(crate) fn quiet_iceoryx2_logs() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error)
-    });
-}
-
 /// iceoryx2 0.10 creates each domain's persistent node counter
 /// (`/dev/shm/<prefix>…_node.…global_mgmt`) readable and writable by every
 /// user (0666, `enable_global_access`), while every other file of a domain
@@ -208,7 +197,7 @@ impl NodeContext {
         }
         let node_name = NodeName::new(process_id).map_err(|_| invalid_id())?;
 
-        quiet_iceoryx2_logs();
+        crate::logging::quiet_iceoryx2_logs();
         let mut config = crate::census::domain_config(domain).map_err(|source| {
             NodeContextError::InvalidDomain {
                 domain: domain.to_owned(),

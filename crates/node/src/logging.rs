@@ -113,6 +113,17 @@ impl Tally {
     }
 }
 
+/// iceoryx2 logs a warning at every start when no config file exists (the
+/// defaults are what sepf wants) and prints its own diagnostics on stderr:
+/// only errors by default; `IOX2_LOG_LEVEL=warn` (or `info`, `debug`) shows
+/// more. Done once per process, before the first iceoryx2 call.
+pub(crate) fn quiet_iceoryx2_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error)
+    });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,7 +4,7 @@
 //! variant of `sepf-bench kernel`: what a direct port of the paper gives.
 
 use crate::geometry::{pass_distance2, pinch_weight, PassGate, Sepf, SepfKind};
-use crate::output::{EvalPath, NearestPoint, StepOutput};
+use crate::output::{Diagnostics, EvalPath, NearestPoint, StepOutput};
 use crate::params::Aggregate;
 use crate::setup::StepSetup;
 use glam::Vec3;
@@ -83,6 +83,7 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
     let sepfs: Vec<&Sepf> = setup.sepfs().collect();
     let mut diag = setup.diagnostics(EvalPath::Reference);
     let gate = PassGate::new(setup.params.r_u, setup.params.d_s);
+    let axial_weights = setup.params.aggregate == Aggregate::Axial;
 
     // Every used point gives one vector per existing SEPF.
     let mut vectors: Vec<PointVector> = Vec::new();
@@ -111,27 +112,85 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
         let mut active = false;
         for (s, sepf) in sepfs.iter().enumerate() {
             let (k, r_i) = strength_and_inner_radius(sepf, n, p, r);
-            // The inner depth S_i = (r / R_i)^n, below 1 inside the inner
-            // surface: what the pinch weight reads. Outside it the weight is
-            // 0 for any S_i >= 1, so the power is taken only inside.
-            let s_i = if r < r_i { (r / r_i).powf(n) } else { 1.0 };
             if k > 0.0 {
                 active = true;
                 if limiting.is_none_or(|(best, _, _)| k > best) {
                     limiting = Some((k, index, sepf.kind));
                 }
             }
+            // What only `axial` reads, and only of a vector that is not
+            // zero (a zero `w` adds nothing whatever its weights): the
+            // inner depth S_i = (r / R_i)^n, below 1 inside the inner
+            // surface, for the pinch weight (0 for any S_i >= 1, so the
+            // power is taken only inside), and the pass weight. Worked out
+            // for every point and rule, they made this path 25-40 % slower.
+            let (s_i, pass) = if axial_weights && k > 0.0 {
+                let s_i = if r < r_i { (r / r_i).powf(n) } else { 1.0 };
+                (
+                    s_i,
+                    gate.weight(pass_distance2(sepf.frame.to_local(p), r * r)),
+                )
+            } else {
+                (1.0, 1.0)
+            };
             vectors.push(PointVector {
                 sepf: s,
                 w: sepf.magnitude * k * (p / r),
                 s_i,
-                pass: gate.weight(pass_distance2(sepf.frame.to_local(p), r * r)),
+                pass,
             });
         }
         if active {
             diag.points_active += 1;
         }
     }
+    finish_diagnostics(&mut diag, setup, points, nearest, limiting);
+
+    let v_ca = if setup.invalid_input {
+        Vec3::ZERO
+    } else {
+        aggregate(setup, &sepfs, &vectors)
+    };
+    let (v_ref, reference_clamped) = setup.reference(v_ca);
+    diag.reference_clamped = reference_clamped;
+    StepOutput {
+        v_ca,
+        v_ref,
+        v_in: setup.v_in,
+        diagnostics: diag,
+    }
+}
+
+/// The rule's combination of every point vector (`v_ca`, m/s).
+fn aggregate(setup: &StepSetup, sepfs: &[&Sepf], vectors: &[PointVector]) -> Vec3 {
+    match setup.params.aggregate {
+        Aggregate::Axial => axial(setup, sepfs, vectors),
+        Aggregate::Extremal => extremal(vectors.iter().map(|v| v.w)),
+        Aggregate::Sum => vectors.iter().map(|v| v.w).sum(),
+        Aggregate::Mean => {
+            let nonzero: Vec<Vec3> = vectors
+                .iter()
+                .map(|v| v.w)
+                .filter(|w| *w != Vec3::ZERO)
+                .collect();
+            if nonzero.is_empty() {
+                Vec3::ZERO
+            } else {
+                nonzero.iter().sum::<Vec3>() / nonzero.len() as f32
+            }
+        }
+    }
+}
+
+/// The skip total, the nearest point and the limiting point (strength,
+/// point index, SEPF) into `diag`.
+fn finish_diagnostics(
+    diag: &mut Diagnostics,
+    setup: &StepSetup,
+    points: &[Vec3],
+    nearest: Option<(f32, usize)>,
+    limiting: Option<(f32, usize, SepfKind)>,
+) {
     diag.points_skipped = diag.skipped_nonfinite + diag.skipped_origin + diag.skipped_far;
     diag.nearest = nearest.map(|(distance, index)| NearestPoint {
         index,
@@ -143,36 +202,6 @@ pub fn step(setup: &StepSetup, points: &[Vec3]) -> StepOutput {
         diag.limiting_strength = k;
         diag.limiting_direction = Some(points[index].normalize());
         diag.limiting_sepf = Some(kind);
-    }
-
-    let v_ca = if setup.invalid_input {
-        Vec3::ZERO
-    } else {
-        match setup.params.aggregate {
-            Aggregate::Axial => axial(setup, &sepfs, &vectors),
-            Aggregate::Extremal => extremal(vectors.iter().map(|v| v.w)),
-            Aggregate::Sum => vectors.iter().map(|v| v.w).sum(),
-            Aggregate::Mean => {
-                let nonzero: Vec<Vec3> = vectors
-                    .iter()
-                    .map(|v| v.w)
-                    .filter(|w| *w != Vec3::ZERO)
-                    .collect();
-                if nonzero.is_empty() {
-                    Vec3::ZERO
-                } else {
-                    nonzero.iter().sum::<Vec3>() / nonzero.len() as f32
-                }
-            }
-        }
-    };
-    let (v_ref, reference_clamped) = setup.reference(v_ca);
-    diag.reference_clamped = reference_clamped;
-    StepOutput {
-        v_ca,
-        v_ref,
-        v_in: setup.v_in,
-        diagnostics: diag,
     }
 }
 

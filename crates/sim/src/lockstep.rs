@@ -190,10 +190,321 @@ pub fn simulate_observed(
     opts: &RunOptions,
     observer: &mut dyn RunObserver,
 ) -> Run {
-    let params = effective_params(scenario, opts);
-    // Both were validated when the scenario was loaded.
-    let filter = Filter::new(params).expect("scenario filter parameters were validated at load");
-    let mut streams: Vec<SensorStream> = scenario
+    let mut run = Lockstep::new(scenario, opts);
+    for i in 0..run.steps {
+        run.step(i, observer);
+    }
+    run.finish()
+}
+
+/// One lockstep run between two dynamics ticks: the sensors, the fail-safe
+/// filter, the references on their way to the vehicle, the vehicle and what
+/// has been measured. [`Lockstep::step`] is one tick of the simulated clock
+/// (see the module doc for its order).
+struct Lockstep<'s> {
+    scenario: &'s Scenario,
+    opts: RunOptions,
+    /// The filter parameters with the options applied.
+    params: Params,
+    streams: Vec<SensorStream>,
+    /// Dynamics period, s.
+    dt: f64,
+    /// Dynamics ticks in the run.
+    steps: u64,
+    /// Tolerance on clock comparisons: far below any step, far above
+    /// rounding.
+    tick_eps: f64,
+    state: VehicleState,
+    /// The gap at the current position: measured once per dynamics step
+    /// (and at the start), then read by the wake that follows.
+    clearance: f32,
+    rec: Recorder,
+    trajectory: Vec<Sample>,
+    guard: MultiSensorFilter,
+    schedule: PublishSchedule,
+    hold: ReferenceHold,
+    /// Published references and when each reaches the vehicle, s.
+    fifo: VecDeque<(f64, VelocityReference)>,
+    /// Filter wakes so far (the command's and state's `seq` + 1).
+    wakes: u64,
+    /// A clearance below 0 was seen (sticky, as the dynamics service's
+    /// flag).
+    collided: bool,
+}
+
+impl<'s> Lockstep<'s> {
+    /// The run at `t = 0`: every sensor with its seed, the vehicle at rest
+    /// at its start pose, the stack's fail-safe rules with their default
+    /// timeouts, nothing scanned or published yet.
+    fn new(scenario: &'s Scenario, opts: &RunOptions) -> Self {
+        let params = effective_params(scenario, opts);
+        let streams = sensor_streams(scenario, opts);
+        let dt = scenario.lockstep.dt_s;
+        // The shortest scan period: the filter's fastest wake-up rate.
+        let period = streams
+            .iter()
+            .map(|s| s.period_s)
+            .fold(f64::INFINITY, f64::min);
+        let start = scenario.vehicle.start;
+        let clearance = scenario.world.clearance(start, params.r_u);
+        let timeouts = Timeouts::default();
+        let guard = fail_safe_filter(scenario, params, timeouts, &streams);
+        Self {
+            scenario,
+            opts: *opts,
+            params,
+            dt,
+            steps: (scenario.duration_s / dt).round() as u64,
+            tick_eps: dt * 1e-6,
+            state: VehicleState::at_rest(start, scenario.vehicle.yaw_deg.to_radians()),
+            clearance,
+            rec: Recorder::new(start, clearance, params.v_max),
+            trajectory: Vec::with_capacity((scenario.duration_s / period) as usize + 2),
+            guard,
+            schedule: PublishSchedule::new(timeouts.refresh_period()),
+            hold: ReferenceHold::new(
+                Duration::from_millis(VEHICLE_REFERENCE_TIMEOUT_MS)
+                    .max(Duration::from_secs_f64(2.0 * period)),
+            ),
+            fifo: VecDeque::new(),
+            wakes: 0,
+            collided: false,
+            streams,
+        }
+    }
+
+    /// Dynamics tick `i`: the filter wakes if a sensor is due, the
+    /// references whose delay has passed reach the vehicle, the vehicle
+    /// moves one `dt`.
+    fn step(&mut self, i: u64, observer: &mut dyn RunObserver) {
+        let t = i as f64 * self.dt;
+        let now_ns = sim_clock_ns(t);
+        if self.streams.iter().any(|s| s.due(t, self.tick_eps)) {
+            self.wake(t, now_ns, observer);
+        }
+        self.deliver_references(t, now_ns);
+        self.move_vehicle(i, t, now_ns);
+    }
+
+    /// A filter wake at `t`: the due sensors scan, the filter takes the
+    /// pilot's command and the vehicle's state, and a reference is
+    /// published when the schedule says one is due.
+    fn wake(&mut self, t: f64, now_ns: u64, observer: &mut dyn RunObserver) {
+        self.wakes += 1;
+        let new_cloud = self.scan_due(t, now_ns, observer);
+        let v_in = self.take_command(t, now_ns, observer);
+        self.take_state(now_ns, observer);
+        let assessment = self.guard.assess(now_ns);
+        if self.schedule.is_due(&assessment, now_ns, new_cloud) {
+            self.publish_reference(t, now_ns, v_in, observer);
+        }
+    }
+
+    /// Every sensor due at `t` counts a scan; outside an outage it scans
+    /// from the vehicle's pose and hands the cloud to the filter. Returns
+    /// whether a new cloud arrived.
+    fn scan_due(&mut self, t: f64, now_ns: u64, observer: &mut dyn RunObserver) -> bool {
+        let tick_eps = self.tick_eps;
+        let delivering = !self
+            .opts
+            .sensor_outage_s
+            .is_some_and(|(from, to)| t + tick_eps >= from && t < to);
+        let mut new_cloud = false;
+        for s in self.streams.iter_mut().filter(|s| s.due(t, tick_eps)) {
+            s.scans += 1;
+            if delivering {
+                s.sensor.scan(
+                    &self.scenario.world,
+                    self.state.position,
+                    self.state.orientation,
+                    &mut s.cloud.points,
+                );
+                s.cloud.stamp_ns = now_ns;
+                let info = CloudInfo {
+                    seq: s.scans - 1,
+                    stamp_taken_ns: now_ns,
+                    stamp_published_ns: now_ns,
+                    received_ns: now_ns,
+                    len: s.cloud.points.len(),
+                    frame: FRAME_BODY_FLU,
+                };
+                self.guard.receive(s.cloud.sensor_id, info, &s.cloud.points);
+                observer.cloud(&cloud_header(&info, s.cloud.sensor_id), &s.cloud.points);
+                new_cloud = true;
+            }
+        }
+        new_cloud
+    }
+
+    /// The scenario's pilot command at `t`, as the operator publishes it,
+    /// handed to the filter. Returns its `v_in` (the reference's input).
+    fn take_command(&mut self, t: f64, now_ns: u64, observer: &mut dyn RunObserver) -> Vec3 {
+        let (v_in, yaw_rate) = self.scenario.command_at(t);
+        let command = OperatorCommand {
+            seq: self.wakes - 1,
+            stamp_taken_ns: now_ns,
+            stamp_published_ns: now_ns,
+            v_in: v_in.to_array(),
+            yaw_rate,
+            flags: COMMAND_FLAG_VALID,
+            ..Default::default()
+        };
+        observer.command(&command);
+        self.guard.set_command(Timed {
+            msg: command,
+            received_ns: now_ns,
+        });
+        v_in
+    }
+
+    /// The vehicle's state with the measured clearance and the flags, as
+    /// the dynamics service publishes it, handed to the filter.
+    fn take_state(&mut self, now_ns: u64, observer: &mut dyn RunObserver) {
+        let mut state_msg = state_message(&self.state, self.wakes - 1, now_ns);
+        state_msg.clearance_m = self.clearance;
+        self.collided |= state_msg.clearance_m < 0.0;
+        state_msg.flags = STATE_FLAG_SIMULATED
+            | if self.collided {
+                STATE_FLAG_COLLIDED
+            } else {
+                0
+            };
+        observer.state(&state_msg);
+        self.guard.set_state(Timed {
+            msg: state_msg,
+            received_ns: now_ns,
+        });
+    }
+
+    /// Computes and publishes a reference (`v_in` itself with
+    /// [`RunOptions::no_filter`]): recorded as a trajectory sample and put
+    /// on its way to the vehicle, which it reaches `sensor_delay_s` later.
+    fn publish_reference(
+        &mut self,
+        t: f64,
+        now_ns: u64,
+        v_in: Vec3,
+        observer: &mut dyn RunObserver,
+    ) {
+        let computed = self.guard.compute(now_ns).computed;
+        self.schedule.published(&computed.assessment, now_ns);
+        let out = &computed.output;
+        let mut reference = computed.reference;
+        if self.opts.no_filter {
+            reference.v_ref = v_in.to_array();
+            reference.v_ca = [0.0; 3];
+        }
+        // As the filter service's publisher sets them.
+        reference.seq = self.trajectory.len() as u64;
+        reference.stamp_published_ns = now_ns;
+        observer.reference(&reference);
+        let state = &self.state;
+        let sample = Sample {
+            t,
+            position: state.position,
+            velocity: state.velocity,
+            yaw: state.yaw(),
+            v_in,
+            v_ca: Vec3::from_array(reference.v_ca),
+            v_ref: Vec3::from_array(reference.v_ref),
+            clearance: self.clearance,
+            points: if computed.assessment.cloud_usable {
+                (out.diagnostics.points_used + out.diagnostics.points_skipped) as u32
+            } else {
+                0
+            },
+            points_active: out.diagnostics.points_active as u32,
+            clamped: out.diagnostics.clamped,
+        };
+        self.rec.filter_step(&sample, computed.assessment.v);
+        self.trajectory.push(sample);
+        self.fifo
+            .push_back((t + self.scenario.lockstep.sensor_delay_s, reference));
+    }
+
+    /// Hands the vehicle's hold every reference whose delay has passed at
+    /// `t`, oldest first.
+    fn deliver_references(&mut self, t: f64, now_ns: u64) {
+        while let Some(&(t_apply, reference)) = self.fifo.front() {
+            if t_apply <= t + self.tick_eps {
+                self.hold.offer(&reference, now_ns);
+                self.fifo.pop_front();
+            } else {
+                break;
+            }
+        }
+    }
+
+    /// Dynamics tick `i` at `t`: the vehicle follows the held reference for
+    /// one `dt`, then the ground truth is measured at its new position.
+    fn move_vehicle(&mut self, i: u64, t: f64, now_ns: u64) {
+        let (command, _) = self.hold.command_at(now_ns);
+        let z_before = self.state.position.z;
+        self.state = self
+            .scenario
+            .vehicle
+            .model
+            .step(&self.state, &command, self.dt as f32);
+        let (v_in_now, _) = self.scenario.command_at(t);
+        self.rec.vertical_step(
+            v_in_now.z.abs() > COMMAND_EPS,
+            self.state.position.z - z_before,
+        );
+        let t_next = (i + 1) as f64 * self.dt;
+        self.clearance = self
+            .scenario
+            .world
+            .clearance(self.state.position, self.params.r_u);
+        self.rec.dynamics_step(
+            t_next,
+            self.state.position,
+            self.state.velocity,
+            self.clearance,
+        );
+    }
+
+    /// The run's metrics, its expectations checked, and the trajectory.
+    fn finish(self) -> Run {
+        let scenario = self.scenario;
+        let metrics = self.rec.finish();
+        let checks = evaluate(
+            &scenario.expect,
+            &metrics,
+            &self.trajectory,
+            scenario.vehicle.start,
+        );
+        let result = ScenarioResult {
+            name: scenario.name.clone(),
+            file: scenario.file.clone(),
+            aggregate: if self.opts.no_filter {
+                "none".to_string()
+            } else {
+                self.params.aggregate.name().to_string()
+            },
+            passed: checks.iter().all(|c| c.passed),
+            expected_failure: scenario.expected_failure.as_ref().map(|x| x.reason.clone()),
+            status: crate::metrics::Status::of(&checks, scenario.expected_failure.as_ref()),
+            collided: metrics.collided,
+            min_clearance_m: metrics.min_clearance_m,
+            final_position: metrics.final_position.to_array(),
+            final_speed_mps: metrics.final_speed_mps,
+            duration_s: self.steps as f64 * self.dt,
+            checks,
+        };
+        Run {
+            result,
+            metrics,
+            trajectory: self.trajectory,
+        }
+    }
+}
+
+/// Every sensor of `scenario` with its scan period and an empty cloud
+/// sized for its fullest scan. With `--seed`, sensor `i` draws from
+/// `seed + i`, so two identical sensors do not draw the same noise; sensor
+/// 0 keeps the seed as given.
+fn sensor_streams(scenario: &Scenario, opts: &RunOptions) -> Vec<SensorStream> {
+    scenario
         .sensors
         .iter()
         .enumerate()
@@ -201,8 +512,6 @@ pub fn simulate_observed(
             let mut sensor =
                 Sensor::from_spec(spec).expect("scenario sensors were validated at load");
             if let Some(seed) = opts.seed {
-                // One seed per sensor, so two identical sensors do not draw
-                // the same noise; sensor 0 keeps the seed as given.
                 sensor.reseed(seed.wrapping_add(i as u64));
             }
             let cloud = SensorCloud {
@@ -218,32 +527,20 @@ pub fn simulate_observed(
                 cloud,
             }
         })
-        .collect();
-    let model = scenario.vehicle.model;
-    let world = &scenario.world;
-    let r_u = params.r_u;
-    let dt = scenario.lockstep.dt_s;
-    let dt32 = dt as f32;
-    let delay = scenario.lockstep.sensor_delay_s;
-    // The shortest scan period: the filter's fastest wake-up rate.
-    let period = streams
-        .iter()
-        .map(|s| s.period_s)
-        .fold(f64::INFINITY, f64::min);
-    let steps = (scenario.duration_s / dt).round() as u64;
-    // Tolerance on clock comparisons: far below any step, far above rounding.
-    let tick_eps = dt * 1e-6;
+        .collect()
+}
 
-    let start = scenario.vehicle.start;
-    let mut state = VehicleState::at_rest(start, scenario.vehicle.yaw_deg.to_radians());
-    // The gap at the current position: measured once per dynamics step
-    // (and at the start), then read by the wake that follows.
-    let mut clearance = world.clearance(start, r_u);
-    let mut rec = Recorder::new(start, clearance, params.v_max);
-    let mut trajectory = Vec::with_capacity((scenario.duration_s / period) as usize + 2);
-    // The stack's fail-safe rules with their default timeouts; every
-    // sensor declared with its coverage; room for every sensor's full scan.
-    let timeouts = Timeouts::default();
+/// The stack's fail-safe filter over `params`: every sensor of `streams`
+/// declared with its coverage, the scenario's `[fail_safe]` rules, room for
+/// every sensor's full scan.
+fn fail_safe_filter(
+    scenario: &Scenario,
+    params: Params,
+    timeouts: Timeouts,
+    streams: &[SensorStream],
+) -> MultiSensorFilter {
+    // Both were validated when the scenario was loaded.
+    let filter = Filter::new(params).expect("scenario filter parameters were validated at load");
     let sensors_config = SensorsConfig {
         sensors: streams
             .iter()
@@ -261,162 +558,21 @@ pub fn simulate_observed(
         .map(|s| s.sensor.max_points())
         .sum::<usize>()
         .max(1);
-    let mut guard = MultiSensorFilter::new(filter, timeouts, max_points, &sensors_config)
-        .expect("scenario sensors and [fail_safe] were validated at load");
-    let mut schedule = PublishSchedule::new(timeouts.refresh_period());
-    let mut hold = ReferenceHold::new(
-        Duration::from_millis(VEHICLE_REFERENCE_TIMEOUT_MS)
-            .max(Duration::from_secs_f64(2.0 * period)),
-    );
-    let mut fifo: VecDeque<(f64, VelocityReference)> = VecDeque::new();
-    let mut wakes: u64 = 0;
-    let mut collided = false;
-    let outage = opts.sensor_outage_s;
+    MultiSensorFilter::new(filter, timeouts, max_points, &sensors_config)
+        .expect("scenario sensors and [fail_safe] were validated at load")
+}
 
-    for i in 0..steps {
-        let t = i as f64 * dt;
-        let now_ns = sim_clock_ns(t);
-        if streams.iter().any(|s| s.due(t, tick_eps)) {
-            wakes += 1;
-            let delivering = !outage.is_some_and(|(from, to)| t + tick_eps >= from && t < to);
-            let mut new_cloud = false;
-            for s in streams.iter_mut().filter(|s| s.due(t, tick_eps)) {
-                s.scans += 1;
-                if delivering {
-                    s.sensor.scan(
-                        world,
-                        state.position,
-                        state.orientation,
-                        &mut s.cloud.points,
-                    );
-                    s.cloud.stamp_ns = now_ns;
-                    let info = CloudInfo {
-                        seq: s.scans - 1,
-                        stamp_taken_ns: now_ns,
-                        stamp_published_ns: now_ns,
-                        received_ns: now_ns,
-                        len: s.cloud.points.len(),
-                        frame: FRAME_BODY_FLU,
-                    };
-                    guard.receive(s.cloud.sensor_id, info, &s.cloud.points);
-                    observer.cloud(
-                        &CloudHeader {
-                            seq: info.seq,
-                            stamp_taken_ns: now_ns,
-                            stamp_published_ns: now_ns,
-                            num_points: s.cloud.points.len() as u32,
-                            sensor_id: s.cloud.sensor_id,
-                            frame: FRAME_BODY_FLU,
-                            flags: 0,
-                        },
-                        &s.cloud.points,
-                    );
-                    new_cloud = true;
-                }
-            }
-            let (v_in, yaw_rate) = scenario.command_at(t);
-            let command = OperatorCommand {
-                seq: wakes - 1,
-                stamp_taken_ns: now_ns,
-                stamp_published_ns: now_ns,
-                v_in: v_in.to_array(),
-                yaw_rate,
-                flags: COMMAND_FLAG_VALID,
-                ..Default::default()
-            };
-            observer.command(&command);
-            guard.set_command(Timed {
-                msg: command,
-                received_ns: now_ns,
-            });
-            let mut state_msg = state_message(&state, wakes - 1, now_ns);
-            state_msg.clearance_m = clearance;
-            // Sticky, as the dynamics service's flag.
-            collided |= state_msg.clearance_m < 0.0;
-            state_msg.flags = STATE_FLAG_SIMULATED | if collided { STATE_FLAG_COLLIDED } else { 0 };
-            observer.state(&state_msg);
-            guard.set_state(Timed {
-                msg: state_msg,
-                received_ns: now_ns,
-            });
-            let assessment = guard.assess(now_ns);
-            if schedule.is_due(&assessment, now_ns, new_cloud) {
-                let computed = guard.compute(now_ns).computed;
-                schedule.published(&computed.assessment, now_ns);
-                let out = &computed.output;
-                let mut reference = computed.reference;
-                if opts.no_filter {
-                    reference.v_ref = v_in.to_array();
-                    reference.v_ca = [0.0; 3];
-                }
-                // As the filter service's publisher sets them.
-                reference.seq = trajectory.len() as u64;
-                reference.stamp_published_ns = now_ns;
-                observer.reference(&reference);
-                let sample = Sample {
-                    t,
-                    position: state.position,
-                    velocity: state.velocity,
-                    yaw: state.yaw(),
-                    v_in,
-                    v_ca: Vec3::from_array(reference.v_ca),
-                    v_ref: Vec3::from_array(reference.v_ref),
-                    clearance,
-                    points: if computed.assessment.cloud_usable {
-                        (out.diagnostics.points_used + out.diagnostics.points_skipped) as u32
-                    } else {
-                        0
-                    },
-                    points_active: out.diagnostics.points_active as u32,
-                    clamped: out.diagnostics.clamped,
-                };
-                rec.filter_step(&sample, computed.assessment.v);
-                trajectory.push(sample);
-                fifo.push_back((t + delay, reference));
-            }
-        }
-        while let Some(&(t_apply, reference)) = fifo.front() {
-            if t_apply <= t + tick_eps {
-                hold.offer(&reference, now_ns);
-                fifo.pop_front();
-            } else {
-                break;
-            }
-        }
-        let (command, _) = hold.command_at(now_ns);
-        let z_before = state.position.z;
-        state = model.step(&state, &command, dt32);
-        let (v_in_now, _) = scenario.command_at(t);
-        rec.vertical_step(v_in_now.z.abs() > COMMAND_EPS, state.position.z - z_before);
-        let t_next = (i + 1) as f64 * dt;
-        clearance = world.clearance(state.position, r_u);
-        rec.dynamics_step(t_next, state.position, state.velocity, clearance);
-    }
-
-    let metrics = rec.finish();
-    let checks = evaluate(&scenario.expect, &metrics, &trajectory, start);
-    let result = ScenarioResult {
-        name: scenario.name.clone(),
-        file: scenario.file.clone(),
-        aggregate: if opts.no_filter {
-            "none".to_string()
-        } else {
-            params.aggregate.name().to_string()
-        },
-        passed: checks.iter().all(|c| c.passed),
-        expected_failure: scenario.expected_failure.as_ref().map(|x| x.reason.clone()),
-        status: crate::metrics::Status::of(&checks, scenario.expected_failure.as_ref()),
-        collided: metrics.collided,
-        min_clearance_m: metrics.min_clearance_m,
-        final_position: metrics.final_position.to_array(),
-        final_speed_mps: metrics.final_speed_mps,
-        duration_s: steps as f64 * dt,
-        checks,
-    };
-    Run {
-        result,
-        metrics,
-        trajectory,
+/// The `sensor/points` header of a cloud the filter received as `info`,
+/// as the sensor service publishes it.
+fn cloud_header(info: &CloudInfo, sensor_id: u32) -> CloudHeader {
+    CloudHeader {
+        seq: info.seq,
+        stamp_taken_ns: info.stamp_taken_ns,
+        stamp_published_ns: info.stamp_published_ns,
+        num_points: info.len as u32,
+        sensor_id,
+        frame: info.frame,
+        flags: 0,
     }
 }
 

@@ -407,23 +407,118 @@ impl RawScenario {
     /// Every section checked in file order (the first broken rule is the
     /// one reported), then the world built and the start checked clear.
     fn into_scenario(self, file: &str, base_dir: &Path) -> Result<Scenario, FieldError> {
-        if self.name.trim().is_empty() {
-            return Err(field_error("name", "must not be empty"));
+        let RawScenario {
+            name,
+            description,
+            duration_s: duration,
+            vehicle,
+            filter,
+            sensor,
+            sensors,
+            ground,
+            ceiling,
+            overhang,
+            obstacle,
+            command,
+            expect,
+            lockstep,
+            fail_safe,
+            expected_failure,
+        } = self;
+        check_name_and_duration(&name, duration)?;
+        let model = vehicle.model()?;
+        check_filter(&filter)?;
+        let sensors = SensorList::new(sensor, sensors)?;
+        let terrain = Terrain {
+            ground,
+            ceiling,
+            overhangs: overhang,
+        };
+        terrain
+            .validate()
+            .map_err(|se| field_error(se.field, se.rule))?;
+        for (i, o) in obstacle.iter().enumerate() {
+            o.validate()
+                .map_err(|se| field_error(format!("obstacle[{i}].{}", se.field), se.rule))?;
         }
-        let duration = self.duration_s;
-        if !(duration.is_finite() && duration > 0.0 && duration <= 3600.0) {
-            return Err(field_error("duration_s", "must be finite, > 0 and <= 3600"));
-        }
-        let model = self.vehicle.model()?;
-        self.filter.validate().map_err(|pe| {
-            field_error(
-                format!("filter.{}", pe.param),
-                format!("{} (got {})", pe.rule, pe.value),
-            )
-        })?;
-        let (sensors, table) = match (self.sensor, self.sensors.is_empty()) {
-            (Some(one), true) => (vec![one], "sensor"),
-            (None, false) => (self.sensors, "sensors"),
+        check_commands(&command, duration)?;
+        sensors.check_lockstep(&lockstep, &model, duration)?;
+        validate_expect(&expect, duration)
+            .map_err(|(field, rule)| field_error(format!("expect.{field}"), rule))?;
+        let fail_safe = fail_safe.into_spec()?;
+        check_expected_failure(expected_failure.as_ref())?;
+        let world = build_world(&obstacle, &terrain, base_dir)?;
+        let start = Vec3::from_array(vehicle.start);
+        check_start_clear(&world, start, filter.r_u)?;
+        Ok(Scenario {
+            name,
+            description,
+            file: file.to_string(),
+            base_dir: base_dir.to_path_buf(),
+            duration_s: duration,
+            vehicle: VehicleSpec {
+                start,
+                yaw_deg: vehicle.yaw_deg,
+                model,
+            },
+            filter,
+            sensor: sensors.specs[0].clone(),
+            sensors: sensors.specs,
+            terrain,
+            obstacles: obstacle,
+            world,
+            commands: command,
+            expect,
+            lockstep,
+            fail_safe,
+            expected_failure,
+        })
+    }
+}
+
+/// `name` not blank; `duration_s` finite, > 0 and at most an hour.
+fn check_name_and_duration(name: &str, duration: f64) -> Result<(), FieldError> {
+    if name.trim().is_empty() {
+        return Err(field_error("name", "must not be empty"));
+    }
+    if !(duration.is_finite() && duration > 0.0 && duration <= 3600.0) {
+        return Err(field_error("duration_s", "must be finite, > 0 and <= 3600"));
+    }
+    Ok(())
+}
+
+/// `[filter]`: the filter's own rules, the parameter named as
+/// `filter.NAME`.
+fn check_filter(filter: &Params) -> Result<(), FieldError> {
+    filter.validate().map_err(|pe| {
+        field_error(
+            format!("filter.{}", pe.param),
+            format!("{} (got {})", pe.rule, pe.value),
+        )
+    })
+}
+
+/// The vehicle's sensors, each checked, and which table gave them: one
+/// `[sensor]` or a `[[sensors]]` list, never both, at least one.
+struct SensorList {
+    specs: Vec<SensorSpec>,
+    /// `[sensor]` (fields named `sensor.F`), else `[[sensors]]`
+    /// (`sensors[i].F`).
+    single: bool,
+}
+
+impl SensorList {
+    /// The sensors of `sensor` or `sensors`, each validated.
+    fn new(sensor: Option<SensorSpec>, sensors: Vec<SensorSpec>) -> Result<Self, FieldError> {
+        let list = match (sensor, sensors.is_empty()) {
+            (Some(one), true) => Self {
+                specs: vec![one],
+                single: true,
+            },
+            (None, false) => Self {
+                specs: sensors,
+                single: false,
+            },
             (Some(_), false) => {
                 return Err(field_error(
                     "sensors",
@@ -437,84 +532,66 @@ impl RawScenario {
                 ))
             }
         };
-        let sensor_field = |i: usize, f: &str| {
-            if table == "sensor" {
-                format!("sensor.{f}")
-            } else {
-                format!("sensors[{i}].{f}")
-            }
-        };
-        for (i, s) in sensors.iter().enumerate() {
+        for (i, s) in list.specs.iter().enumerate() {
             s.validate()
-                .map_err(|se| field_error(sensor_field(i, &se.field), se.rule))?;
+                .map_err(|se| field_error(list.field(i, &se.field), se.rule))?;
         }
-        let terrain = Terrain {
-            ground: self.ground,
-            ceiling: self.ceiling,
-            overhangs: self.overhang,
-        };
-        terrain
-            .validate()
-            .map_err(|se| field_error(se.field, se.rule))?;
-        for (i, o) in self.obstacle.iter().enumerate() {
-            o.validate()
-                .map_err(|se| field_error(format!("obstacle[{i}].{}", se.field), se.rule))?;
+        Ok(list)
+    }
+
+    /// Field `f` of sensor `i`, as the file names it.
+    fn field(&self, i: usize, f: &str) -> String {
+        if self.single {
+            format!("sensor.{f}")
+        } else {
+            format!("sensors[{i}].{f}")
         }
-        check_commands(&self.command, duration)?;
-        for (i, s) in sensors.iter().enumerate() {
-            check_lockstep(&self.lockstep, &model, s.rate_hz as f64, duration)
-                .map_err(|(f, r)| (f.replace("sensor.", &sensor_field(i, "")), r))?;
+    }
+
+    /// `[lockstep]` against every sensor's rate (a `sensor.` field in the
+    /// rule's error is renamed to the sensor's own).
+    fn check_lockstep(
+        &self,
+        lockstep: &LockstepSpec,
+        model: &VehicleModel,
+        duration: f64,
+    ) -> Result<(), FieldError> {
+        for (i, s) in self.specs.iter().enumerate() {
+            check_lockstep(lockstep, model, s.rate_hz as f64, duration)
+                .map_err(|(f, r)| (f.replace("sensor.", &self.field(i, "")), r))?;
         }
-        validate_expect(&self.expect, duration)
-            .map_err(|(field, rule)| field_error(format!("expect.{field}"), rule))?;
-        let fail_safe = self.fail_safe.into_spec()?;
-        if let Some(x) = &self.expected_failure {
-            if x.reason.trim().is_empty() {
-                return Err(field_error("expected_failure.reason", "must not be empty"));
-            }
-            if x.checks.is_empty() {
-                return Err(field_error(
-                    "expected_failure.checks",
-                    "name at least one [expect] check that is known to fail",
-                ));
-            }
+        Ok(())
+    }
+}
+
+/// `[expected_failure]`, when given: a reason, and at least one check.
+fn check_expected_failure(x: Option<&ExpectedFailure>) -> Result<(), FieldError> {
+    if let Some(x) = x {
+        if x.reason.trim().is_empty() {
+            return Err(field_error("expected_failure.reason", "must not be empty"));
         }
-        let world = build_world(&self.obstacle, &terrain, base_dir)?;
-        let start = Vec3::from_array(self.vehicle.start);
-        let gap = world.clearance(start, self.filter.r_u);
-        if gap <= 0.0 {
+        if x.checks.is_empty() {
             return Err(field_error(
-                "vehicle.start",
-                format!(
-                    "the vehicle sphere (radius filter.r_u = {} m) must start clear of every obstacle (gap {gap:.3} m)",
-                    self.filter.r_u
-                ),
+                "expected_failure.checks",
+                "name at least one [expect] check that is known to fail",
             ));
         }
-        Ok(Scenario {
-            name: self.name,
-            description: self.description,
-            file: file.to_string(),
-            base_dir: base_dir.to_path_buf(),
-            duration_s: duration,
-            vehicle: VehicleSpec {
-                start,
-                yaw_deg: self.vehicle.yaw_deg,
-                model,
-            },
-            filter: self.filter,
-            sensor: sensors[0].clone(),
-            sensors,
-            terrain,
-            obstacles: self.obstacle,
-            world,
-            commands: self.command,
-            expect: self.expect,
-            lockstep: self.lockstep,
-            fail_safe,
-            expected_failure: self.expected_failure,
-        })
     }
+    Ok(())
+}
+
+/// The vehicle's sphere (radius `r_u`) at `start` is clear of the world.
+fn check_start_clear(world: &World, start: Vec3, r_u: f32) -> Result<(), FieldError> {
+    let gap = world.clearance(start, r_u);
+    if gap <= 0.0 {
+        return Err(field_error(
+            "vehicle.start",
+            format!(
+                "the vehicle sphere (radius filter.r_u = {r_u} m) must start clear of every obstacle (gap {gap:.3} m)"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl RawVehicle {

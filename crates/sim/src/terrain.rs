@@ -184,12 +184,6 @@ impl GroundSpec {
             GroundKind::Steps => "steps",
             GroundKind::Mesh => "mesh",
         };
-        let unused = |field: &str| {
-            Err(SpecError::new(
-                field,
-                format!("not used by kind = \"{name}\""),
-            ))
-        };
         if !finite(self.height_m) {
             return Err(SpecError::new("height_m", "must be finite"));
         }
@@ -199,6 +193,20 @@ impl GroundSpec {
         if !finite(self.direction_deg) {
             return Err(SpecError::new("direction_deg", "must be finite"));
         }
+        self.refuse_fields_of_other_kinds(name)?;
+        self.validate_fields_of_kind()
+    }
+
+    /// The fields only another kind reads are refused (and the box of a
+    /// generated ground checked).
+    fn refuse_fields_of_other_kinds(&self, name: &str) -> Result<(), SpecError> {
+        let kind = self.kind;
+        let unused = |field: &str| {
+            Err(SpecError::new(
+                field,
+                format!("not used by kind = \"{name}\""),
+            ))
+        };
         if kind != GroundKind::Slope && self.slope_deg.is_some() {
             return unused("slope_deg");
         }
@@ -222,7 +230,12 @@ impl GroundSpec {
                 return unused("thickness_m");
             }
         }
-        match kind {
+        Ok(())
+    }
+
+    /// The fields `kind` itself requires.
+    fn validate_fields_of_kind(&self) -> Result<(), SpecError> {
+        match self.kind {
             GroundKind::Flat => {}
             GroundKind::Slope => {
                 let s = self

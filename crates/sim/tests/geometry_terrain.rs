@@ -188,7 +188,8 @@ proptest! {
     }
 }
 
-const BASE: &str = "name = \"t\"\nduration_s = 5.0\n[vehicle]\nstart = [0.0, 0.0, 1.5]\n[sensor]\nkind = \"lidar\"\nh_rays = 36\nv_rays = 3\n[[command]]\nfrom_s = 0.0\nv = [1.0, 0.0, 0.0]\n";
+/// Free space (`fixtures/free_flight.toml`), the tables under test added.
+const BASE: &str = include_str!("fixtures/free_flight.toml");
 
 fn parse(extra: &str) -> Result<Scenario, ScenarioError> {
     Scenario::from_toml_str(&format!("{BASE}{extra}"), "x.toml", Path::new("."))

@@ -11,22 +11,8 @@ use sepf_sim::{simulate, RunOptions, Scenario};
 
 /// Free space, 1 m/s forward commanded from 0 s, a 10 Hz sensor.
 fn free_flight() -> Scenario {
-    let text = r#"
-name = "free"
-duration_s = 4.0
-[vehicle]
-start = [0.0, 0.0, 1.5]
-[sensor]
-h_rays = 36
-v_rays = 3
-rate_hz = 10.0
-[[command]]
-from_s = 0.0
-v = [1.0, 0.0, 0.0]
-[lockstep]
-dt_s = 0.005
-"#;
-    Scenario::from_toml_str(text, "free.toml", Path::new(".")).unwrap()
+    let text = include_str!("fixtures/free_flight.toml");
+    Scenario::from_toml_str(text, "free_flight.toml", Path::new(".")).unwrap()
 }
 
 fn outage(from: f64, to: f64) -> RunOptions {

@@ -92,25 +92,17 @@ fn sensor_rate_is_kept_when_it_does_not_divide_the_dynamics_rate() {
     }
 }
 
+/// Free space (`fixtures/free_flight.toml`) for 3 s, with the sensor's rate
+/// and delay given (the fixture's `[lockstep]` is its last table).
 fn head_on(delay: f64, rate: f64) -> Scenario {
-    parse(&format!(
-        r#"
-name = "d"
-duration_s = 3.0
-[vehicle]
-start = [0.0, 0.0, 1.5]
-[sensor]
-h_rays = 36
-v_rays = 3
-rate_hz = {rate}
-[[command]]
-from_s = 0.0
-v = [1.0, 0.0, 0.0]
-[lockstep]
-dt_s = 0.005
-sensor_delay_s = {delay}
-"#
-    ))
+    let base = include_str!("fixtures/free_flight.toml");
+    let with = |text: String, from: &str, to: &str| {
+        assert!(text.contains(from), "the fixture has no `{from}`");
+        text.replace(from, to)
+    };
+    let text = with(base.to_owned(), "duration_s = 4.0", "duration_s = 3.0");
+    let text = with(text, "rate_hz = 10.0", &format!("rate_hz = {rate}"));
+    parse(&format!("{text}sensor_delay_s = {delay}\n"))
 }
 
 #[test]

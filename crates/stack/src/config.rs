@@ -410,108 +410,192 @@ fn valid_id(id: &str) -> bool {
 pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, StackError> {
     let ctx = Ctx { file };
     let raw: RawStack = toml::from_str(text).map_err(|e| toml_error(file, text, &e))?;
+    let (name, domain) = parse_name_and_domain(&ctx, &raw)?;
+    let defaults = ProcessDefaults {
+        restart: merge_restart(
+            &ctx,
+            DEFAULT_RESTART,
+            raw.defaults.restart.as_ref(),
+            "defaults.restart",
+        )?,
+        health: merge_health(
+            &ctx,
+            DEFAULT_HEALTH,
+            raw.defaults.health.as_ref(),
+            "defaults.health",
+        )?,
+        base_dir,
+    };
+    if raw.process.is_empty() {
+        return Err(ctx.err("process", "at least one [[process]] is required"));
+    }
+    let mut seen = SeenProcesses::default();
+    let processes = raw
+        .process
+        .iter()
+        .enumerate()
+        .map(|(i, p)| parse_process(&ctx, i, p, &defaults, &mut seen))
+        .collect::<Result<Vec<_>, _>>()?;
+    check_after(&ctx, &processes, &seen)?;
+    let processes = start_order(&ctx, processes)?;
+    Ok(Stack {
+        name,
+        domain,
+        file: file.to_string(),
+        base_dir: base_dir.to_path_buf(),
+        processes,
+    })
+}
 
+/// The stack's `name` (trimmed, not empty) and `domain` (the contract's
+/// domain rule), both required.
+fn parse_name_and_domain(ctx: &Ctx, raw: &RawStack) -> Result<(String, String), StackError> {
     let name = raw
         .name
+        .as_deref()
         .ok_or_else(|| ctx.err("name", "required"))?
         .trim()
         .to_string();
     if name.is_empty() {
         return Err(ctx.err("name", "must not be empty"));
     }
-    let domain = raw.domain.ok_or_else(|| ctx.err("domain", "required"))?;
+    let domain = raw
+        .domain
+        .clone()
+        .ok_or_else(|| ctx.err("domain", "required"))?;
     sepf_msgs::validate_domain(&domain).map_err(|e| ctx.err("domain", e.to_string()))?;
+    Ok((name, domain))
+}
 
-    let restart = merge_restart(
-        &ctx,
-        DEFAULT_RESTART,
-        raw.defaults.restart.as_ref(),
-        "defaults.restart",
-    )?;
-    let health = merge_health(
-        &ctx,
-        DEFAULT_HEALTH,
-        raw.defaults.health.as_ref(),
-        "defaults.health",
-    )?;
+/// What every `[[process]]` starts from: `[defaults]` and the directory
+/// relative paths are resolved against.
+struct ProcessDefaults<'a> {
+    restart: Restart,
+    health: Health,
+    base_dir: &'a Path,
+}
 
-    if raw.process.is_empty() {
-        return Err(ctx.err("process", "at least one [[process]] is required"));
+/// The processes parsed so far: their ids (with their index, to name the
+/// first holder of a repeated one) and which one has the terminal.
+#[derive(Default)]
+struct SeenProcesses {
+    ids: HashMap<String, usize>,
+    tty_owner: Option<usize>,
+}
+
+/// `process[i]`, checked and with its defaults applied: the id, `bin`,
+/// `env` names and `tty` rules first, then its `restart`, `health`,
+/// `sched` and `cpus` tables.
+fn parse_process(
+    ctx: &Ctx,
+    i: usize,
+    p: &RawProcess,
+    defaults: &ProcessDefaults<'_>,
+    seen: &mut SeenProcesses,
+) -> Result<ProcessSpec, StackError> {
+    let f = format!("process[{i}]");
+    let id = parse_process_id(ctx, &f, i, p, seen)?;
+    let bin = p
+        .bin
+        .clone()
+        .ok_or_else(|| ctx.err(format!("{f}.bin"), "required"))?;
+    if bin.trim().is_empty() {
+        return Err(ctx.err(format!("{f}.bin"), "must not be empty"));
     }
-    let mut seen: HashMap<String, usize> = HashMap::new();
-    let mut tty_owner: Option<usize> = None;
-    let mut processes = Vec::new();
-    for (i, p) in raw.process.iter().enumerate() {
-        let f = format!("process[{i}]");
-        let id =
-            p.id.clone()
-                .ok_or_else(|| ctx.err(format!("{f}.id"), "required"))?;
-        if !valid_id(&id) {
+    if let Some(k) = p
+        .env
+        .keys()
+        .find(|k| k.is_empty() || k.contains('=') || k.contains('\0'))
+    {
+        return Err(ctx.err(
+            format!("{f}.env"),
+            format!("`{k}` is not a valid variable name"),
+        ));
+    }
+    if p.tty {
+        if let Some(j) = seen.tty_owner {
             return Err(ctx.err(
-                format!("{f}.id"),
-                format!("`{id}` must be 1 to {PROCESS_ID_MAX_LEN} characters of [a-z0-9_-]"),
+                format!("{f}.tty"),
+                format!("only one process can have the terminal; process[{j}] has tty = true"),
             ));
         }
-        if let Some(j) = seen.insert(id.clone(), i) {
-            return Err(ctx.err(
-                format!("{f}.id"),
-                format!("`{id}` is already the id of process[{j}]"),
-            ));
-        }
-        let bin = p
-            .bin
-            .clone()
-            .ok_or_else(|| ctx.err(format!("{f}.bin"), "required"))?;
-        if bin.trim().is_empty() {
-            return Err(ctx.err(format!("{f}.bin"), "must not be empty"));
-        }
-        for k in p.env.keys() {
-            if k.is_empty() || k.contains('=') || k.contains('\0') {
-                return Err(ctx.err(
-                    format!("{f}.env"),
-                    format!("`{k}` is not a valid variable name"),
-                ));
-            }
-        }
-        if p.tty {
-            if let Some(j) = tty_owner {
-                return Err(ctx.err(
-                    format!("{f}.tty"),
-                    format!("only one process can have the terminal; process[{j}] has tty = true"),
-                ));
-            }
-            tty_owner = Some(i);
-        }
-        let cwd = match &p.cwd {
-            Some(c) => base_dir.join(c),
-            None => base_dir.to_path_buf(),
-        };
-        processes.push(ProcessSpec {
-            id,
-            bin,
-            args: p.args.clone(),
-            env: p.env.clone(),
-            cwd,
-            critical: p.critical,
-            after: p.after.clone(),
-            heartbeat: p.heartbeat.unwrap_or(true),
-            tty: p.tty,
-            restart: merge_restart(&ctx, restart, p.restart.as_ref(), &format!("{f}.restart"))?,
-            health: merge_health(&ctx, health, p.health.as_ref(), &format!("{f}.health"))?,
-            sched: p
-                .sched
-                .as_ref()
-                .map(|s| parse_sched(&ctx, s, &format!("{f}.sched")))
-                .transpose()?,
-            cpus: match &p.cpus {
-                Some(c) => parse_cpus(&ctx, c, &format!("{f}.cpus"))?,
-                None => Vec::new(),
-            },
-        });
+        seen.tty_owner = Some(i);
     }
+    let cwd = match &p.cwd {
+        Some(c) => defaults.base_dir.join(c),
+        None => defaults.base_dir.to_path_buf(),
+    };
+    Ok(ProcessSpec {
+        id,
+        bin,
+        args: p.args.clone(),
+        env: p.env.clone(),
+        cwd,
+        critical: p.critical,
+        after: p.after.clone(),
+        heartbeat: p.heartbeat.unwrap_or(true),
+        tty: p.tty,
+        restart: merge_restart(
+            ctx,
+            defaults.restart,
+            p.restart.as_ref(),
+            &format!("{f}.restart"),
+        )?,
+        health: merge_health(
+            ctx,
+            defaults.health,
+            p.health.as_ref(),
+            &format!("{f}.health"),
+        )?,
+        sched: p
+            .sched
+            .as_ref()
+            .map(|s| parse_sched(ctx, s, &format!("{f}.sched")))
+            .transpose()?,
+        cpus: match &p.cpus {
+            Some(c) => parse_cpus(ctx, c, &format!("{f}.cpus"))?,
+            None => Vec::new(),
+        },
+    })
+}
+
+/// `process[i].id` (named `f` in errors): required, [`valid_id`], and not
+/// the id of an earlier process; recorded in `seen`.
+fn parse_process_id(
+    ctx: &Ctx,
+    f: &str,
+    i: usize,
+    p: &RawProcess,
+    seen: &mut SeenProcesses,
+) -> Result<String, StackError> {
+    let id =
+        p.id.clone()
+            .ok_or_else(|| ctx.err(format!("{f}.id"), "required"))?;
+    if !valid_id(&id) {
+        return Err(ctx.err(
+            format!("{f}.id"),
+            format!("`{id}` must be 1 to {PROCESS_ID_MAX_LEN} characters of [a-z0-9_-]"),
+        ));
+    }
+    if let Some(j) = seen.ids.insert(id.clone(), i) {
+        return Err(ctx.err(
+            format!("{f}.id"),
+            format!("`{id}` is already the id of process[{j}]"),
+        ));
+    }
+    Ok(id)
+}
+
+/// Every `after` entry names another process of the stack (cycles are
+/// [`start_order`]'s to find).
+fn check_after(
+    ctx: &Ctx,
+    processes: &[ProcessSpec],
+    seen: &SeenProcesses,
+) -> Result<(), StackError> {
     for (i, p) in processes.iter().enumerate() {
         for (k, a) in p.after.iter().enumerate() {
-            if !seen.contains_key(a) {
+            if !seen.ids.contains_key(a) {
                 return Err(ctx.err(
                     format!("process[{i}].after[{k}]"),
                     format!("`{a}` is not the id of any process"),
@@ -525,14 +609,7 @@ pub fn parse_stack(text: &str, file: &str, base_dir: &Path) -> Result<Stack, Sta
             }
         }
     }
-    let processes = start_order(&ctx, processes)?;
-    Ok(Stack {
-        name,
-        domain,
-        file: file.to_string(),
-        base_dir: base_dir.to_path_buf(),
-        processes,
-    })
+    Ok(())
 }
 
 /// Dependencies first; among the free ones, file order.

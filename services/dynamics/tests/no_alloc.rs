@@ -13,7 +13,7 @@
 use clap::Parser;
 use sepf_dynamics_service::{Args, Config, DynamicsLoop, DynamicsPorts};
 use sepf_msgs::{monotonic_ns, ReferenceStatus, VehicleState, VelocityReference};
-use sepf_node::alloc_counter::{allocations_in, CountingAllocator};
+use sepf_node::alloc_counter::{allocations_in, assert_installed, CountingAllocator};
 use sepf_node::testing::TestDomain;
 use sepf_node::NodeContext;
 
@@ -22,10 +22,7 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn a_steady_state_cycle_allocates_nothing_but_the_iceoryx2_loan() {
-    // The counter counts: without this a missing `#[global_allocator]`
-    // would make every count 0.
-    let (_, n) = allocations_in(|| std::hint::black_box(Vec::<u8>::with_capacity(8)));
-    assert_eq!(n, 1, "the counting allocator is installed");
+    assert_installed();
 
     let domain = TestDomain::new("dynalloc");
     let args = Args::try_parse_from([

@@ -244,7 +244,7 @@ impl FilterConfig {
             "command_publishers": self.command_publishers,
             "sensors": self.sensors.sensors.iter().map(|s| json!({
                 "id": s.id,
-                "coverage": s.coverage.map(|c| format!("{c:?}")),
+                "coverage": s.coverage.map(|c| c.to_fields()),
             })).collect::<Vec<_>>(),
             "uncovered": self.sensors.uncovered.to_string(),
             "body_box": self.sensors.body_box.map(|b| json!({"min_m": b.min_m, "max_m": b.max_m})),

@@ -53,3 +53,106 @@ pub fn main_with(args: Args) -> i32 {
         },
     )
 }
+
+#[cfg(test)]
+mod flight_dependencies {
+    //! The flight filter links no simulator (issue 13: `sepf-sim` pulls in
+    //! parry3d and the whole world model). Walked from the lock file and
+    //! the workspace's own manifests, normal dependencies only, so it fails
+    //! when someone adds the simulator (or parry) to the filter's graph.
+
+    use std::collections::{BTreeMap, BTreeSet};
+    use std::path::Path;
+
+    fn read_toml(path: &Path) -> toml::Table {
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        text.parse()
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    }
+
+    /// Every package the `sepf-filter` package's normal dependencies reach.
+    fn filter_closure() -> BTreeSet<String> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let workspace = read_toml(&root.join("Cargo.toml"));
+        let members: BTreeMap<String, String> = workspace["workspace"]["dependencies"]
+            .as_table()
+            .unwrap()
+            .iter()
+            .filter_map(|(name, spec)| {
+                let path = spec.get("path")?.as_str()?;
+                Some((name.clone(), path.to_owned()))
+            })
+            .chain([("sepf-filter".to_owned(), "services/filter".to_owned())])
+            .collect();
+        // Registry packages: what the lock file says each depends on (an
+        // over-approximation: every feature used anywhere in the workspace).
+        let lock = read_toml(&root.join("Cargo.lock"));
+        let mut registry: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for p in lock["package"].as_array().unwrap() {
+            let name = p["name"].as_str().unwrap().to_owned();
+            let deps = p.get("dependencies").and_then(|d| d.as_array());
+            let entry = registry.entry(name).or_default();
+            for d in deps.into_iter().flatten() {
+                let d = d.as_str().unwrap();
+                entry.insert(d.split(' ').next().unwrap().to_owned());
+            }
+        }
+        let mut seen = BTreeSet::new();
+        let mut todo = vec!["sepf-filter".to_owned()];
+        while let Some(name) = todo.pop() {
+            if !seen.insert(name.clone()) {
+                continue;
+            }
+            let next: Vec<String> = match members.get(&name) {
+                // A workspace package: its manifest's [dependencies], not
+                // its dev-dependencies.
+                Some(path) => read_toml(&root.join(path).join("Cargo.toml"))
+                    .get("dependencies")
+                    .and_then(|d| d.as_table())
+                    .map(|d| {
+                        d.iter()
+                            .map(|(key, spec)| {
+                                spec.get("package")
+                                    .and_then(|p| p.as_str())
+                                    .unwrap_or(key)
+                                    .to_owned()
+                            })
+                            .collect()
+                    })
+                    .unwrap_or_default(),
+                None => registry
+                    .get(&name)
+                    .map(|d| d.iter().cloned().collect())
+                    .unwrap_or_default(),
+            };
+            todo.extend(next);
+        }
+        seen
+    }
+
+    #[test]
+    fn the_flight_filter_links_no_simulator() {
+        let closure = filter_closure();
+        // The walk reaches what the filter is made of...
+        for needed in [
+            "sepf",
+            "sepf-failsafe",
+            "sepf-node",
+            "iceoryx2",
+            "glam",
+            "rayon",
+        ] {
+            assert!(
+                closure.contains(needed),
+                "{needed} not reached: {closure:?}"
+            );
+        }
+        // ...and not the simulator nor its geometry.
+        let sim: Vec<&String> = closure
+            .iter()
+            .filter(|n| *n == "sepf-sim" || n.starts_with("parry"))
+            .collect();
+        assert!(sim.is_empty(), "the flight filter links {sim:?}");
+    }
+}

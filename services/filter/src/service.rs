@@ -152,18 +152,22 @@ fn ms(ns: u64) -> f64 {
     ns as f64 / 1e6
 }
 
+impl FilterConfig {
+    /// The fail-safe layer this configuration runs, nothing received yet:
+    /// built here only, for the service and for `sepf flight replay`, so a
+    /// replay re-runs the live filter's layer.
+    pub fn fail_safe_layer(&self) -> Result<MultiSensorFilter, ServiceError> {
+        let filter = sepf::Filter::new(self.params)?;
+        MultiSensorFilter::new(filter, self.timeouts, self.max_points, &self.sensors)
+            .map_err(ServiceError::Sensors)
+    }
+}
+
 impl FilterLoop {
     /// The loop of `config`, nothing received yet.
     pub fn new(config: &FilterConfig) -> Result<Self, ServiceError> {
-        let filter = sepf::Filter::new(config.params)?;
         Ok(Self {
-            core: MultiSensorFilter::new(
-                filter,
-                config.timeouts,
-                config.max_points,
-                &config.sensors,
-            )
-            .map_err(ServiceError::Sensors)?,
+            core: config.fail_safe_layer()?,
             stats: FilterStats::new(),
             schedule: PublishSchedule::new(config.refresh_period()),
             logged: Logged::default(),
@@ -643,23 +647,49 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
         }
     });
 
+    let doc = stats_document(config, &svc, &ports, event_loop.loop_count());
+    log_summary(&svc, &doc);
+    let stats_file = write_stats_file_logged(&config.id, &doc);
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let exit = exit?;
+    Ok(Report {
+        exit: Some(exit),
+        stats: doc,
+        stats_file,
+    })
+}
+
+/// The stats file's document at exit.
+fn stats_document(
+    config: &FilterConfig,
+    svc: &FilterLoop,
+    ports: &FilterPorts,
+    loop_count: u64,
+) -> Value {
     // Per sensor, not per port: the port's counter takes every switch
     // between two sensors' publishers for a restart.
     let seq = PerInput {
         cloud: stats::sensors_seq_total(&svc.core),
-        command: commands.stats(),
-        state: states.stats(),
+        command: ports.commands.stats(),
+        state: ports.states.stats(),
     };
-    let doc = stats::stats_json(
+    stats::stats_json(
         &config.id,
         seq,
         &svc.stats,
         json!({
-            "loop_count": event_loop.loop_count(),
+            "loop_count": loop_count,
             "config": config.to_json(),
             "sensors": stats::sensors_json(&svc.core),
         }),
-    );
+    )
+}
+
+/// The exit summary: references by status, and per sensor what it sent and
+/// what the fail-safe layer took out.
+fn log_summary(svc: &FilterLoop, doc: &Value) {
     tracing::info!(
         "stopping: {} references ({}), received {}",
         svc.stats.references_published,
@@ -679,16 +709,6 @@ pub fn run(config: &FilterConfig) -> Result<Report, ServiceError> {
             c.stray_points
         );
     }
-    let stats_file = write_stats_file_logged(&config.id, &doc);
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    let exit = exit?;
-    Ok(Report {
-        exit: Some(exit),
-        stats: doc,
-        stats_file,
-    })
 }
 
 fn compact_statuses(stats: &FilterStats) -> String {

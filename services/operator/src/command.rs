@@ -41,7 +41,7 @@ pub trait CommandSource {
     /// Reads what the device has (called before [`Self::command`] on every
     /// tick, `t` as there), without blocking. `Quit`: the pilot asked to
     /// leave (the operator stops as on SIGTERM). `Err`: the device failed.
-    fn poll_input(&mut self, _t: Duration) -> Result<InputFlow, String> {
+    fn poll_input(&mut self, _t: Duration) -> Result<InputFlow, InputError> {
         Ok(InputFlow::Continue)
     }
 
@@ -55,6 +55,15 @@ pub trait CommandSource {
     fn status(&self) -> String {
         String::new()
     }
+}
+
+/// Why a source's device failed while the operator ran (the operator
+/// stops, exit 1).
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    /// Reading the terminal's key events failed.
+    #[error("terminal: {0}")]
+    Terminal(#[from] std::io::Error),
 }
 
 /// What the pilot wants after [`CommandSource::poll_input`].

@@ -40,6 +40,7 @@
 
 use core::time::Duration;
 use std::path::Path;
+use std::rc::Rc;
 
 use glam::{Vec2, Vec3};
 use serde::Deserialize;
@@ -572,8 +573,9 @@ pub enum PadReading {
     Disconnected,
     /// A pad, its name and its raw values.
     Connected {
-        /// The device's name, as the driver reports it.
-        name: String,
+        /// The device's name, as the driver reports it (shared: a reader
+        /// hands out the same name every tick without allocating it again).
+        name: Rc<str>,
         /// Its raw axis and button values.
         input: PadInput,
     },
@@ -586,7 +588,7 @@ pub enum PadReading {
 pub struct GamepadSource<D: FnMut() -> PadReading> {
     map: GamepadMap,
     device: D,
-    connected: Option<String>,
+    connected: Option<Rc<str>>,
     told: bool,
     last: PilotCommand,
 }
@@ -674,6 +676,8 @@ pub fn open_source(_map: GamepadMap) -> Result<Box<dyn CommandSource>, String> {
 
 #[cfg(feature = "gamepad")]
 mod device {
+    use std::rc::Rc;
+
     use super::{PadAxis, PadButton, PadInput, PadReading};
     use gilrs::{Axis, Button, Gilrs};
 
@@ -723,11 +727,16 @@ mod device {
             }
             Err(e) => return Err(format!("cannot open the gamepad subsystem: {e}")),
         };
+        // The last pad's name, allocated again only when it changes.
+        let mut name: Rc<str> = Rc::from("");
         Ok(move || {
             while gilrs.next_event().is_some() {}
             let Some((_, pad)) = gilrs.gamepads().find(|(_, g)| g.is_connected()) else {
                 return PadReading::Disconnected;
             };
+            if *name != *pad.name() {
+                name = Rc::from(pad.name());
+            }
             let mut input = PadInput::default();
             for (_, a) in PadAxis::NAMES {
                 input.axes[a.index()] = pad.value(axis(a));
@@ -736,7 +745,7 @@ mod device {
                 input.buttons[b.index()] = pad.button_data(button(b)).map_or(0.0, |d| d.value());
             }
             PadReading::Connected {
-                name: pad.name().to_string(),
+                name: Rc::clone(&name),
                 input,
             }
         })

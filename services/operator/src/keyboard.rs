@@ -20,7 +20,7 @@ use core::time::Duration;
 use glam::{Vec2, Vec3};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
-use crate::command::{CommandSource, InputFlow, PilotCommand};
+use crate::command::{CommandSource, InputError, InputFlow, PilotCommand};
 
 /// One motion key's meaning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -382,13 +382,13 @@ impl CommandSource for KeyboardSource {
         )
     }
 
-    fn poll_input(&mut self, t: Duration) -> Result<InputFlow, String> {
+    fn poll_input(&mut self, t: Duration) -> Result<InputFlow, InputError> {
         use ratatui::crossterm::event::{self, Event};
         self.last_t = t;
         let mut flow = InputFlow::Continue;
-        while event::poll(Duration::ZERO).map_err(|e| format!("terminal: {e}"))? {
+        while event::poll(Duration::ZERO)? {
             // Resizes and the rest are picked up by the next draw.
-            if let Event::Key(key) = event::read().map_err(|e| format!("terminal: {e}"))? {
+            if let Event::Key(key) = event::read()? {
                 self.events += 1;
                 if self.state.on_key(&key, t) == Some(KeyAction::Quit) {
                     flow = InputFlow::Quit;

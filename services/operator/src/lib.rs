@@ -18,8 +18,8 @@ pub mod view;
 
 pub use config::{Args, ConfigError, OperatorConfig};
 pub use sepf_node::service::Report;
-pub use service::{run, ServiceError};
-pub use source::{CommandSource, PilotCommand, ScriptSource, SourceKind};
+pub use service::{run, OperatorLoop, ServiceError};
+pub use source::{CommandSource, InputError, PilotCommand, ScriptSource, SourceKind};
 
 /// What `main` does with parsed arguments: resolve, run, exit status. Also
 /// the entry of `sepf __service sepf-operator` (the multi-call binary).

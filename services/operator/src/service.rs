@@ -15,13 +15,13 @@ use sepf_msgs::{
 };
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
 use sepf_node::{
-    exit_code, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit, NodeContext,
-    NodeContextError, PortError, Publisher, Subscriber,
+    exit_code, Attachment, CloudSubscriber, EventLoop, Flow, LoopError, LoopExit, NodeContext,
+    NodeContextError, PortError, Publisher, Subscriber, Wake,
 };
 use serde_json::{json, Value};
 
 use crate::config::{OperatorConfig, ViewOptions};
-use crate::source::{CommandSource, InputFlow, PilotCommand};
+use crate::source::{CommandSource, InputError, InputFlow, PilotCommand};
 use crate::tui::TerminalGuard;
 use crate::view::{self, ViewData};
 
@@ -47,7 +47,7 @@ pub enum ServiceError {
     Terminal(#[from] std::io::Error),
     /// The input device failed.
     #[error("{0}")]
-    Input(String),
+    Input(#[from] InputError),
 }
 
 impl ServiceError {
@@ -140,7 +140,7 @@ impl Poller {
         source: &mut dyn CommandSource,
         publisher: &Publisher<OperatorCommand>,
         log: &Log,
-    ) -> Result<InputFlow, String> {
+    ) -> Result<InputFlow, InputError> {
         let now_ns = monotonic_ns();
         let t = Duration::from_nanos(now_ns.saturating_sub(self.start_ns));
         let flow = source.poll_input(t)?;
@@ -229,6 +229,158 @@ impl LiveView {
     }
 }
 
+/// The operator between wake-ups: the source, the `operator/command`
+/// publisher, the counters, the log and (keyboard source) the live view.
+/// [`OperatorLoop::on_tick`] (poll the source, publish) and
+/// [`OperatorLoop::on_redraw`] (the live view) are the loop body [`run`]
+/// calls.
+pub struct OperatorLoop<'s> {
+    source: &'s mut dyn CommandSource,
+    publisher: Publisher<OperatorCommand>,
+    poller: Poller,
+    log: Log,
+    live: Option<LiveView>,
+    /// What stopped the loop, when something did.
+    failure: Option<ServiceError>,
+    /// The pilot asked to leave.
+    quit: bool,
+}
+
+impl<'s> OperatorLoop<'s> {
+    /// The operator publishing `source` on `publisher`; with `view`, it
+    /// subscribes to what the live view shows and takes the terminal. The
+    /// source's clock starts at [`Self::start`].
+    pub fn new(
+        ctx: &NodeContext,
+        publisher: Publisher<OperatorCommand>,
+        source: &'s mut dyn CommandSource,
+        view: Option<ViewOptions>,
+    ) -> Result<Self, ServiceError> {
+        let live = match view {
+            Some(options) => Some(open_view(ctx, options)?),
+            None => None,
+        };
+        let log = Log {
+            capture: live.is_some() && std::io::stderr().is_terminal(),
+            kept: RefCell::new(VecDeque::new()),
+            dropped: RefCell::new(0),
+        };
+        if let Some(l) = &live {
+            log.line(format!(
+                "terminal: {}",
+                if l.guard.reports_releases() {
+                    "key releases reported (kitty keyboard protocol)"
+                } else {
+                    "key repeats only (a key is held while its repeats keep coming)"
+                }
+            ));
+        }
+        Ok(Self {
+            source,
+            publisher,
+            poller: Poller {
+                start_ns: monotonic_ns(),
+                published: 0,
+                publish_errors: 0,
+                changes: 0,
+                last: None,
+                current: PilotCommand::RELEASED,
+                logged_error: false,
+            },
+            log,
+            live,
+            failure: None,
+            quit: false,
+        })
+    }
+
+    /// Starts the source's clock now (once the operator is ready).
+    pub fn start(&mut self) {
+        self.poller.start_ns = monotonic_ns();
+        self.log
+            .line(format!("ready: {} clock started", self.source.name()));
+    }
+
+    /// One publishing tick: reads the source (non-blocking) and publishes
+    /// its command, if it has one. `Quit`: the pilot asked to leave; `Err`:
+    /// the input device failed.
+    pub fn on_tick(&mut self) -> Result<InputFlow, ServiceError> {
+        self.poller
+            .poll(&mut *self.source, &self.publisher, &self.log)
+            .map_err(ServiceError::Input)
+    }
+
+    /// One redraw of the live view (nothing without one): takes the newest
+    /// samples and draws.
+    pub fn on_redraw(&mut self) -> Result<(), ServiceError> {
+        if let Some(view) = self.live.as_mut() {
+            view.refresh();
+            view.draw(&self.poller.current, &self.source.status(), &self.log)?;
+        }
+        Ok(())
+    }
+
+    /// Commands published so far.
+    pub fn published(&self) -> u64 {
+        self.poller.published
+    }
+
+    /// Changes of the pilot's command so far (each one logged).
+    pub fn changes(&self) -> u64 {
+        self.poller.changes
+    }
+
+    /// [`Self::on_tick`] as the event loop sees it: `Stop` on quit or a
+    /// device error, which are kept for [`Self::finish`].
+    fn tick_flow(&mut self) -> Flow {
+        match self.on_tick() {
+            Ok(InputFlow::Continue) => Flow::Continue,
+            Ok(InputFlow::Quit) => {
+                self.quit = true;
+                Flow::Stop
+            }
+            Err(e) => {
+                self.failure = Some(e);
+                Flow::Stop
+            }
+        }
+    }
+
+    /// One wake-up of the event loop: a publishing tick and/or a redraw.
+    fn on_wake(
+        &mut self,
+        wake: &Wake<'_>,
+        tick: &Attachment<'_, '_>,
+        redraw: Option<&Attachment<'_, '_>>,
+    ) -> Flow {
+        if wake.fired(tick) && self.tick_flow() == Flow::Stop {
+            return Flow::Stop;
+        }
+        if let Some(redraw) = redraw {
+            if self.live.is_some() && wake.fired(redraw) {
+                if let Err(e) = self.on_redraw() {
+                    self.failure = Some(e);
+                    return Flow::Stop;
+                }
+            }
+        }
+        Flow::Continue
+    }
+
+    /// Restores the terminal, prints the log lines it kept and says whether
+    /// the pilot quit; the counters, and what stopped the loop if anything
+    /// failed.
+    fn finish(self) -> (Poller, Option<ServiceError>) {
+        // The terminal first, so everything below prints on a normal screen.
+        drop(self.live);
+        self.log.flush();
+        if self.quit {
+            tracing::info!("the pilot quit (Esc / Ctrl-C)");
+        }
+        (self.poller, self.failure)
+    }
+}
+
 /// Runs the operator until SIGINT/SIGTERM (or a failure), then writes the
 /// stats file (when `SEPF_STATS_DIR` is set) and returns the summary.
 ///
@@ -252,93 +404,17 @@ pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
         Some(_) => Some(event_loop.attach_interval(REDRAW)?),
         None => None,
     };
-    let mut live = match config.view {
-        Some(options) => Some(open_view(&ctx, options)?),
-        None => None,
-    };
-    let log = Log {
-        capture: live.is_some() && std::io::stderr().is_terminal(),
-        kept: RefCell::new(VecDeque::new()),
-        dropped: RefCell::new(0),
-    };
-    if let Some(l) = &live {
-        log.line(format!(
-            "terminal: {}",
-            if l.guard.reports_releases() {
-                "key releases reported (kitty keyboard protocol)"
-            } else {
-                "key repeats only (a key is held while its repeats keep coming)"
-            }
-        ));
-    }
+    let mut operator = OperatorLoop::new(&ctx, publisher, config.source.as_mut(), config.view)?;
     event_loop.set_ready();
-    let mut poller = Poller {
-        start_ns: monotonic_ns(),
-        published: 0,
-        publish_errors: 0,
-        changes: 0,
-        last: None,
-        current: PilotCommand::RELEASED,
-        logged_error: false,
-    };
-    log.line(format!("ready: {} clock started", config.source.name()));
-    let source = config.source.as_mut();
-    let mut failure: Option<ServiceError> = None;
-    let mut quit = false;
-    // One tick: read the device, publish; Stop on quit or a device error.
-    let step = |source: &mut dyn CommandSource,
-                poller: &mut Poller,
-                failure: &mut Option<ServiceError>,
-                quit: &mut bool| match poller.poll(source, &publisher, &log) {
-        Ok(InputFlow::Continue) => Flow::Continue,
-        Ok(InputFlow::Quit) => {
-            *quit = true;
-            Flow::Stop
-        }
-        Err(e) => {
-            *failure = Some(ServiceError::Input(e));
-            Flow::Stop
-        }
-    };
-    let exit = if step(source, &mut poller, &mut failure, &mut quit) == Flow::Stop {
+    operator.start();
+    let exit = if operator.tick_flow() == Flow::Stop {
         Ok(LoopExit::Stopped)
     } else {
-        event_loop.run(|wake| {
-            if wake.fired(&tick) && step(source, &mut poller, &mut failure, &mut quit) == Flow::Stop
-            {
-                return Flow::Stop;
-            }
-            if let (Some(redraw), Some(view)) = (&redraw, live.as_mut()) {
-                if wake.fired(redraw) {
-                    view.refresh();
-                    if let Err(e) = view.draw(&poller.current, &source.status(), &log) {
-                        failure = Some(ServiceError::Terminal(e));
-                        return Flow::Stop;
-                    }
-                }
-            }
-            Flow::Continue
-        })
+        event_loop.run(|wake| operator.on_wake(wake, &tick, redraw.as_ref()))
     };
-    // The terminal first, so everything below prints on a normal screen.
-    drop(live);
-    log.flush();
-    if quit {
-        tracing::info!("the pilot quit (Esc / Ctrl-C)");
-    }
+    let (poller, failure) = operator.finish();
     let elapsed_s = (monotonic_ns().saturating_sub(poller.start_ns)) as f64 / 1e9;
-    let doc = json!({
-        "id": config.id,
-        "pid": std::process::id(),
-        "received": {},
-        "lost": {},
-        "published": { OPERATOR_COMMAND.service: poller.published },
-        "publish_errors": poller.publish_errors,
-        "changes": poller.changes,
-        "elapsed_s": elapsed_s,
-        "loop_count": event_loop.loop_count(),
-        "config": config.to_json(),
-    });
+    let doc = stats_json(&config, &poller, elapsed_s, event_loop.loop_count());
     tracing::info!(
         "stopping: {} commands published over {elapsed_s:.1} s",
         poller.published
@@ -351,6 +427,22 @@ pub fn run(mut config: OperatorConfig) -> Result<Report, ServiceError> {
         exit: Some(exit?),
         stats: doc,
         stats_file,
+    })
+}
+
+/// The stats file's content (the fields [`run`] lists).
+fn stats_json(config: &OperatorConfig, poller: &Poller, elapsed_s: f64, loop_count: u64) -> Value {
+    json!({
+        "id": config.id,
+        "pid": std::process::id(),
+        "received": {},
+        "lost": {},
+        "published": { OPERATOR_COMMAND.service: poller.published },
+        "publish_errors": poller.publish_errors,
+        "changes": poller.changes,
+        "elapsed_s": elapsed_s,
+        "loop_count": loop_count,
+        "config": config.to_json(),
     })
 }
 

@@ -10,7 +10,7 @@ use core::time::Duration;
 use glam::Vec3;
 use sepf_scenarios::{segment_at, CommandScript, CommandSegment};
 
-pub use crate::command::{CommandSource, InputFlow, PilotCommand};
+pub use crate::command::{CommandSource, InputError, InputFlow, PilotCommand};
 use crate::gamepad::GamepadMap;
 use crate::keyboard::{KeyboardOptions, KeyboardSource};
 

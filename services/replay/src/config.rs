@@ -8,7 +8,9 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use sepf_ingest::depth::{DepthOptions, Intrinsics};
-use sepf_ingest::source::{list_frames, load_frame, recorded_times, LoadOptions, StampSource};
+use sepf_ingest::source::{
+    list_frames, load_frame, recorded_times, Frame, LoadOptions, StampSource,
+};
 use sepf_ingest::timing::{recorded_gaps, TimeUnit};
 use sepf_ingest::transform::{parse_triple, Mount};
 use sepf_ingest::voxel::voxel_downsample;
@@ -132,6 +134,30 @@ pub struct Plan {
 /// the schedule. All input errors surface here, before any IPC.
 pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
     let identity = args.identity.resolve(SERVICE, process_env)?;
+    check_numbers(args)?;
+    let mount = mount(args)?;
+    let options = load_options(args)?;
+    let is_dir = args.source.is_dir();
+    let loaded = load_frames(args, &frame_paths(args, is_dir)?, &options)?;
+    let (gaps_ns, tick) = schedule(args, &loaded, is_dir)?;
+    let (frames, names) = body_frames(loaded, &mount, args.voxel_m)?;
+    let max_points = frames.iter().map(Vec::len).max().unwrap_or(0).max(1);
+    Ok(Plan {
+        identity,
+        frames,
+        names,
+        gaps_ns,
+        tick,
+        once: args.once,
+        sensor_id: args.sensor_id,
+        max_points,
+    })
+}
+
+/// The numeric flags' rules, checked before any file is read: `--rate-hz`
+/// in (0, MAX_RATE_HZ], `--voxel-m` >= 0, `--depth-scale` and
+/// `--max-depth-m` > 0, all finite.
+fn check_numbers(args: &Args) -> Result<(), ConfigError> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= MAX_RATE_HZ) {
         return Err(invalid(
             "--rate-hz",
@@ -155,6 +181,12 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
             return Err(invalid("--max-depth-m", format!("{m} must be > 0")));
         }
     }
+    Ok(())
+}
+
+/// The sensor's mount from `--mount-xyz` and `--mount-rpy-deg` (either
+/// missing: zero).
+fn mount(args: &Args) -> Result<Mount, ConfigError> {
     let xyz = match &args.mount_xyz {
         Some(s) => parse_triple("--mount-xyz", s).map_err(|r| invalid("--mount-xyz", r))?,
         None => [0.0; 3],
@@ -163,7 +195,13 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
         Some(s) => parse_triple("--mount-rpy-deg", s).map_err(|r| invalid("--mount-rpy-deg", r))?,
         None => [0.0; 3],
     };
-    let mount = Mount::from_xyz_rpy_deg(xyz, rpy);
+    Ok(Mount::from_xyz_rpy_deg(xyz, rpy))
+}
+
+/// How depth images become points: `--intrinsics` (an existing file is
+/// read as TOML/JSON, anything else parsed as `fx,fy,cx,cy`),
+/// `--depth-scale`, `--max-depth-m`.
+fn load_options(args: &Args) -> Result<LoadOptions, ConfigError> {
     let intrinsics = match &args.intrinsics {
         None => None,
         Some(s) if Path::new(s).is_file() => {
@@ -178,31 +216,43 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
             )
         })?),
     };
-    let options = LoadOptions {
+    Ok(LoadOptions {
         intrinsics,
         depth: DepthOptions {
             depth_scale: args.depth_scale,
             max_depth_m: args.max_depth_m,
         },
-    };
+    })
+}
 
-    let is_dir = args.source.is_dir();
-    let paths = if is_dir {
-        list_frames(&args.source)?
+/// The frame files of SOURCE: a directory's frames in order, or the one
+/// file.
+fn frame_paths(args: &Args, is_dir: bool) -> Result<Vec<PathBuf>, ConfigError> {
+    if is_dir {
+        Ok(list_frames(&args.source)?)
     } else if args.source.is_file() {
-        vec![args.source.clone()]
+        Ok(vec![args.source.clone()])
     } else {
-        return Err(invalid(
+        Err(invalid(
             "SOURCE",
             format!("{}: no such file or directory", args.source.display()),
-        ));
-    };
+        ))
+    }
+}
 
+/// Loads every frame of `paths`, stopping at the first whose points would
+/// take the total over `--max-memory-mb` (the frames are all held in memory
+/// while replaying).
+fn load_frames(
+    args: &Args,
+    paths: &[PathBuf],
+    options: &LoadOptions,
+) -> Result<Vec<Frame>, ConfigError> {
     let budget = args.max_memory_mb.saturating_mul(1 << 20);
     let mut used = 0u64;
     let mut loaded = Vec::with_capacity(paths.len());
-    for path in &paths {
-        let frame = load_frame(path, &options)?;
+    for path in paths {
+        let frame = load_frame(path, options)?;
         used += (frame.points.len() * std::mem::size_of::<Point>()) as u64;
         if used > budget {
             return Err(invalid(
@@ -216,10 +266,25 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
         }
         loaded.push(frame);
     }
+    Ok(loaded)
+}
 
+/// The gap after each frame (the last one wraps to frame 0) and the loop's
+/// wake-up period: the `--rate-hz` period for every frame, or with
+/// `--timing recorded` the recorded gaps read from `--timestamps`,
+/// SOURCE/timestamps.txt or the frames' names, polled every
+/// [`RECORDED_TICK`].
+fn schedule(
+    args: &Args,
+    loaded: &[Frame],
+    is_dir: bool,
+) -> Result<(Vec<u64>, Duration), ConfigError> {
     let period_ns = (1e9 / args.rate_hz).round() as u64;
-    let gaps_ns = match args.timing {
-        Timing::Rate => vec![period_ns; loaded.len()],
+    match args.timing {
+        Timing::Rate => Ok((
+            vec![period_ns; loaded.len()],
+            Duration::from_nanos(period_ns),
+        )),
         Timing::Recorded => {
             let source = match &args.timestamps {
                 Some(f) => StampSource::File(f.clone()),
@@ -228,7 +293,7 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
                 }
                 None => StampSource::InFrames(args.name_time_unit),
             };
-            let times = recorded_times(&loaded, &source)?;
+            let times = recorded_times(loaded, &source)?;
             let names: Vec<String> = loaded
                 .iter()
                 .map(|f| f.path.display().to_string())
@@ -242,21 +307,26 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
                 gaps.iter().sum::<u64>() / gaps.len() as u64
             };
             gaps.push(wrap);
-            gaps
+            Ok((gaps, RECORDED_TICK))
         }
-    };
-    let tick = match args.timing {
-        Timing::Rate => Duration::from_nanos(period_ns),
-        Timing::Recorded => RECORDED_TICK,
-    };
+    }
+}
 
+/// The frames moved into body FLU by `mount` and, with `voxel_m` > 0,
+/// downsampled on a grid anchored at the sensor's origin; with their
+/// names. A frame over 2^32 points cannot be sent (`num_points` is a u32).
+fn body_frames(
+    loaded: Vec<Frame>,
+    mount: &Mount,
+    voxel_m: f32,
+) -> Result<(Vec<Vec<Point>>, Vec<String>), ConfigError> {
     let reference = mount.translation;
     let mut frames = Vec::with_capacity(loaded.len());
     let mut names = Vec::with_capacity(loaded.len());
     for mut f in loaded {
         mount.apply_all(&mut f.points);
-        let pts = if args.voxel_m > 0.0 {
-            voxel_downsample(&f.points, args.voxel_m, reference)
+        let pts = if voxel_m > 0.0 {
+            voxel_downsample(&f.points, voxel_m, reference)
         } else {
             f.points
         };
@@ -269,15 +339,5 @@ pub fn plan(args: &Args) -> Result<Plan, ConfigError> {
         frames.push(pts.into_iter().map(Point::from).collect::<Vec<_>>());
         names.push(f.path.display().to_string());
     }
-    let max_points = frames.iter().map(Vec::len).max().unwrap_or(0).max(1);
-    Ok(Plan {
-        identity,
-        frames,
-        names,
-        gaps_ns,
-        tick,
-        once: args.once,
-        sensor_id: args.sensor_id,
-        max_points,
-    })
+    Ok((frames, names))
 }

@@ -20,7 +20,7 @@ pub const MAX_RATE_HZ: f64 = 1_000.0;
 #[command(
     name = "sepf-sensor-sim",
     version,
-    about = "Simulated range sensor: scans the scenario world from the latest vehicle/state, publishes sensor/points"
+    about = "Simulated range sensor: scans the scenario world from the latest vehicle/state, publishes sensor/points (one process per sensor of the scenario)"
 )]
 pub struct Args {
     /// `--domain`, `--id` (default `sepf-sensor-sim`), `--heartbeat-ms`.
@@ -33,7 +33,13 @@ pub struct Args {
         help = "Scenario: a TOML file or builtin:NAME (world, [sensor], vehicle start pose)"
     )]
     pub scenario: String,
-    /// Scan rate, Hz [default: the scenario's sensor rate_hz].
+    /// Which of the scenario's sensors this process is: its position in
+    /// `[[sensors]]` (0 for a lone `[sensor]`), published as the cloud's
+    /// `sensor_id`. A vehicle with several sensors runs one process per
+    /// sensor (each with its own stack `id`), as real drivers do.
+    #[arg(long, value_name = "ID", default_value_t = 0)]
+    pub sensor: u32,
+    /// Scan rate, Hz [default: the sensor's rate_hz].
     #[arg(long)]
     pub rate_hz: Option<f64>,
     /// Largest cloud sent; sizes the shared memory once [default: the sensor's ray count].
@@ -62,6 +68,9 @@ pub struct Config {
     pub scenario_arg: String,
     /// The loaded scenario.
     pub scenario: Scenario,
+    /// The sensor simulated: an index into `scenario.sensors`, and the
+    /// clouds' `sensor_id`.
+    pub sensor_id: u32,
     /// Scan rate, Hz.
     pub rate_hz: f64,
     /// Largest cloud, points.
@@ -76,7 +85,21 @@ impl Config {
     pub fn resolve(args: Args, env: impl Fn(&str) -> Option<String>) -> Result<Self, ConfigError> {
         let identity = args.identity.resolve(SERVICE, &env)?;
         let scenario = load_scenario_arg(&args.scenario)?;
-        let rate_hz = args.rate_hz.unwrap_or(f64::from(scenario.sensor.rate_hz));
+        let count = scenario.sensors.len();
+        let Some(spec) = scenario.sensors.get(args.sensor as usize) else {
+            return Err(ArgError::invalid(
+                "--sensor",
+                format!(
+                    "{} is not a sensor of scenario {} ({}): it has {count}, ids 0..={}",
+                    args.sensor,
+                    args.scenario,
+                    scenario.name,
+                    count.saturating_sub(1)
+                ),
+            )
+            .into());
+        };
+        let rate_hz = args.rate_hz.unwrap_or(f64::from(spec.rate_hz));
         if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ) {
             return Err(ArgError::invalid(
                 "--rate-hz",
@@ -85,7 +108,7 @@ impl Config {
             .into());
         }
         // The scenario validated its sensor, so the ray count fits in memory.
-        let rays = scenario.sensor.ray_count() as usize;
+        let rays = spec.ray_count() as usize;
         let max_points = args.max_points.unwrap_or(rays);
         if max_points == 0 || max_points > u32::MAX as usize {
             return Err(ArgError::invalid(
@@ -98,6 +121,7 @@ impl Config {
             identity,
             scenario_arg: args.scenario,
             scenario,
+            sensor_id: args.sensor,
             rate_hz,
             max_points,
             stats_dir: stats_dir(&env),
@@ -127,8 +151,38 @@ mod tests {
         assert_eq!(c.rate_hz, 50.0);
         assert_eq!(c.max_points, 180 * 15);
         assert_eq!(c.identity.id, SERVICE);
+        assert_eq!(c.sensor_id, 0);
         let c = resolve(&["--rate-hz", "20", "--max-points", "500"]).unwrap();
         assert_eq!((c.rate_hz, c.max_points), (20.0, 500));
+    }
+
+    #[test]
+    fn each_sensor_of_a_scenario_is_its_own_process() {
+        let two = |id: &str| {
+            Config::resolve(
+                Args::try_parse_from([
+                    "sepf-sensor-sim",
+                    "--domain",
+                    "d",
+                    "--scenario",
+                    "builtin:camera_pair_backwards",
+                    "--sensor",
+                    id,
+                ])
+                .unwrap(),
+                |_| None,
+            )
+        };
+        let rear = two("1").unwrap();
+        assert_eq!(rear.sensor_id, 1);
+        assert_eq!((rear.rate_hz, rear.max_points), (30.0, 160 * 120));
+        let e = two("2").unwrap_err().to_string();
+        assert!(
+            e.starts_with("--sensor") && e.contains("it has 2, ids 0..=1"),
+            "{e}"
+        );
+        let e = resolve(&["--sensor", "1"]).unwrap_err().to_string();
+        assert!(e.contains("it has 1, ids 0..=0"), "{e}");
     }
 
     #[test]

@@ -1,9 +1,13 @@
 //! `sepf-sensor-sim`: the simulated range sensor of a sepf stack.
 //!
-//! Scans the scenario's world with its `[sensor]` (lidar or depth camera,
-//! [`sepf_sim::Sensor::scan`], the function the lockstep runner calls) from
-//! the latest `vehicle/state` at a fixed rate from a WaitSet interval, and
-//! publishes each cloud on `sensor/points` with a [`sepf_msgs::CloudHeader`].
+//! Scans the scenario's world with one of its sensors (lidar, depth camera
+//! or rangefinder; [`sepf_sim::Sensor::scan`], the function the lockstep
+//! runner calls) from the latest `vehicle/state` at a fixed rate from a
+//! WaitSet interval, and publishes each cloud on `sensor/points` with a
+//! [`sepf_msgs::CloudHeader`]. `--sensor ID` picks the sensor (its position
+//! in `[[sensors]]`, 0 for a lone `[sensor]`) and is the clouds'
+//! `sensor_id`: a vehicle with several sensors runs one process per sensor
+//! (`deploy/stacks/camera-pair.toml`).
 //! The service has the shape of every sepf service: [`config`] (the command
 //! line, checked), [`scanner`] (the logic, no IPC, unit tested; frame and
 //! stamp rules are documented there) and [`service`] ([`run`]: the iceoryx2
@@ -11,13 +15,15 @@
 //!
 //! # Memory
 //! The cloud publisher's shared memory is sized once from `--max-points`
-//! (default: the sensor's ray count, the most one scan can return), and the
-//! scan buffer is allocated once with the ray count: no allocation per scan.
-//! Points are written straight from that buffer into the loaned sample.
+//! (default: the sensor's ray count), and the scan buffer is allocated once
+//! for the most points one scan can return (every ray, the spurious cap,
+//! the self returns): no allocation per scan. Points are written straight
+//! from that buffer into the loaned sample; the one allocation per cycle is
+//! iceoryx2's loan (`tests/no_alloc.rs`).
 //!
 //! # Stats file
 //! At a clean exit with `SEPF_STATS_DIR` set: `$SEPF_STATS_DIR/<id>.<pid>.json`
-//! with `id`, `pid`, `service`, `scenario`, `sensor` (`kind`, `rays`),
+//! with `id`, `pid`, `service`, `scenario`, `sensor` (`id`, `kind`, `rays`),
 //! `rate_hz`, `max_points`, `duration_s`, `received`/`lost`/`restarts` per
 //! topic, `clouds_published`, `rate_hz_measured`, `points_per_cloud`
 //! (`{mean, min, max}`), `clouds_truncated`, `points_truncated`,

@@ -87,12 +87,15 @@ pub struct Scan<'a> {
     pub stamp_taken_ns: u64,
     /// The pose it was taken from.
     pub pose: Pose,
+    /// The sensor's id (the cloud's `sensor_id`).
+    pub sensor_id: u32,
 }
 
 /// The simulated sensor of the service.
 #[derive(Debug)]
 pub struct SensorSim<'w> {
     sensor: Sensor,
+    sensor_id: u32,
     world: &'w World,
     cloud: Vec<Vec3>,
     max_points: usize,
@@ -100,19 +103,30 @@ pub struct SensorSim<'w> {
 }
 
 impl<'w> SensorSim<'w> {
-    /// The scenario's sensor in its world, starting at its start pose;
-    /// clouds are cut to `max_points` (`None`: the sensor's ray count, the
-    /// most a scan can return).
+    /// The scenario's sensor `sensor_id` (its position in
+    /// `scenario.sensors`) in its world, starting at its start pose; clouds
+    /// are cut to `max_points` (`None`: the sensor's ray count, the most a
+    /// scan can return). Noise and dropout draw from the spec's `seed`, as
+    /// in the lockstep runner without `--seed`.
+    ///
+    /// # Panics
+    /// If `sensor_id` is not a sensor of the scenario (the config checks
+    /// it first).
     pub fn new(
         scenario: &'w Scenario,
+        sensor_id: u32,
         max_points: Option<usize>,
     ) -> Result<Self, sepf_sim::world::SpecError> {
-        let sensor = Sensor::from_spec(&scenario.sensor)?;
+        let spec = &scenario.sensors[sensor_id as usize];
+        let sensor = Sensor::from_spec(spec)?;
         let rays = sensor.ray_count();
         Ok(Self {
-            cloud: Vec::with_capacity(rays),
+            // Every ray, the spurious returns and the self returns: a scan
+            // never grows it.
+            cloud: Vec::with_capacity(sensor.max_points()),
             max_points: max_points.unwrap_or(rays),
             sensor,
+            sensor_id,
             world: &scenario.world,
             pose: Pose {
                 position: scenario.vehicle.start,
@@ -126,6 +140,12 @@ impl<'w> SensorSim<'w> {
     /// The sensor (ray count, spec).
     pub fn sensor(&self) -> &Sensor {
         &self.sensor
+    }
+
+    /// The sensor's id: its position in the scenario's sensors, the clouds'
+    /// `sensor_id`.
+    pub fn sensor_id(&self) -> u32 {
+        self.sensor_id
     }
 
     /// The largest cloud published.
@@ -146,7 +166,8 @@ impl<'w> SensorSim<'w> {
     }
 
     /// Scans from the current pose at `now_ns` (the stamp when the pose is
-    /// the start pose). No allocation: the buffer was sized to the ray count.
+    /// the start pose). No allocation: the buffer was sized for the most
+    /// points a scan gives (rays, spurious returns, self returns).
     pub fn scan(&mut self, now_ns: u64) -> Scan<'_> {
         self.sensor.scan(
             self.world,
@@ -164,6 +185,7 @@ impl<'w> SensorSim<'w> {
             truncated: self.cloud.len() - n,
             stamp_taken_ns,
             pose: self.pose,
+            sensor_id: self.sensor_id,
         }
     }
 }
@@ -186,7 +208,7 @@ mod tests {
     #[test]
     fn scans_equal_a_direct_scan_from_the_same_pose() {
         let s = load_scenario_arg("builtin:head_on").unwrap();
-        let mut sim = SensorSim::new(&s, None).unwrap();
+        let mut sim = SensorSim::new(&s, 0, None).unwrap();
         assert_eq!(sim.max_points(), 180 * 15);
         let mut direct = Sensor::from_spec(&s.sensor).unwrap();
         let mut expect = Vec::new();
@@ -222,9 +244,36 @@ mod tests {
     }
 
     #[test]
+    fn the_buffer_holds_spurious_and_self_returns_too() {
+        // A lidar with spurious and self returns inside a closed room: every
+        // ray hits, the fullest cloud there is.
+        let text = include_str!("../tests/fixtures/boxed_room.toml");
+        let s =
+            Scenario::from_toml_str(text, "boxed_room.toml", std::path::Path::new(".")).unwrap();
+        let mut sim = SensorSim::new(&s, 0, None).unwrap();
+        let rays = sim.sensor().ray_count();
+        assert_eq!(sim.sensor().max_points(), rays + 64 + 2);
+        let capacity = sim.cloud.capacity();
+        assert!(capacity >= sim.sensor().max_points());
+        let mut most = 0;
+        for k in 0..20 {
+            sim.set_state(&state_at([k as f64 * 0.05, 0.0, 1.5], 0.0, 1))
+                .unwrap();
+            sim.scan(2);
+            // The whole scan (the cloud published is cut to max_points).
+            most = most.max(sim.cloud.len());
+        }
+        assert!(
+            most > rays,
+            "every ray and more: {most} points of {rays} rays"
+        );
+        assert_eq!(sim.cloud.capacity(), capacity, "no reallocation");
+    }
+
+    #[test]
     fn clouds_are_cut_to_max_points() {
         let s = load_scenario_arg("builtin:head_on").unwrap();
-        let mut sim = SensorSim::new(&s, Some(100)).unwrap();
+        let mut sim = SensorSim::new(&s, 0, Some(100)).unwrap();
         sim.set_state(&state_at([10.0, 0.0, 1.5], 0.0, 1)).unwrap();
         let scan = sim.scan(2);
         assert_eq!(scan.points.len(), 100);
@@ -234,7 +283,7 @@ mod tests {
     #[test]
     fn a_broken_state_keeps_the_previous_pose() {
         let s = load_scenario_arg("builtin:head_on").unwrap();
-        let mut sim = SensorSim::new(&s, None).unwrap();
+        let mut sim = SensorSim::new(&s, 0, None).unwrap();
         sim.set_state(&state_at([1.0, 2.0, 3.0], 0.0, 5)).unwrap();
         let mut bad = state_at([f64::NAN, 0.0, 0.0], 0.0, 6);
         assert_eq!(sim.set_state(&bad), Err(PoseError::NonFinite));

@@ -129,12 +129,11 @@ pub struct SensorLoop<'s> {
 impl<'s> SensorLoop<'s> {
     /// The sensor of `config`, at the scenario's start pose.
     pub fn new(config: &'s Config) -> Result<Self, ServiceError> {
-        let sim = SensorSim::new(&config.scenario, Some(config.max_points)).map_err(|source| {
-            ServiceError::Sensor {
+        let sim = SensorSim::new(&config.scenario, config.sensor_id, Some(config.max_points))
+            .map_err(|source| ServiceError::Sensor {
                 scenario: config.scenario_arg.clone(),
                 source,
-            }
-        })?;
+            })?;
         Ok(Self {
             sim,
             period: Duration::from_secs_f64(1.0 / config.rate_hz),
@@ -211,7 +210,7 @@ impl<'s> SensorLoop<'s> {
         }
         let header = CloudHeader {
             stamp_taken_ns: scan.stamp_taken_ns,
-            sensor_id: 0,
+            sensor_id: scan.sensor_id,
             frame: FRAME_BODY_FLU,
             ..Default::default()
         };
@@ -337,12 +336,14 @@ fn log_start(config: &Config, sensor: &SensorLoop<'_>) {
     let scenario = &config.scenario;
     let spec = sensor.sim.sensor().spec();
     tracing::info!(
-        "started: domain {} id {} scenario {} ({}) sensor {:?} {} rays, range {} m, {} Hz, \
-         max {} points ({} obstacles)",
+        "started: domain {} id {} scenario {} ({}) sensor {} of {}: {:?} {} rays, range {} m, \
+         {} Hz, max {} points ({} obstacles)",
         config.identity.domain,
         config.identity.id,
         config.scenario_arg,
         scenario.name,
+        config.sensor_id,
+        scenario.sensors.len(),
         spec.kind,
         sensor.sim.sensor().ray_count(),
         spec.range_m,
@@ -371,7 +372,7 @@ fn stats_json(
         "pid": std::process::id(),
         "service": SERVICE,
         "scenario": config.scenario.name,
-        "sensor": {"kind": format!("{:?}", sensor.sim.sensor().spec().kind).to_lowercase(), "rays": sensor.sim.sensor().ray_count()},
+        "sensor": {"id": config.sensor_id, "kind": format!("{:?}", sensor.sim.sensor().spec().kind).to_lowercase(), "rays": sensor.sim.sensor().ray_count()},
         "rate_hz": config.rate_hz,
         "max_points": config.max_points,
         "duration_s": duration_s,

@@ -22,9 +22,9 @@ use plotters::prelude::*;
 use sepf_msgs::{ReferenceStatus, VehicleState, VelocityReference, NO_SEQ};
 use serde_json::Value;
 
-use crate::flight::{self, FlightInfo, Recorded, StepDiff};
+use crate::flight_data::{self, FlightInfo, Recorded, StepDiff};
 use crate::plot::{
-    equal_aspect, legend_box, pe, widen, CA_COLOR, CMD_COLOR, REF_COLOR, TRAJ_COLOR,
+    equal_aspect, legend_box, pe, widen, Chart, CA_COLOR, CMD_COLOR, REF_COLOR, TRAJ_COLOR,
 };
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
@@ -481,8 +481,8 @@ type Skipped = (String, String);
 
 /// `sepf flight report`: the figures and `index.html` in `out`.
 pub fn report(file: &Path, out: &Path) -> Result<(), String> {
-    let info = flight::info(file).map_err(|e| e.to_string())?;
-    let rec = flight::read_recorded(file).map_err(|e| e.to_string())?;
+    let info = flight_data::info(file).map_err(|e| e.to_string())?;
+    let rec = flight_data::read_recorded(file).map_err(|e| e.to_string())?;
     let count = |topic: &str| info.topics.get(topic).map_or(0, |t| t.count);
     if info.topics.values().all(|t| t.count == 0) {
         return Err(format!(
@@ -556,59 +556,15 @@ fn path_figure(f: &Flight<'_>, path: &Path) -> Result<Result<Figure, String>, St
         .map(|s| (s.position[0] as f32, s.position[1] as f32))
         .filter(|p| p.0.is_finite() && p.1.is_finite())
         .collect();
-    // Every cloud occurrence, in the order recorded.
-    let mut clouds: Vec<&(u64, sepf_msgs::CloudHeader, Vec<Vec3>)> =
-        f.rec.clouds.values().flatten().collect();
-    clouds.sort_by_key(|c| c.0);
-    let total: usize = clouds.iter().map(|c| c.2.len()).sum();
-    let every = total.div_ceil(MAX_CLOUD_POINTS).max(1);
-    // A fixed pseudo-random pick of one in `every` (a plain stride would
-    // keep the same rays of every scan).
-    let keep = |i: usize| {
-        let mut x = (i as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
-        x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (x ^ (x >> 31)).is_multiple_of(every as u64)
-    };
-    let mut points: Vec<Vec3> = Vec::new();
-    let mut index = 0usize;
-    for (_, header, pts) in clouds {
-        let Some(pose) = f.state_at(header.stamp_taken_ns) else {
-            index += pts.len();
-            continue;
-        };
-        let q = DQuat::from_array(pose.orientation.map(f64::from));
-        let q = if q.is_finite() && q.length() > 0.5 {
-            q.normalize()
-        } else {
-            DQuat::IDENTITY
-        };
-        let origin = DVec3::from_array(pose.position);
-        for p in pts {
-            index += 1;
-            if !keep(index - 1) || !p.is_finite() {
-                continue;
-            }
-            let w = origin + q * p.as_dvec3();
-            points.push(w.as_vec3());
-        }
-    }
+    let cloud = WorldPoints::of(f);
+    let points = &cloud.points;
     let (zlo, zhi) = value_range(points.iter().map(|p| p.z));
-    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-    for p in track
-        .iter()
-        .map(|&(x, y)| Vec3::new(x, y, 0.0))
-        .chain(points.iter().copied())
-    {
-        lo = lo.min(p);
-        hi = hi.max(p);
-    }
-    let xr = widen(lo.x - 0.5, hi.x + 0.5, 4.0);
-    let yr = widen(lo.y - 0.5, hi.y + 0.5, 4.0);
+    let (xr, yr) = top_view_extent(&track, points);
     let h = (((WIDTH - 90) as f32 * (yr.1 - yr.0) / (xr.1 - xr.0)) as u32 + 110).clamp(400, 1100);
     let root = SVGBackend::new(path, (WIDTH, h)).into_drawing_area();
     root.fill(&WHITE).map_err(pe)?;
     let (xr, yr) = equal_aspect(xr, yr, &root, 40, 50, 30);
+    let total = cloud.total;
     let caption = format!(
         "top view, world ENU: path and {} of {total} cloud points (world frame, pose nearest the scan), coloured by height",
         points.len()
@@ -627,9 +583,112 @@ fn path_figure(f: &Flight<'_>, path: &Path) -> Result<Result<Figure, String>, St
         .light_line_style(RGBColor(246, 246, 246))
         .draw()
         .map_err(pe)?;
+    draw_points_by_height(&mut chart, points, (zlo, zhi), (xr, yr))?;
+    draw_track(&mut chart, &track)?;
+    legend_box(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    root.present().map_err(pe)?;
+    Ok(Ok(Figure {
+        file: "path.svg".into(),
+        title: "Path from above".into(),
+        about: format!(
+            "The vehicle/state positions (x east, y north), and {} of the {total} recorded cloud points \
+             (a fixed pseudo-random one in {}), each turned into the world frame with the vehicle \
+             pose whose stamp_taken_ns is nearest the cloud's, coloured by height (z from {zlo:.1} to {zhi:.1} m).",
+            points.len(),
+            cloud.every,
+        ),
+    }))
+}
+
+/// The recorded clouds' points in the world frame, thinned to about
+/// [`MAX_CLOUD_POINTS`] so the SVG stays small.
+struct WorldPoints {
+    /// The points kept, world ENU, m.
+    points: Vec<Vec3>,
+    /// Points in every recorded cloud.
+    total: usize,
+    /// One point in `every` is kept.
+    every: usize,
+}
+
+impl WorldPoints {
+    /// Every cloud occurrence in the order recorded, each point turned into
+    /// the world frame with the vehicle pose nearest the cloud's
+    /// `stamp_taken_ns` (a cloud without one is skipped), keeping a fixed
+    /// pseudo-random one in `every`: a plain stride would keep the same
+    /// rays of every scan.
+    fn of(f: &Flight<'_>) -> Self {
+        let mut clouds: Vec<&(u64, sepf_msgs::CloudHeader, Vec<Vec3>)> =
+            f.rec.clouds.values().flatten().collect();
+        clouds.sort_by_key(|c| c.0);
+        let total: usize = clouds.iter().map(|c| c.2.len()).sum();
+        let every = total.div_ceil(MAX_CLOUD_POINTS).max(1);
+        let keep = |i: usize| {
+            let mut x = (i as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            (x ^ (x >> 31)).is_multiple_of(every as u64)
+        };
+        let mut points: Vec<Vec3> = Vec::new();
+        let mut index = 0usize;
+        for (_, header, pts) in clouds {
+            let Some(pose) = f.state_at(header.stamp_taken_ns) else {
+                index += pts.len();
+                continue;
+            };
+            let q = DQuat::from_array(pose.orientation.map(f64::from));
+            let q = if q.is_finite() && q.length() > 0.5 {
+                q.normalize()
+            } else {
+                DQuat::IDENTITY
+            };
+            let origin = DVec3::from_array(pose.position);
+            for p in pts {
+                index += 1;
+                if !keep(index - 1) || !p.is_finite() {
+                    continue;
+                }
+                let w = origin + q * p.as_dvec3();
+                points.push(w.as_vec3());
+            }
+        }
+        Self {
+            points,
+            total,
+            every,
+        }
+    }
+}
+
+/// The x and y ranges holding the track and the points, with half a metre
+/// of margin and at least 4 m wide.
+fn top_view_extent(track: &[(f32, f32)], points: &[Vec3]) -> ((f32, f32), (f32, f32)) {
+    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    for p in track
+        .iter()
+        .map(|&(x, y)| Vec3::new(x, y, 0.0))
+        .chain(points.iter().copied())
+    {
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    (
+        widen(lo.x - 0.5, hi.x + 0.5, 4.0),
+        widen(lo.y - 0.5, hi.y + 0.5, 4.0),
+    )
+}
+
+/// The points inside the chart's `(xr, yr)`, coloured by height on
+/// `(zlo, zhi)` and drawn low ones first, so what is at flight height is
+/// on top; with five legend entries for the colour scale.
+fn draw_points_by_height(
+    chart: &mut Chart<'_, '_>,
+    points: &[Vec3],
+    (zlo, zhi): (f32, f32),
+    (xr, yr): ((f32, f32), (f32, f32)),
+) -> Result<(), String> {
     let k = |z: f32| (z - zlo) / (zhi - zlo);
     let inside = |p: &Vec3| p.x >= xr.0 && p.x <= xr.1 && p.y >= yr.0 && p.y <= yr.1;
-    // Low points first, so what is at flight height is drawn on top.
     let mut sorted: Vec<&Vec3> = points.iter().filter(|p| inside(p)).collect();
     sorted.sort_by(|a, b| a.z.total_cmp(&b.z));
     chart
@@ -648,10 +707,16 @@ fn path_figure(f: &Flight<'_>, path: &Path) -> Result<Result<Figure, String>, St
             .label(format!("cloud point at z ≈ {z:.1} m"))
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
     }
+    Ok(())
+}
+
+/// The path as a line (decimated to [`MAX_LINE_POINTS`]), its start and
+/// its end.
+fn draw_track(chart: &mut Chart<'_, '_>, track: &[(f32, f32)]) -> Result<(), String> {
     let track_style = TRAJ_COLOR.stroke_width(2);
     chart
         .draw_series(LineSeries::new(
-            decimate(track.clone(), MAX_LINE_POINTS),
+            decimate(track.to_vec(), MAX_LINE_POINTS),
             track_style,
         ))
         .map_err(pe)?
@@ -671,18 +736,7 @@ fn path_figure(f: &Flight<'_>, path: &Path) -> Result<Result<Figure, String>, St
             .label("end")
             .legend(move |(x, y)| Circle::new((x + 10, y), 5, end));
     }
-    legend_box(&mut chart, SeriesLabelPosition::UpperLeft)?;
-    root.present().map_err(pe)?;
-    Ok(Ok(Figure {
-        file: "path.svg".into(),
-        title: "Path from above".into(),
-        about: format!(
-            "The vehicle/state positions (x east, y north), and {} of the {total} recorded cloud points \
-             (a fixed pseudo-random one in {every}), each turned into the world frame with the vehicle \
-             pose whose stamp_taken_ns is nearest the cloud's, coloured by height (z from {zlo:.1} to {zhi:.1} m).",
-            points.len()
-        ),
-    }))
+    Ok(())
 }
 
 /// Speed over time; the ground-truth clearance and the nearest point.

@@ -7,11 +7,13 @@ use std::process::ExitCode;
 
 mod eval;
 mod flight;
+mod flight_data;
 mod flight_plot;
 mod plot;
 mod recording;
 mod scenario_cmd;
 mod scenario_record;
+mod scenario_sensors;
 mod services;
 mod up;
 

@@ -185,6 +185,9 @@ pub enum ScenarioCmd {
     /// Every rule (and no filter) on the suite and on Monte Carlo episodes:
     /// a Markdown table.
     Compare(CompareArgs),
+    /// A scenario's sensors as the filter's `--sensor` declarations (one
+    /// line each), for a stack with one sepf-sensor-sim per sensor.
+    Sensors(crate::scenario_sensors::SensorsArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -307,6 +310,7 @@ pub fn run(cmd: ScenarioCmd) -> ExitCode {
         ScenarioCmd::Random(a) => (a.threads, Box::new(move || run_random(a)) as Job),
         ScenarioCmd::Merge(a) => (1, Box::new(move || run_merge(a)) as Job),
         ScenarioCmd::Compare(a) => (a.threads, Box::new(move || run_compare(a)) as Job),
+        ScenarioCmd::Sensors(a) => return crate::scenario_sensors::run(a),
     };
     let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
         Ok(p) => p,
@@ -386,6 +390,9 @@ where
         .collect()
 }
 
+/// `sepf scenario run`: every scenario in parallel (recorded with
+/// `--record`), the plots, the table and the JSON report. Exit 0 when every
+/// status is as expected, 1 otherwise, 2 on an error.
 fn run_files(a: RunArgs) -> ExitCode {
     let scenarios = match load_all(&a.files) {
         Ok(s) => s,
@@ -396,34 +403,51 @@ fn run_files(a: RunArgs) -> ExitCode {
             return fail(&format!("{}: cannot create: {e}", dir.display()));
         }
     }
+    let stems = crate::scenario_record::unique_stems(&scenarios);
+    let runs = match run_all(&a, &scenarios, &stems) {
+        Ok(runs) => runs,
+        Err(e) => return fail(&e),
+    };
+    if let (Some(dir), false) = (&a.record, a.quiet) {
+        eprintln!(
+            "recorded {} scenarios into {} (open a file in Foxglove; layout deploy/foxglove/sepf-layout.json)",
+            runs.len(),
+            dir.display()
+        );
+    }
+    if let Some(dir) = &a.plot {
+        if let Err(e) = write_plots(dir, &scenarios, &runs, &stems) {
+            return fail(&e);
+        }
+    }
+    let results: Vec<ScenarioResult> = runs.into_iter().map(|r| r.result).collect();
+    if let Err(e) = report_results(&results, a.json.as_deref()) {
+        return fail(&e);
+    }
+    if results.iter().all(|r| r.status.is_ok()) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
+/// Runs every scenario on the pool, in input order (with `--record`: each
+/// into its file named by `stems`), saying progress on stderr unless
+/// `--quiet` or a single scenario. The trajectories are kept only for
+/// `--plot`. A recording that failed fails the whole run, its errors
+/// joined.
+fn run_all(a: &RunArgs, scenarios: &[Scenario], stems: &[String]) -> Result<Vec<Run>, String> {
     let opts = Rule::options(a.aggregate, a.seed);
     let show_progress = !a.quiet && scenarios.len() > 1;
     let keep_trajectory = a.plot.is_some();
-    let stems = crate::scenario_record::unique_stems(&scenarios);
-    let jobs: Vec<(&Scenario, &String)> = scenarios.iter().zip(&stems).collect();
+    let jobs: Vec<(&Scenario, &String)> = scenarios.iter().zip(stems).collect();
     let record_errors = std::sync::Mutex::new(Vec::new());
     let runs: Vec<Run> = par_run(
         &jobs,
         |(s, stem)| {
             let mut run = match &a.record {
                 None => simulate(s, &opts),
-                Some(dir) => {
-                    let path = crate::scenario_record::record_path(dir, stem);
-                    let params = sepf_sim::effective_params(s, &opts);
-                    match crate::scenario_record::ScenarioRecorder::create(&path, s, &params) {
-                        Ok(mut recorder) => {
-                            let run = sepf_sim::simulate_observed(s, &opts, &mut recorder);
-                            if let Err(e) = recorder.finish() {
-                                record_errors.lock().unwrap().push(e);
-                            }
-                            run
-                        }
-                        Err(e) => {
-                            record_errors.lock().unwrap().push(e);
-                            simulate(s, &opts)
-                        }
-                    }
-                }
+                Some(dir) => simulate_recorded(s, &opts, dir, stem, &record_errors),
             };
             if !keep_trajectory {
                 run.trajectory = Vec::new();
@@ -440,62 +464,88 @@ fn run_files(a: RunArgs) -> ExitCode {
             }
         },
     );
-
     let record_errors = record_errors.into_inner().unwrap_or_default();
-    if !record_errors.is_empty() {
-        return fail(&record_errors.join("; "));
+    if record_errors.is_empty() {
+        Ok(runs)
+    } else {
+        Err(record_errors.join("; "))
     }
-    if let (Some(dir), false) = (&a.record, a.quiet) {
-        eprintln!(
-            "recorded {} scenarios into {} (open a file in Foxglove; layout deploy/foxglove/sepf-layout.json)",
-            runs.len(),
-            dir.display()
-        );
-    }
-    if let Some(dir) = &a.plot {
-        for ((s, r), stem) in scenarios.iter().zip(&runs).zip(&stems) {
-            let path = dir.join(format!("{stem}.svg"));
-            if let Err(e) = plot::scenario_svg(s, r, &path) {
-                return fail(&format!("{}: {e}", path.display()));
+}
+
+/// Runs `s` recording it into `dir` (its file named by `stem`); a file
+/// that cannot be created or finished adds its error to `errors` (the run
+/// itself still counts: without a file it is simulated unrecorded).
+fn simulate_recorded(
+    s: &Scenario,
+    opts: &RunOptions,
+    dir: &Path,
+    stem: &str,
+    errors: &std::sync::Mutex<Vec<String>>,
+) -> Run {
+    let path = crate::scenario_record::record_path(dir, stem);
+    let params = sepf_sim::effective_params(s, opts);
+    match crate::scenario_record::ScenarioRecorder::create(&path, s, &params) {
+        Ok(mut recorder) => {
+            let run = sepf_sim::simulate_observed(s, opts, &mut recorder);
+            if let Err(e) = recorder.finish() {
+                errors.lock().unwrap().push(e);
             }
+            run
+        }
+        Err(e) => {
+            errors.lock().unwrap().push(e);
+            simulate(s, opts)
         }
     }
+}
 
-    let results: Vec<ScenarioResult> = runs.into_iter().map(|r| r.result).collect();
-    let summary = RunSummary {
-        total: results.len(),
-        passed: results.iter().filter(|r| r.passed).count(),
-        collisions: results.iter().filter(|r| r.collided).count(),
-        expected_failures: results
-            .iter()
-            .filter(|r| r.status == Status::ExpectedFailure)
-            .count(),
-        unexpected_passes: results
-            .iter()
-            .filter(|r| r.status == Status::UnexpectedPass)
-            .count(),
-    };
-    let table = run_table(&results, &summary);
-    let json_to_stdout = a.json.as_deref() == Some(Path::new("-"));
-    if json_to_stdout {
+/// One SVG per run into `dir`, named by `stems`; the first that cannot be
+/// drawn stops, naming its file.
+fn write_plots(
+    dir: &Path,
+    scenarios: &[Scenario],
+    runs: &[Run],
+    stems: &[String],
+) -> Result<(), String> {
+    for ((s, r), stem) in scenarios.iter().zip(runs).zip(stems) {
+        let path = dir.join(format!("{stem}.svg"));
+        plot::scenario_svg(s, r, &path).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The results table (on stdout, or stderr when the JSON goes to stdout)
+/// and, with `--json`, the JSON report.
+fn report_results(results: &[ScenarioResult], json: Option<&Path>) -> Result<(), String> {
+    let summary = RunSummary::of(results);
+    let table = run_table(results, &summary);
+    if json == Some(Path::new("-")) {
         eprint!("{table}");
     } else {
         print!("{table}");
     }
-    if let Some(path) = &a.json {
+    if let Some(path) = json {
         let doc = RunReport {
-            scenarios: &results,
+            scenarios: results,
             summary,
         };
         let text = serde_json::to_string_pretty(&doc).expect("results serialise");
-        if let Err(e) = write_out(path, &text) {
-            return fail(&e);
-        }
+        write_out(path, &text)?;
     }
-    if results.iter().all(|r| r.status.is_ok()) {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
+    Ok(())
+}
+
+impl RunSummary {
+    /// The counts of `results`.
+    fn of(results: &[ScenarioResult]) -> Self {
+        let count = |f: fn(&ScenarioResult) -> bool| results.iter().filter(|r| f(r)).count();
+        Self {
+            total: results.len(),
+            passed: count(|r| r.passed),
+            collisions: count(|r| r.collided),
+            expected_failures: count(|r| r.status == Status::ExpectedFailure),
+            unexpected_passes: count(|r| r.status == Status::UnexpectedPass),
+        }
     }
 }
 

@@ -37,6 +37,54 @@ pub(super) fn start(
     parent_pid: u32,
     take_terminal: bool,
 ) -> Result<(Child, Instant), (StartFailure, Instant)> {
+    let mut cmd = command(spec, program, lead_args, stack, opts);
+    let mut setup = ChildSetup::new(spec, parent_pid, take_terminal);
+    let steps = if setup.has_steps() {
+        StepPipe::new()
+    } else {
+        None
+    };
+    // Without the pipe (pipe2 failed: out of fds) a refused step cannot be
+    // told from a failed exec.
+    let steps_unknown = setup.has_steps() && steps.is_none();
+    setup.step_fd = steps
+        .as_ref()
+        .and_then(|s| s.write.as_ref())
+        .map_or(-1, AsRawFd::as_raw_fd);
+    // SAFETY: the closure runs between fork and exec, where
+    // `ChildSetup::in_child` is meant to run: it makes only
+    // async-signal-safe calls and allocates nothing (see there).
+    unsafe {
+        cmd.pre_exec(move || setup.in_child());
+    }
+    let now = Instant::now();
+    let spawned = cmd.spawn();
+    let step = steps.and_then(StepPipe::step);
+    match spawned {
+        Ok(mut child) => {
+            if let Some(out) = child.stdout.take() {
+                forward(&spec.id, out, opts.log.clone());
+            }
+            if let Some(err) = child.stderr.take() {
+                forward(&spec.id, err, opts.log.clone());
+            }
+            Ok((child, now))
+        }
+        Err(e) => Err((start_failure(spec, program, step, steps_unknown, &e), now)),
+    }
+}
+
+/// The command of `spec`: `program`, `lead_args` then the spec's own, its
+/// `cwd`, the supervisor's then the spec's environment and the stack's
+/// `SEPF_*` variables; stderr piped to the log, and stdin/stdout the
+/// terminal's for a `tty = true` process, else none and piped.
+fn command(
+    spec: &ProcessSpec,
+    program: &Path,
+    lead_args: &[String],
+    stack: &Stack,
+    opts: &Options,
+) -> Command {
     let mut cmd = Command::new(program);
     cmd.args(lead_args)
         .args(&spec.args)
@@ -52,35 +100,64 @@ pub(super) fn start(
     } else {
         cmd.stdin(Stdio::null()).stdout(Stdio::piped());
     }
-    let ppid = parent_pid as libc::pid_t;
-    // Scheduling and affinity, prepared here: nothing is allocated after fork.
-    let affinity = (!spec.cpus.is_empty()).then(|| cpu_set(&spec.cpus));
-    let sched = spec.sched.map(|s| {
-        (
-            s.policy.libc_policy(),
-            libc::sched_param {
-                sched_priority: s.priority,
-            },
-        )
-    });
-    let wants_steps = affinity.is_some() || sched.is_some();
-    let steps = if wants_steps { StepPipe::new() } else { None };
-    // Without the pipe (pipe2 failed: out of fds) a refused step cannot be
-    // told from a failed exec.
-    let steps_unknown = wants_steps && steps.is_none();
-    let step_fd = steps
-        .as_ref()
-        .and_then(|s| s.write.as_ref())
-        .map_or(-1, AsRawFd::as_raw_fd);
-    // SAFETY: between fork and exec only async-signal-safe calls (setpgid,
-    // tcsetpgrp, pthread_sigmask, prctl, getppid, _exit, sched_setaffinity,
-    // sched_getaffinity, sched_setscheduler, write), no allocation: the
-    // cpu_set_t and sched_param are copies made before fork, and an
-    // io::Error from a raw errno allocates nothing.
-    unsafe {
-        cmd.pre_exec(move || {
+    cmd
+}
+
+/// What the child does between fork and exec, prepared in the supervisor:
+/// nothing is allocated after fork, so the `cpu_set_t` and `sched_param`
+/// are made here and copied into the child.
+struct ChildSetup {
+    /// The supervisor's pid: a child whose parent is another has outlived it.
+    ppid: libc::pid_t,
+    take_terminal: bool,
+    /// The `cpus` to run on.
+    affinity: Option<libc::cpu_set_t>,
+    /// The `sched` policy and priority.
+    sched: Option<(libc::c_int, libc::sched_param)>,
+    /// The write end of the [`StepPipe`] (-1: none).
+    step_fd: libc::c_int,
+}
+
+impl ChildSetup {
+    /// `spec`'s `cpus` and `sched`, the supervisor being `parent_pid`; no
+    /// step pipe yet.
+    fn new(spec: &ProcessSpec, parent_pid: u32, take_terminal: bool) -> Self {
+        Self {
+            ppid: parent_pid as libc::pid_t,
+            take_terminal,
+            affinity: (!spec.cpus.is_empty()).then(|| cpu_set(&spec.cpus)),
+            sched: spec.sched.map(|s| {
+                (
+                    s.policy.libc_policy(),
+                    libc::sched_param {
+                        sched_priority: s.priority,
+                    },
+                )
+            }),
+            step_fd: -1,
+        }
+    }
+
+    /// Whether the child applies a step that can fail (`cpus` or `sched`),
+    /// which the [`StepPipe`] then names.
+    fn has_steps(&self) -> bool {
+        self.affinity.is_some() || self.sched.is_some()
+    }
+
+    /// In the child: its own process group (and the terminal's foreground
+    /// when it takes it), death with the supervisor, then its affinity and
+    /// scheduling. A refused step is named on the step pipe and fails the
+    /// spawn with its errno.
+    ///
+    /// # Safety
+    /// Only between fork and exec (`Command::pre_exec`).
+    unsafe fn in_child(&self) -> std::io::Result<()> {
+        // SAFETY: setpgid, getpid, tcsetpgrp and pthread_sigmask (in
+        // give_terminal), prctl, getppid and _exit are async-signal-safe
+        // and touch no Rust memory.
+        unsafe {
             libc::setpgid(0, 0);
-            if take_terminal {
+            if self.take_terminal {
                 // Foreground before exec, so the program may set the
                 // terminal up at once (no SIGTTOU/SIGTTIN).
                 give_terminal(libc::getpid());
@@ -93,77 +170,91 @@ pub(super) fn start(
                 0,
             );
             // The supervisor died before prctl took effect: do not outlive it.
-            if libc::getppid() != ppid {
+            if libc::getppid() != self.ppid {
                 libc::_exit(1);
             }
-            // The step that failed goes to the supervisor on the pipe, the
-            // errno through spawn's own error.
-            let fail = |step: u8, err: std::io::Error| {
-                libc::write(step_fd, (&step as *const u8).cast(), 1);
-                Err(err)
-            };
-            if let Some(set) = &affinity {
-                let size = std::mem::size_of::<libc::cpu_set_t>();
-                if libc::sched_setaffinity(0, size, set) != 0 {
-                    return fail(STEP_AFFINITY, std::io::Error::last_os_error());
-                }
-                // The kernel silently drops offline CPUs and those outside
-                // the cpuset: refuse rather than run elsewhere than asked.
-                let mut got: libc::cpu_set_t = std::mem::zeroed();
-                if libc::sched_getaffinity(0, size, &mut got) == 0 && !libc::CPU_EQUAL(&got, set) {
-                    return fail(
-                        STEP_AFFINITY_NARROWED,
-                        std::io::Error::from_raw_os_error(libc::EINVAL),
-                    );
-                }
-            }
-            if let Some((policy, param)) = &sched {
-                if libc::sched_setscheduler(0, *policy, param) != 0 {
-                    return fail(STEP_SCHED, std::io::Error::last_os_error());
-                }
-            }
-            Ok(())
-        });
-    }
-    let now = Instant::now();
-    let spawned = cmd.spawn();
-    let step = steps.and_then(StepPipe::step);
-    match spawned {
-        Ok(mut child) => {
-            if let Some(out) = child.stdout.take() {
-                forward(&spec.id, out, opts.log.clone());
-            }
-            if let Some(err) = child.stderr.take() {
-                forward(&spec.id, err, opts.log.clone());
-            }
-            Ok((child, now))
         }
-        Err(e) => {
-            // The child chdirs to `cwd` before exec: its errors come back
-            // the same way as exec's.
-            let cwd_missing = !spec.cwd.is_dir();
-            let why = match step {
-                Some(step) => apply_failure(spec, step, &e),
-                None if cwd_missing => format!(
-                    "cwd {}: {e}; the working directory is missing or not a directory",
-                    spec.cwd.display()
-                ),
-                None if steps_unknown => format!(
-                    "exec {}, or its sched/cpus (the pipe that tells which could not be \
+        if let Some(set) = &self.affinity {
+            self.apply_affinity(set)?;
+        }
+        if let Some((policy, param)) = &self.sched {
+            // SAFETY: sched_setscheduler is async-signal-safe; `param` is a
+            // valid sched_param copied in before fork.
+            if unsafe { libc::sched_setscheduler(0, *policy, param) } != 0 {
+                return self.fail(STEP_SCHED, std::io::Error::last_os_error());
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs the child on `set`, refusing when the kernel silently dropped
+    /// some of it (offline CPUs, or outside the cpuset) rather than running
+    /// elsewhere than asked. Between fork and exec.
+    fn apply_affinity(&self, set: &libc::cpu_set_t) -> std::io::Result<()> {
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        // SAFETY: sched_setaffinity and sched_getaffinity are
+        // async-signal-safe and read/write `size` bytes of the cpu_set_t
+        // they are given; a zeroed cpu_set_t is a valid (empty) set.
+        unsafe {
+            if libc::sched_setaffinity(0, size, set) != 0 {
+                return self.fail(STEP_AFFINITY, std::io::Error::last_os_error());
+            }
+            let mut got: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, size, &mut got) == 0 && !libc::CPU_EQUAL(&got, set) {
+                return self.fail(
+                    STEP_AFFINITY_NARROWED,
+                    std::io::Error::from_raw_os_error(libc::EINVAL),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The step that failed goes to the supervisor on the pipe, the errno
+    /// through spawn's own error (an io::Error from a raw errno allocates
+    /// nothing). Between fork and exec.
+    fn fail(&self, step: u8, err: std::io::Error) -> std::io::Result<()> {
+        // SAFETY: write is async-signal-safe; it reads one byte of `step`
+        // (a bad fd, -1 without a pipe, only fails the call).
+        unsafe { libc::write(self.step_fd, (&step as *const u8).cast(), 1) };
+        Err(err)
+    }
+}
+
+/// Why the spawn failed, in words a user can act on: the `sched`/`cpus`
+/// step the child reported, else a missing `cwd`, an unknown step (no pipe),
+/// a missing `#!` interpreter, or exec's own error. Permanent when a retry
+/// would fail the same way.
+fn start_failure(
+    spec: &ProcessSpec,
+    program: &Path,
+    step: Option<u8>,
+    steps_unknown: bool,
+    e: &std::io::Error,
+) -> StartFailure {
+    // The child chdirs to `cwd` before exec: its errors come back the same
+    // way as exec's.
+    let cwd_missing = !spec.cwd.is_dir();
+    let why = match step {
+        Some(step) => apply_failure(spec, step, e),
+        None if cwd_missing => format!(
+            "cwd {}: {e}; the working directory is missing or not a directory",
+            spec.cwd.display()
+        ),
+        None if steps_unknown => format!(
+            "exec {}, or its sched/cpus (the pipe that tells which could not be \
              made): {e}",
-                    program.display()
-                ),
-                None if e.raw_os_error() == Some(libc::ENOENT) && program.exists() => format!(
-                    "exec {}: {e}; the program is there, so the interpreter on its `#!` line \
+            program.display()
+        ),
+        None if e.raw_os_error() == Some(libc::ENOENT) && program.exists() => format!(
+            "exec {}: {e}; the program is there, so the interpreter on its `#!` line \
              (or its ELF loader) is missing",
-                    program.display()
-                ),
-                None => format!("exec {}: {e}", program.display()),
-            };
-            let permanent = step.is_some() || (!cwd_missing && permanent_start_error(&e));
-            Err((StartFailure { why, permanent }, now))
-        }
-    }
+            program.display()
+        ),
+        None => format!("exec {}: {e}", program.display()),
+    };
+    let permanent = step.is_some() || (!cwd_missing && permanent_start_error(e));
+    StartFailure { why, permanent }
 }
 
 /// A start error a retry cannot mend: the program (or its script's
