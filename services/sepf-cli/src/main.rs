@@ -9,6 +9,7 @@ mod eval;
 mod flight;
 mod flight_data;
 mod flight_plot;
+mod link_proxy;
 mod plot;
 mod recording;
 mod scenario_cmd;
@@ -64,6 +65,9 @@ enum Command {
     /// Recordings of sepf-recorder (MCAP): what a flight holds.
     #[command(subcommand)]
     Flight(flight::FlightCmd),
+    /// A bad link between a ground station and a vehicle: a TCP proxy that
+    /// delays, jitters, loses and fades what it forwards.
+    LinkProxy(link_proxy::LinkProxyArgs),
 }
 
 fn main() -> ExitCode {
@@ -113,6 +117,7 @@ fn main() -> ExitCode {
         Command::Up(args) => up::up(args),
         Command::Validate(args) => up::validate(args),
         Command::Flight(cmd) => flight::run(cmd),
+        Command::LinkProxy(args) => link_proxy::run(args),
     }
 }
 

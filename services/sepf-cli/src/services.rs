@@ -1,6 +1,6 @@
 //! The service binaries behind one executable. `sepf` carries the four
 //! services, the recorded-cloud publisher `sepf-replay` and the flight
-//! recorder `sepf-recorder` (not the fault fixture, a test-only binary of
+//! recorder `sepf-recorder` and the ground-station link `sepf-bridge` (not the fault fixture, a test-only binary of
 //! `tests/`): for `bin = "sepf-filter"` (and the others) `sepf up` runs
 //! `sepf __service sepf-filter ARGS...`, which calls the very same library
 //! entry the service's own `main` calls; each is still its own process. So
@@ -16,13 +16,14 @@ use std::path::PathBuf;
 pub const SERVICE_ARG: &str = "__service";
 
 /// The services this binary carries.
-pub const SERVICES: [&str; 6] = [
+pub const SERVICES: [&str; 7] = [
     "sepf-dynamics",
     "sepf-sensor-sim",
     "sepf-filter",
     "sepf-operator",
     "sepf-replay",
     "sepf-recorder",
+    "sepf-bridge",
 ];
 
 /// The program (and leading arguments) that provides `bin`, if this binary
@@ -55,6 +56,7 @@ pub fn run_service(bin: &str, args: Vec<OsString>) -> i32 {
         }
         "sepf-replay" => sepf_replay::main_with(sepf_replay::Args::parse_from(argv)),
         "sepf-recorder" => sepf_recorder::main_with(sepf_recorder::Args::parse_from(argv)),
+        "sepf-bridge" => sepf_bridge::main_with(sepf_bridge::Args::parse_from(argv)),
         other => {
             eprintln!(
                 "sepf: `{other}` is not a service of this binary (have: {})",

@@ -1,0 +1,425 @@
+//! The pilot on another machine: two stacks on one host, each in its own
+//! domain as on two machines, joined only by `sepf-bridge` over Zenoh on
+//! loopback. The vehicle stack is the shipped `deploy/stacks/vehicle-remote.toml`;
+//! the ground stack is the shipped `ground-station.toml` with the scripted
+//! pilot of `demo_room` in place of the keyboard.
+//!
+//! Watched from outside, as a ground station and a flight reviewer would:
+//! a node in the vehicle's domain reads `filter/reference`, one in the
+//! ground's reads the telemetry republished there.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use sepf_msgs::{monotonic_ns, ReferenceStatus, VehicleState, VelocityReference};
+use sepf_node::NodeContext;
+use sepf_system_tests::{kill, repo_root, Domain, LiveUp};
+use serde_json::Value;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn shipped(name: &str) -> String {
+    std::fs::read_to_string(repo_root().join("deploy/stacks").join(name)).unwrap()
+}
+
+fn replaced(mut text: String, replace: &[(&str, &str)]) -> String {
+    for (from, to) in replace {
+        assert!(text.contains(from), "no {from:?} in the stack file");
+        text = text.replace(from, to);
+    }
+    text
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The ground stack: the shipped file, the scripted pilot instead of the
+/// keyboard, the bridge not restarted (a test kills it to cut the link).
+fn ground_stack(dir: &Path, endpoint: &str) -> PathBuf {
+    let text = replaced(
+        shipped("ground-station.toml"),
+        &[
+            ("tcp/127.0.0.1:7447", endpoint),
+            (
+                "args     = [\"--source\", \"keyboard\", \"--rate-hz\", \"50\"]\ntty      = true\ncritical = true",
+                "args     = [\"--scenario\", \"builtin:demo_room\", \"--loop\"]\ncritical = true",
+            ),
+            (
+                "bin      = \"sepf-bridge\"",
+                "bin      = \"sepf-bridge\"\nrestart  = { policy = \"never\" }",
+            ),
+            ("critical = true\n\n[[process]]\nid       = \"operator\"", "critical = false\n\n[[process]]\nid       = \"operator\""),
+        ],
+    );
+    write(dir, "ground.toml", &text)
+}
+
+/// Collects the vehicle's references (with their arrival) while `until`
+/// says go on, up to `timeout`.
+fn collect(
+    refs: &sepf_node::Subscriber<VelocityReference>,
+    timeout: Duration,
+    got: &mut Vec<(u64, VelocityReference)>,
+    mut until: impl FnMut(&[(u64, VelocityReference)]) -> bool,
+) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        let _ = refs.for_each(|r| got.push((r.received_ns, r.msg)));
+        if until(got) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+/// Braked by the filter's command timeout: no fresh command.
+fn no_command(r: &VelocityReference) -> bool {
+    r.status() == Ok(ReferenceStatus::NoCommand)
+}
+
+fn flying(r: &VelocityReference) -> bool {
+    r.status() == Ok(ReferenceStatus::Ok) && r.v_in.iter().any(|v| v.abs() > 1e-3)
+}
+
+fn stats_of(report: &Path, id: &str) -> Value {
+    let dir = report.join("stats");
+    for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+        let p = entry.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().to_string();
+        // `<id>.<pid>.json`, as the services write them.
+        if name.starts_with(&format!("{id}.")) && name.ends_with(".json") {
+            return serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        }
+    }
+    panic!("no stats file of {id} in {}", dir.display());
+}
+
+#[test]
+fn the_pilot_on_the_ground_flies_the_vehicle_and_a_cut_link_brakes_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let vehicle_dom = Domain::new("veh");
+    let ground_dom = Domain::new("gnd");
+    let vehicle_file = write(
+        tmp.path(),
+        "vehicle.toml",
+        &replaced(
+            shipped("vehicle-remote.toml"),
+            &[("tcp/127.0.0.1:7447", endpoint.as_str())],
+        ),
+    );
+    let ground_file = ground_stack(tmp.path(), &endpoint);
+
+    let mut vehicle = LiveUp::spawn(
+        Some(&vehicle_file),
+        &vehicle_dom,
+        &tmp.path().join("v"),
+        &[],
+    );
+    assert!(
+        vehicle.wait_ready(
+            &["dynamics", "sensor", "filter", "bridge"],
+            Duration::from_secs(60)
+        ),
+        "vehicle stack not ready:\n{}",
+        vehicle.log()
+    );
+    let watch = NodeContext::new(&vehicle_dom.name, "watch").unwrap();
+    let refs = watch.subscriber::<VelocityReference>().unwrap();
+
+    let mut ground = LiveUp::spawn(Some(&ground_file), &ground_dom, &tmp.path().join("g"), &[]);
+    assert!(
+        ground.wait_ready(&["bridge", "operator"], Duration::from_secs(60)),
+        "ground stack not ready:\n{}",
+        ground.log()
+    );
+    let ground_watch = NodeContext::new(&ground_dom.name, "watch").unwrap();
+    let ground_states = ground_watch.subscriber::<VehicleState>().unwrap();
+
+    // 1. The pilot's commands cross the link and the vehicle flies them.
+    let mut got = Vec::new();
+    let flew = collect(&refs, Duration::from_secs(60), &mut got, |g| {
+        g.iter().filter(|(_, r)| flying(r)).count() >= 30
+    });
+    assert!(
+        flew,
+        "the vehicle never flew the ground pilot's commands ({} references)\nvehicle:\n{}\nground:\n{}",
+        got.len(),
+        vehicle.log(),
+        ground.log()
+    );
+    // ... and the telemetry comes back to the ground's own topics.
+    let mut positions = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < deadline && positions.len() < 20 {
+        let _ = ground_states.for_each(|s| positions.push((s.received_ns, s.msg)));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        positions.len() >= 20,
+        "{} states reached the ground",
+        positions.len()
+    );
+    let moved = positions
+        .windows(2)
+        .any(|w| w[0].1.position != w[1].1.position);
+    assert!(moved, "the ground saw a vehicle that never moved");
+    for (received, s) in &positions {
+        assert!(
+            s.stamp_taken_ns <= *received,
+            "a state stamped after it arrived: the clock map made it younger than it is"
+        );
+    }
+
+    // 2. The link is cut: the ground bridge is killed (not restarted).
+    let bridge = ground.pid_of("bridge").expect("ground bridge pid");
+    let _ = refs.for_each(|_| {});
+    let mut after = Vec::new();
+    let cut_ns = monotonic_ns();
+    kill(bridge, libc::SIGKILL);
+    let braked = collect(&refs, Duration::from_secs(30), &mut after, |g| {
+        g.iter().filter(|(_, r)| no_command(r)).count() >= 20
+    });
+    assert!(
+        braked,
+        "the vehicle kept flying with the link cut\n{}",
+        vehicle.log()
+    );
+    // Once braked, it stays braked: nothing the dead link held comes later.
+    let brake_at = after.iter().position(|(_, r)| no_command(r)).unwrap();
+    assert!(
+        after[brake_at..]
+            .iter()
+            .all(|(_, r)| no_command(r) && r.v_in == [0.0; 3]),
+        "a command was acted on after the brake with the link cut"
+    );
+    eprintln!(
+        "link cut -> NoCommand (v_in = 0) after {:.0} ms ({brake_at} references with the last commands before)",
+        (after[brake_at].1.stamp_published_ns.saturating_sub(cut_ns)) as f64 / 1e6,
+    );
+
+    // 3. A new ground bridge (a new session) flies it again. (The ground
+    // watcher leaves first: a stack starts only in a domain nobody uses.)
+    drop(ground_states);
+    drop(ground_watch);
+    assert_eq!(ground.stop(), 0, "ground stack:\n{}", ground.log());
+    let ground_stats = stats_of(&tmp.path().join("g"), "operator");
+    assert!(
+        ground_stats["published"]["operator/command"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
+    let mut ground2 = LiveUp::spawn(Some(&ground_file), &ground_dom, &tmp.path().join("g2"), &[]);
+    assert!(
+        ground2.wait_ready(&["bridge", "operator"], Duration::from_secs(60)),
+        "{}",
+        ground2.log()
+    );
+    let mut again = Vec::new();
+    assert!(
+        collect(&refs, Duration::from_secs(60), &mut again, |g| {
+            g.iter().filter(|(_, r)| flying(r)).count() >= 10
+        }),
+        "a new ground session did not fly the vehicle\n{}",
+        vehicle.log()
+    );
+    assert_eq!(ground2.stop(), 0, "{}", ground2.log());
+    let g2 = stats_of(&tmp.path().join("g2"), "bridge");
+    let rtt = &g2["ground"]["command_round_trip_ms"];
+    assert!(
+        rtt["n"].as_u64().unwrap_or(0) > 0,
+        "no command round trip measured: {g2}"
+    );
+    eprintln!(
+        "command round trip p50 {} ms p99 {} ms; telemetry age p50 {} ms; probe round trip p50 {} ms",
+        rtt["p50"], rtt["p99"], g2["ground"]["telemetry_age_ms"]["p50"], g2["link"]["probe_round_trip_ms"]["p50"]
+    );
+
+    drop(refs);
+    drop(watch);
+    assert_eq!(vehicle.stop(), 0, "{}", vehicle.log());
+    let v = stats_of(&tmp.path().join("v"), "bridge");
+    let vehicle_end = &v["vehicle"];
+    assert!(vehicle_end["commands_passed"].as_u64().unwrap() > 0, "{v}");
+    eprintln!(
+        "loopback: command age at the vehicle p50 {} ms p99 {} ms (judged), same clock p50 {} ms p99 {} ms",
+        vehicle_end["command_age_ms"]["p50"],
+        vehicle_end["command_age_ms"]["p99"],
+        vehicle_end["command_age_same_clock_ms"]["p50"],
+        vehicle_end["command_age_same_clock_ms"]["p99"],
+    );
+    // The restarted ground is a new session: nothing of the old one passed
+    // after it, and the cloud stayed within its budget.
+    let budget = v["config"]["cloud_budget_bytes_per_s"].as_f64().unwrap();
+    let used = vehicle_end["cloud_bytes_per_s"].as_f64().unwrap();
+    assert!(
+        used > 0.0 && used <= budget,
+        "cloud {used} B/s of a {budget} B/s budget"
+    );
+    eprintln!(
+        "cloud telemetry {:.1} kB/s of a {:.0} kB/s budget",
+        used / 1e3,
+        budget / 1e3
+    );
+    vehicle.assert_no_survivor();
+    ground.assert_no_survivor();
+    ground2.assert_no_survivor();
+}
+
+/// The same pair through a bad radio link (`sepf link-proxy`: 50 ms
+/// delay, ±20 ms jitter, 5 % of chunks paying a 200 ms retransmission, a
+/// 2 s fade every 10 s), then the link blocked for good.
+#[test]
+fn through_a_bad_link_commands_are_judged_by_their_stamp_and_a_blocked_link_brakes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let vehicle_port = free_port();
+    let proxy_port = free_port();
+    let vehicle_dom = Domain::new("vbad");
+    let ground_dom = Domain::new("gbad");
+    let vehicle_file = write(
+        tmp.path(),
+        "vehicle.toml",
+        &replaced(
+            shipped("vehicle-remote.toml"),
+            &[(
+                "tcp/127.0.0.1:7447",
+                format!("tcp/127.0.0.1:{vehicle_port}").as_str(),
+            )],
+        ),
+    );
+    let ground_file = ground_stack(tmp.path(), &format!("tcp/127.0.0.1:{proxy_port}"));
+    let mut vehicle = LiveUp::spawn(
+        Some(&vehicle_file),
+        &vehicle_dom,
+        &tmp.path().join("v"),
+        &[],
+    );
+    assert!(
+        vehicle.wait_ready(
+            &["dynamics", "sensor", "filter", "bridge"],
+            Duration::from_secs(60)
+        ),
+        "{}",
+        vehicle.log()
+    );
+    let watch = NodeContext::new(&vehicle_dom.name, "watch").unwrap();
+    let refs = watch.subscriber::<VelocityReference>().unwrap();
+
+    // Mid-way between two fades (8-10, 18-20, 28-30 s, ...).
+    const CUT_AT_S: f64 = 35.0;
+    let proxy_log = std::fs::File::create(tmp.path().join("proxy.log")).unwrap();
+    let mut proxy = sepf_system_tests::sepf()
+        .args(["link-proxy", "--listen"])
+        .arg(format!("127.0.0.1:{proxy_port}"))
+        .arg("--to")
+        .arg(format!("127.0.0.1:{vehicle_port}"))
+        .args(["--delay-ms", "50", "--jitter-ms", "20", "--loss", "0.05"])
+        .args(["--fade-every-s", "10", "--fade-s", "2"])
+        .args(["--cut-at-s", &CUT_AT_S.to_string()])
+        .stderr(proxy_log)
+        .spawn()
+        .unwrap();
+    let proxy_start_ns = monotonic_ns();
+    let cut_ns = proxy_start_ns + (CUT_AT_S * 1e9) as u64;
+
+    let mut ground = LiveUp::spawn(Some(&ground_file), &ground_dom, &tmp.path().join("g"), &[]);
+    assert!(
+        ground.wait_ready(&["bridge", "operator"], Duration::from_secs(60)),
+        "{}",
+        ground.log()
+    );
+    let mut got = Vec::new();
+    assert!(
+        collect(&refs, Duration::from_secs(30), &mut got, |g| g
+            .iter()
+            .any(|(_, r)| flying(r))),
+        "the vehicle never flew through the bad link\n{}\n{}",
+        vehicle.log(),
+        ground.log()
+    );
+    // Until the cut: flying, braking in the fades, flying again after them.
+    let until_cut = Duration::from_nanos(cut_ns.saturating_sub(monotonic_ns()));
+    collect(&refs, until_cut, &mut got, |_| false);
+    let before_cut: Vec<&VelocityReference> = got
+        .iter()
+        .filter(|(at, _)| *at < cut_ns)
+        .map(|(_, r)| r)
+        .collect();
+    let recoveries = before_cut
+        .windows(2)
+        .filter(|w| no_command(w[0]) && w[1].status() == Ok(ReferenceStatus::Ok))
+        .count();
+    assert!(
+        recoveries >= 1,
+        "no fade braked the vehicle and let it fly again ({} references before the cut)",
+        before_cut.len()
+    );
+    for r in before_cut.iter().filter(|r| no_command(r)) {
+        // The filter ran without the pilot: v_in = 0, v_ref = -v_ca (only
+        // the push away from what is near, no drift).
+        assert_eq!(r.v_in, [0.0; 3], "a timed-out command still used");
+        assert_eq!(r.v_ref, r.v_ca.map(|c| -c));
+    }
+    // After the cut: braked, and braked it stays.
+    let mut after = Vec::new();
+    assert!(
+        collect(&refs, Duration::from_secs(30), &mut after, |g| g
+            .iter()
+            .filter(|(_, r)| no_command(r))
+            .count()
+            >= 60),
+        "the vehicle kept flying with the link blocked"
+    );
+    let brake_at = after.iter().position(|(_, r)| no_command(r)).unwrap();
+    assert!(
+        after[brake_at..]
+            .iter()
+            .all(|(_, r)| no_command(r) && r.v_in == [0.0; 3]),
+        "a command was flown after the link was blocked"
+    );
+    eprintln!(
+        "bad link: link blocked -> NoCommand (v_in = 0) after {:.0} ms; {recoveries} fades braked and recovered",
+        (after[brake_at].1.stamp_published_ns.saturating_sub(cut_ns)) as f64 / 1e6
+    );
+    let _ = proxy.kill();
+    let _ = proxy.wait();
+    drop(refs);
+    drop(watch);
+    assert_eq!(ground.stop(), 0, "{}", ground.log());
+    assert_eq!(vehicle.stop(), 0, "{}", vehicle.log());
+    let v = stats_of(&tmp.path().join("v"), "bridge");
+    let end = &v["vehicle"];
+    // What a fade held back arrived late and was refused by its stamp.
+    assert!(
+        end["commands_refused"]["late"].as_u64().unwrap() > 0,
+        "no late command refused: {v}"
+    );
+    let g = stats_of(&tmp.path().join("g"), "bridge");
+    eprintln!(
+        "bad link: command age at the vehicle p50 {} ms p99 {} ms (judged), same clock p50 {} ms p99 {} ms; \
+         command round trip p50 {} ms p99 {} ms; telemetry age p50 {} ms; refused {}; link downs {}",
+        end["command_age_ms"]["p50"],
+        end["command_age_ms"]["p99"],
+        end["command_age_same_clock_ms"]["p50"],
+        end["command_age_same_clock_ms"]["p99"],
+        g["ground"]["command_round_trip_ms"]["p50"],
+        g["ground"]["command_round_trip_ms"]["p99"],
+        g["ground"]["telemetry_age_ms"]["p50"],
+        end["commands_refused"],
+        v["link"]["downs"],
+    );
+    vehicle.assert_no_survivor();
+    ground.assert_no_survivor();
+}
