@@ -92,21 +92,38 @@ fn flying(r: &VelocityReference) -> bool {
     r.status() == Ok(ReferenceStatus::Ok) && r.v_in.iter().any(|v| v.abs() > 1e-3)
 }
 
+/// The stats file of process `id` (`<id>.<pid>.json`, as the services
+/// write them): exactly one, since a restart would be a failure here.
 fn stats_of(report: &Path, id: &str) -> Value {
     let dir = report.join("stats");
-    for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
-        let p = entry.unwrap().path();
-        let name = p.file_name().unwrap().to_string_lossy().to_string();
-        // `<id>.<pid>.json`, as the services write them.
-        if name.starts_with(&format!("{id}.")) && name.ends_with(".json") {
-            return serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
-        }
-    }
-    panic!("no stats file of {id} in {}", dir.display());
+    let files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with(&format!("{id}.")) && name.ends_with(".json")
+        })
+        .collect();
+    assert_eq!(
+        files.len(),
+        1,
+        "stats files of {id} in {} (more than one: it was restarted): {files:?}",
+        dir.display()
+    );
+    serde_json::from_str(&std::fs::read_to_string(&files[0]).unwrap()).unwrap()
+}
+
+/// Each test here runs two whole stacks (eight processes and Zenoh's
+/// threads): one at a time, as two machines would, not four stacks on a
+/// 2-core runner.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 #[test]
 fn the_pilot_on_the_ground_flies_the_vehicle_and_a_cut_link_brakes_it() {
+    let _serial = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let vehicle_dom = Domain::new("veh");
@@ -283,6 +300,7 @@ fn the_pilot_on_the_ground_flies_the_vehicle_and_a_cut_link_brakes_it() {
 /// 2 s fade every 10 s), then the link blocked for good.
 #[test]
 fn through_a_bad_link_commands_are_judged_by_their_stamp_and_a_blocked_link_brakes() {
+    let _serial = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let vehicle_port = free_port();
     let proxy_port = free_port();
@@ -422,4 +440,203 @@ fn through_a_bad_link_commands_are_judged_by_their_stamp_and_a_blocked_link_brak
     );
     vehicle.assert_no_survivor();
     ground.assert_no_survivor();
+}
+
+/// Makes a CA (`NAME-ca.pem`) and a certificate for `localhost` signed by
+/// it (`NAME.pem`, `NAME.key`) with openssl, as docs/remote-pilot.md shows.
+fn certificate(dir: &Path, ca: &str, name: &str) {
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl (Debian's openssl package) runs");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let ca_pem = format!("{ca}-ca.pem");
+    let ca_key = format!("{ca}-ca.key");
+    if !dir.join(&ca_pem).exists() {
+        run(&[
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "2",
+            "-subj",
+            &format!("/CN={ca}-ca"),
+            "-keyout",
+            &ca_key,
+            "-out",
+            &ca_pem,
+        ]);
+    }
+    std::fs::write(dir.join("san.ext"), "subjectAltName=DNS:localhost\n").unwrap();
+    let (key, csr, pem) = (
+        format!("{name}.key"),
+        format!("{name}.csr"),
+        format!("{name}.pem"),
+    );
+    run(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        &format!("/CN={name}"),
+        "-keyout",
+        &key,
+        "-out",
+        &csr,
+    ]);
+    run(&[
+        "x509",
+        "-req",
+        "-in",
+        &csr,
+        "-CA",
+        &ca_pem,
+        "-CAkey",
+        &ca_key,
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "san.ext",
+        "-out",
+        &pem,
+    ]);
+}
+
+/// A Zenoh TLS configuration with mutual authentication.
+fn tls_config(dir: &Path, file: &str, trusted_ca: &str, own: &str) -> PathBuf {
+    let d = dir.display();
+    let text = format!(
+        r#"{{
+  mode: "peer",
+  scouting: {{ multicast: {{ enabled: false }} }},
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: "{d}/{trusted_ca}-ca.pem",
+    listen_certificate: "{d}/{own}.pem", listen_private_key: "{d}/{own}.key",
+    connect_certificate: "{d}/{own}.pem", connect_private_key: "{d}/{own}.key",
+    enable_mtls: true,
+  }} }} }},
+}}"#
+    );
+    write(dir, file, &text)
+}
+
+/// The vehicle listens on TLS with mutual authentication: a ground bridge
+/// with a certificate of another CA, and one speaking plain TCP, get no
+/// command through (and see no telemetry); the ground with its own
+/// certificate flies.
+#[test]
+fn the_vehicle_refuses_a_peer_without_the_right_certificate() {
+    let _serial = one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    certificate(dir, "fleet", "vehicle");
+    certificate(dir, "fleet", "ground");
+    certificate(dir, "rogue", "intruder");
+    let vehicle_cfg = tls_config(dir, "vehicle.json5", "fleet", "vehicle");
+    let ground_cfg = tls_config(dir, "ground.json5", "fleet", "ground");
+    // The intruder trusts the fleet's CA (it can check the vehicle) but
+    // holds a certificate the vehicle does not trust.
+    let intruder_cfg = tls_config(dir, "intruder.json5", "fleet", "intruder");
+    let port = free_port();
+    let vehicle_dom = Domain::new("vtls");
+    let ground_dom = Domain::new("gtls");
+
+    // The vehicle: its bridge alone, watched on operator/command.
+    let watch = NodeContext::new(&vehicle_dom.name, "watch").unwrap();
+    let commands = watch.subscriber::<sepf_msgs::OperatorCommand>().unwrap();
+    let vehicle_log = dir.join("vehicle.log");
+    let mut vehicle = sepf_system_tests::service("sepf-bridge")
+        .args(["--domain", &vehicle_dom.name, "--role", "vehicle"])
+        .arg("--zenoh-config")
+        .arg(&vehicle_cfg)
+        .args(["--listen", &format!("tls/localhost:{port}")])
+        .stderr(std::fs::File::create(&vehicle_log).unwrap())
+        .spawn()
+        .unwrap();
+    // The ground pilot: a test publisher on the ground domain's
+    // operator/command, 50 Hz, deadman held.
+    let pilot = NodeContext::new(&ground_dom.name, "pilot").unwrap();
+    let out = pilot.publisher::<sepf_msgs::OperatorCommand>().unwrap();
+    let publish_for = |d: Duration| {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            let _ = out.publish(sepf_msgs::OperatorCommand {
+                stamp_taken_ns: monotonic_ns(),
+                v_in: [1.0, 0.0, 0.0],
+                flags: sepf_msgs::COMMAND_FLAG_VALID,
+                ..Default::default()
+            });
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let ground_bridge = |cfg: Option<&Path>, endpoint: &str| {
+        let mut c = sepf_system_tests::service("sepf-bridge");
+        c.args([
+            "--domain",
+            &ground_dom.name,
+            "--role",
+            "ground",
+            "--id",
+            "gbridge",
+        ]);
+        if let Some(cfg) = cfg {
+            c.arg("--zenoh-config").arg(cfg);
+        }
+        c.args(["--connect", endpoint])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let tls_endpoint = format!("tls/localhost:{port}");
+    let tcp_endpoint = format!("tcp/127.0.0.1:{port}");
+    for (who, cfg, endpoint) in [
+        (
+            "an intruder with another CA's certificate",
+            Some(intruder_cfg.as_path()),
+            &tls_endpoint,
+        ),
+        ("a peer speaking plain TCP", None, &tcp_endpoint),
+    ] {
+        let mut rogue = ground_bridge(cfg, endpoint);
+        publish_for(Duration::from_secs(6));
+        let mut passed = 0;
+        let _ = commands.for_each(|_| passed += 1);
+        kill(rogue.id() as i32, libc::SIGTERM);
+        let _ = rogue.wait();
+        assert_eq!(
+            passed, 0,
+            "{who} got {passed} commands through to the vehicle"
+        );
+    }
+    let mut ground = ground_bridge(Some(&ground_cfg), &tls_endpoint);
+    let mut passed = 0;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while passed < 20 && Instant::now() < deadline {
+        publish_for(Duration::from_millis(200));
+        let _ = commands.for_each(|c| {
+            assert_eq!(c.msg.v_in, [1.0, 0.0, 0.0]);
+            passed += 1;
+        });
+    }
+    kill(ground.id() as i32, libc::SIGTERM);
+    let _ = ground.wait();
+    kill(vehicle.id() as i32, libc::SIGTERM);
+    let status = vehicle.wait().unwrap();
+    let log = std::fs::read_to_string(&vehicle_log).unwrap_or_default();
+    assert!(
+        passed >= 20,
+        "the ground with the fleet's certificate got {passed} commands through\n{log}"
+    );
+    assert!(status.success(), "vehicle bridge: {status}\n{log}");
 }

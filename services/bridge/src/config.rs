@@ -8,7 +8,10 @@ use serde_json::{json, Value};
 
 use sepf_node::service::{process_env, ArgError, Identity, IdentityArgs};
 
+use sepf_ingest::transform::Mount;
+
 use crate::reduce::Budget;
+use crate::ros2::{check_topic, Distro};
 
 /// Which end of the link this bridge is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -20,6 +23,10 @@ pub enum Role {
     /// telemetry from the link into the local `vehicle/state`,
     /// `filter/reference` and `sensor/points` (the operator's live view).
     Ground,
+    /// On the vehicle, towards ROS 2 over `rmw_zenoh`: `PointCloud2` into
+    /// `sensor/points`, `TwistStamped` (optional) into `operator/command`,
+    /// `filter/reference` out as `TwistStamped`.
+    Ros2,
 }
 
 impl Role {
@@ -28,14 +35,15 @@ impl Role {
         match self {
             Role::Vehicle => "vehicle",
             Role::Ground => "ground",
+            Role::Ros2 => "ros2",
         }
     }
 
-    /// The other end.
+    /// The other end of the link (a ROS 2 gateway has none).
     pub fn peer(self) -> Role {
         match self {
             Role::Vehicle => Role::Ground,
-            Role::Ground => Role::Vehicle,
+            Role::Ground | Role::Ros2 => Role::Vehicle,
         }
     }
 }
@@ -94,6 +102,73 @@ pub struct Args {
     /// Vehicle: one cloud point per voxel of this edge, m (0: none).
     #[arg(long, default_value_t = 0.1)]
     pub cloud_voxel_m: f32,
+    /// ROS 2: the ROS domain id [default: env ROS_DOMAIN_ID, else 0].
+    #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0)]
+    pub ros_domain_id: u32,
+    /// ROS 2: whose type hashes to write (Humble's rmw_zenoh writes none).
+    #[arg(long, value_enum, default_value = "jazzy")]
+    pub ros_distro: Distro,
+    /// ROS 2: the `sensor_msgs/PointCloud2` topic fed to the filter.
+    #[arg(long, default_value = "/points")]
+    pub ros_cloud_topic: String,
+    /// ROS 2: a `geometry_msgs/TwistStamped` topic used as the pilot's
+    /// command (body FLU; its arrival is the deadman). Off by default.
+    #[arg(long)]
+    pub ros_command_topic: Option<String>,
+    /// ROS 2: the topic the reference goes out on, as `TwistStamped`.
+    #[arg(long, default_value = "/sepf/v_ref")]
+    pub ros_reference_topic: String,
+    /// ROS 2: the body frame: clouds in it are taken as they are, clouds
+    /// in any other frame get `--ros-cloud-mount`; the reference is
+    /// published in it.
+    #[arg(long, default_value = "base_link")]
+    pub ros_body_frame: String,
+    /// ROS 2: where the cloud's frame sits on the body, `x,y,z,roll,pitch,yaw`
+    /// (m, degrees), for clouds not in the body frame. Without it such
+    /// clouds are refused (counted).
+    #[arg(long, value_name = "X,Y,Z,R,P,Y")]
+    pub ros_cloud_mount: Option<String>,
+    /// ROS 2: how clouds and commands are stamped: `header` (their ROS
+    /// stamp, wall clock, converted to monotonic: a late message stays
+    /// late) or `receipt` (for drivers on a simulated or unsynchronised
+    /// clock).
+    #[arg(long, value_enum, default_value = "header")]
+    pub ros_stamps: RosStamps,
+    /// ROS 2: `sensor_id` of the clouds published.
+    #[arg(long, default_value_t = 0)]
+    pub sensor_id: u32,
+}
+
+/// How ROS messages are stamped in the monotonic clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RosStamps {
+    /// The header stamp (wall clock) converted; never later than receipt.
+    Header,
+    /// The receipt.
+    Receipt,
+}
+
+/// The ROS 2 gateway's settings.
+#[derive(Debug, Clone)]
+pub struct RosConfig {
+    /// ROS domain id.
+    pub domain_id: u32,
+    /// Type hashes of.
+    pub distro: Distro,
+    /// Cloud topic (absolute).
+    pub cloud_topic: String,
+    /// Command topic (absolute), if any.
+    pub command_topic: Option<String>,
+    /// Reference topic (absolute).
+    pub reference_topic: String,
+    /// Body frame name.
+    pub body_frame: String,
+    /// Mount of clouds in other frames.
+    pub cloud_mount: Option<Mount>,
+    /// Stamping.
+    pub stamps: RosStamps,
+    /// `sensor_id` of published clouds.
+    pub sensor_id: u32,
 }
 
 /// A bad flag or Zenoh configuration.
@@ -102,6 +177,12 @@ pub enum ConfigError {
     /// A flag breaks its rule.
     #[error(transparent)]
     Arg(#[from] ArgError),
+    /// A ROS 2 flag breaks its rule.
+    #[error("{rule}")]
+    Ros {
+        /// The flag and the rule.
+        rule: String,
+    },
     /// The Zenoh configuration file or an endpoint was refused.
     #[error("{what}: {why}")]
     Zenoh {
@@ -139,6 +220,8 @@ pub struct BridgeConfig {
     pub telemetry_period: Duration,
     /// The cloud's budget (vehicle; `bytes_per_s == 0`: no cloud).
     pub cloud: Budget,
+    /// The ROS 2 gateway (role `ros2`).
+    pub ros: RosConfig,
 }
 
 fn positive(flag: &'static str, v: f64) -> Result<f64, ArgError> {
@@ -181,6 +264,7 @@ impl Args {
             .into());
         }
         let zenoh = self.zenoh_config()?;
+        let ros = self.ros_config()?;
         Ok(BridgeConfig {
             identity,
             role: self.role,
@@ -202,6 +286,51 @@ impl Args {
                 frames_per_s: cloud_hz,
                 voxel_m: self.cloud_voxel_m,
             },
+            ros,
+        })
+    }
+
+    fn ros_config(&self) -> Result<RosConfig, ConfigError> {
+        let topic = |flag, t: &str| check_topic(flag, t).map_err(|rule| ConfigError::Ros { rule });
+        let cloud_mount = match &self.ros_cloud_mount {
+            None => None,
+            Some(text) => {
+                let v: Vec<f32> = text
+                    .split(',')
+                    .map(|s| s.trim().parse::<f32>())
+                    .collect::<Result<_, _>>()
+                    .ok()
+                    .filter(|v: &Vec<f32>| v.len() == 6 && v.iter().all(|x| x.is_finite()))
+                    .ok_or_else(|| ConfigError::Ros {
+                        rule: format!(
+                            "--ros-cloud-mount: {text:?}: six numbers x,y,z (m),roll,pitch,yaw (deg)"
+                        ),
+                    })?;
+                Some(Mount::from_xyz_rpy_deg(
+                    [v[0], v[1], v[2]],
+                    [v[3], v[4], v[5]],
+                ))
+            }
+        };
+        if self.ros_body_frame.is_empty() {
+            return Err(ConfigError::Ros {
+                rule: "--ros-body-frame: must not be empty".into(),
+            });
+        }
+        Ok(RosConfig {
+            domain_id: self.ros_domain_id,
+            distro: self.ros_distro,
+            cloud_topic: topic("--ros-cloud-topic", &self.ros_cloud_topic)?,
+            command_topic: self
+                .ros_command_topic
+                .as_deref()
+                .map(|t| topic("--ros-command-topic", t))
+                .transpose()?,
+            reference_topic: topic("--ros-reference-topic", &self.ros_reference_topic)?,
+            body_frame: self.ros_body_frame.clone(),
+            cloud_mount,
+            stamps: self.ros_stamps,
+            sensor_id: self.sensor_id,
         })
     }
 
@@ -265,6 +394,17 @@ impl BridgeConfig {
             "cloud_rate_hz": self.cloud.frames_per_s,
             "cloud_voxel_m": self.cloud.voxel_m,
             "cloud_max_points": self.cloud.max_points(),
+            "ros": {
+                "domain_id": self.ros.domain_id,
+                "distro": format!("{:?}", self.ros.distro).to_lowercase(),
+                "cloud_topic": self.ros.cloud_topic,
+                "command_topic": self.ros.command_topic,
+                "reference_topic": self.ros.reference_topic,
+                "body_frame": self.ros.body_frame,
+                "cloud_mount": self.ros.cloud_mount.is_some(),
+                "stamps": format!("{:?}", self.ros.stamps).to_lowercase(),
+                "sensor_id": self.ros.sensor_id,
+            },
         })
     }
 }
@@ -295,6 +435,14 @@ mod tests {
         assert!(e.starts_with("--key"), "{e}");
         let e = args(&["--cloud-rate-hz", "0"]).unwrap_err().to_string();
         assert!(e.starts_with("--cloud-rate-hz"), "{e}");
+        let e = args(&["--ros-cloud-topic", "/a//b"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("--ros-cloud-topic"), "{e}");
+        let e = args(&["--ros-cloud-mount", "1,2,3"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("--ros-cloud-mount"), "{e}");
         let e = args(&["--connect", "nonsense"]).unwrap_err().to_string();
         assert!(e.starts_with("--connect"), "{e}");
         let dir = tempfile::tempdir().unwrap();

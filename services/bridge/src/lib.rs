@@ -9,6 +9,11 @@
 //! `operator/command` and sends state, references and a cloud reduced to a
 //! bandwidth budget back.
 //!
+//! With `--role ros2` it is a ROS 2 gateway on the vehicle instead:
+//! `PointCloud2` (and optionally `TwistStamped` commands) from a ROS 2
+//! system on `rmw_zenoh` in, the reference out as `TwistStamped`
+//! ([`ros2`], [`ros_end`]).
+//!
 //! The link is part of the safety case: a command keeps the pilot's stamp
 //! ([`clock`] maps it into the vehicle's clock so its age is never
 //! underestimated), a command seen before or from a replaced session is
@@ -20,6 +25,8 @@ pub mod config;
 pub mod gate;
 pub mod proxy;
 pub mod reduce;
+pub mod ros2;
+pub mod ros_end;
 pub mod service;
 pub mod wire;
 

@@ -117,9 +117,79 @@ impl Reducer {
     }
 }
 
+/// What the cloud may still spend on the link: bytes accrue at the budget's
+/// rate up to one frame's worth, from empty, so the bytes sent by any time
+/// `t` after the start never exceed `rate × t`.
+#[derive(Debug, Clone)]
+pub struct TokenBucket {
+    bytes_per_s: f64,
+    capacity: f64,
+    tokens: f64,
+    last_ns: Option<u64>,
+}
+
+impl TokenBucket {
+    /// A bucket of `capacity` bytes filling at `bytes_per_s`, empty.
+    pub fn new(bytes_per_s: u64, capacity: usize) -> Self {
+        Self {
+            bytes_per_s: bytes_per_s as f64,
+            capacity: capacity as f64,
+            tokens: 0.0,
+            last_ns: None,
+        }
+    }
+
+    /// Accrues what the time since the last call earned (the first call
+    /// starts the clock).
+    pub fn refill(&mut self, now_ns: u64) {
+        if let Some(last) = self.last_ns {
+            let dt = now_ns.saturating_sub(last) as f64 / 1e9;
+            self.tokens = (self.tokens + dt * self.bytes_per_s).min(self.capacity);
+        }
+        self.last_ns = Some(now_ns);
+    }
+
+    /// Whether `bytes` may go now.
+    pub fn allows(&self, bytes: usize) -> bool {
+        self.tokens >= bytes as f64
+    }
+
+    /// Spends `bytes` (after [`Self::allows`]).
+    pub fn spend(&mut self, bytes: usize) {
+        self.tokens -= bytes as f64;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Whatever the poll times and frame sizes, what was sent by any
+        /// time never exceeds the budget times the time since the start.
+        #[test]
+        fn the_bucket_never_lets_more_than_the_budget_through(
+            steps in proptest::collection::vec((0u64..50_000_000, 1usize..20_000), 1..400),
+        ) {
+            let rate = 100_000u64;
+            let mut b = TokenBucket::new(rate, 20_000);
+            let start = 1_000_000_000u64;
+            let mut now = start;
+            let mut sent = 0usize;
+            b.refill(now);
+            for (dt, frame) in steps {
+                now += dt;
+                b.refill(now);
+                if b.allows(frame) {
+                    b.spend(frame);
+                    sent += frame;
+                }
+                let allowed = rate as f64 * (now - start) as f64 / 1e9;
+                prop_assert!(sent as f64 <= allowed + 1e-6, "{sent} > {allowed}");
+            }
+        }
+    }
 
     fn grid(n: usize, step: f32) -> Vec<Point> {
         (0..n * n)

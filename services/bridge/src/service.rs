@@ -38,7 +38,8 @@ use sepf_node::{
 use crate::clock::ClockMap;
 use crate::config::{BridgeConfig, Role};
 use crate::gate::{CommandGate, Refusal};
-use crate::reduce::Reducer;
+use crate::reduce::{Reducer, TokenBucket};
+use crate::ros_end::RosEnd;
 use crate::wire::{self, CloudHead, LinkCommand, LinkReference, Ping, Pong};
 
 /// The bridge could not run.
@@ -273,6 +274,7 @@ struct VehicleEnd {
     reducer: Reducer,
     telemetry_period_ns: u64,
     cloud_period_ns: u64,
+    cloud_bucket: TokenBucket,
     next_telemetry_ns: u64,
     next_cloud_ns: u64,
     received: u64,
@@ -310,6 +312,10 @@ impl VehicleEnd {
             reducer: Reducer::new(config.cloud),
             telemetry_period_ns: config.telemetry_period.as_nanos() as u64,
             cloud_period_ns: (1e9 / config.cloud.frames_per_s) as u64,
+            cloud_bucket: TokenBucket::new(
+                config.cloud.bytes_per_s,
+                wire::cloud_frame_len(config.cloud.max_points()),
+            ),
             next_telemetry_ns: 0,
             next_cloud_ns: 0,
             received: 0,
@@ -372,7 +378,9 @@ impl VehicleEnd {
                 self.telemetry_sent += 1;
             }
         }
-        if now_ns >= self.next_cloud_ns {
+        self.cloud_bucket.refill(now_ns);
+        let full_frame = wire::cloud_frame_len(self.reducer.budget().max_points());
+        if now_ns >= self.next_cloud_ns && self.cloud_bucket.allows(full_frame) {
             if let Some(sub) = &self.cloud_in {
                 self.next_cloud_ns = now_ns + self.cloud_period_ns;
                 if let Ok(Some(c)) = sub.take_latest() {
@@ -386,6 +394,7 @@ impl VehicleEnd {
                     };
                     wire::encode_cloud(&head, points, &mut self.buf);
                     drop(c);
+                    self.cloud_bucket.spend(self.buf.len());
                     let _ = self.cloud_out.put(self.buf.as_slice()).wait();
                     self.cloud_frames += 1;
                     self.cloud_bytes += self.buf.len() as u64;
@@ -598,10 +607,13 @@ pub fn run(config: BridgeConfig) -> Result<Report, ServiceError> {
     let Some(ctx) = open_node(&config.identity.domain, &id).map_err(ServiceError::Node)? else {
         return Ok(Report::terminated_during_setup(&id, "sepf-bridge"));
     };
+    if config.role == Role::Ros2 {
+        return run_ros2(config, ctx);
+    }
     let mut link = Link::open(&config)?;
     let mut end = match config.role {
         Role::Vehicle => End::Vehicle(Box::new(VehicleEnd::open(&ctx, &link, &config)?)),
-        Role::Ground => End::Ground(Box::new(GroundEnd::open(&ctx, &link)?)),
+        Role::Ground | Role::Ros2 => End::Ground(Box::new(GroundEnd::open(&ctx, &link)?)),
     };
     let event_loop = EventLoop::with_heartbeat(&ctx, config.identity.heartbeat)?;
     let tick = event_loop.attach_interval(config.poll)?;
@@ -639,6 +651,46 @@ pub fn run(config: BridgeConfig) -> Result<Report, ServiceError> {
     // on from exit handlers.
     drop(end);
     let Link { session, .. } = link;
+    let _ = session.close().wait();
+    let stats_file = write_stats_file_logged(&id, &doc);
+    Ok(Report {
+        exit: Some(exit?),
+        stats: doc,
+        stats_file,
+    })
+}
+
+/// The ROS 2 gateway's run: one Zenoh session (towards `rmw_zenoh`), no
+/// clock probes (the ROS side shares this machine's wall clock).
+fn run_ros2(config: BridgeConfig, ctx: NodeContext) -> Result<Report, ServiceError> {
+    let id = config.identity.id.clone();
+    let session = zenoh::open(config.zenoh.clone())
+        .wait()
+        .map_err(zerr("open session"))?;
+    let mut end = RosEnd::open(&ctx, &session, &config)?;
+    let event_loop = EventLoop::with_heartbeat(&ctx, config.identity.heartbeat)?;
+    let tick = event_loop.attach_interval(config.poll)?;
+    event_loop.set_ready();
+    let start_ns = monotonic_ns();
+    let exit = event_loop.run(|wake: &Wake<'_>| {
+        if wake.fired(&tick) {
+            end.poll();
+        }
+        Flow::Continue
+    });
+    let elapsed_s = (monotonic_ns() - start_ns) as f64 / 1e9;
+    let doc = json!({
+        "id": id,
+        "pid": std::process::id(),
+        "service": "sepf-bridge",
+        "role": "ros2",
+        "ros2": end.stats(),
+        "elapsed_s": elapsed_s,
+        "loop_count": event_loop.loop_count(),
+        "config": config.to_json(),
+    });
+    tracing::info!("stopping after {elapsed_s:.1} s: {}", doc["ros2"]);
+    drop(end);
     let _ = session.close().wait();
     let stats_file = write_stats_file_logged(&id, &doc);
     Ok(Report {
