@@ -252,8 +252,26 @@ fn the_pilot_on_the_ground_flies_the_vehicle_and_a_cut_link_brakes_it() {
         "a new ground session did not fly the vehicle\n{}",
         vehicle.log()
     );
+    // The vehicle stack's health reaches the ground: each vehicle process
+    // reported beating (waited for, not raced against the stop).
+    let mut missing = vec!["dynamics", "sensor", "filter", "bridge"];
+    let heard = ground2.wait_for(Duration::from_secs(30), |line| {
+        missing.retain(|id| !line.contains(&format!("vehicle process {id}: beating")));
+        missing.is_empty()
+    });
+    assert!(
+        heard,
+        "the ground never heard of {missing:?}\n{}",
+        ground2.log()
+    );
     assert_eq!(ground2.stop(), 0, "{}", ground2.log());
     let g2 = stats_of(&tmp.path().join("g2"), "bridge");
+    // ... and is in its stats: every vehicle process ready, none silent.
+    let health = &g2["ground"]["vehicle_health"];
+    for id in ["dynamics", "sensor", "filter", "bridge"] {
+        assert_eq!(health[id]["state"], "ready", "{id} on the ground: {health}");
+        assert_eq!(health[id]["silent"], false, "{id} on the ground: {health}");
+    }
     let rtt = &g2["ground"]["command_round_trip_ms"];
     assert!(
         rtt["n"].as_u64().unwrap_or(0) > 0,

@@ -23,6 +23,7 @@
 pub mod clock;
 pub mod config;
 pub mod gate;
+pub mod health;
 pub mod proxy;
 pub mod reduce;
 pub mod ros2;

@@ -11,6 +11,7 @@
 //! | `P/telemetry/state` | vehicle | `VehicleState` |
 //! | `P/telemetry/reference` | vehicle | [`LinkReference`] |
 //! | `P/telemetry/cloud` | vehicle | the reduced cloud |
+//! | `P/telemetry/health` | vehicle | each vehicle process's newest `stack/health` beat |
 //!
 //! Subscribers keep a bounded ring (oldest dropped), never blocking
 //! Zenoh's receive thread; commands go out express at interactive
@@ -26,7 +27,7 @@ use zenoh::sample::Sample;
 use zenoh::Wait;
 
 use sepf_msgs::{
-    monotonic_ns, CloudHeader, OperatorCommand, Point, VehicleState, VelocityReference,
+    monotonic_ns, CloudHeader, Heartbeat, OperatorCommand, Point, VehicleState, VelocityReference,
     FRAME_BODY_FLU, NO_SEQ,
 };
 use sepf_node::service::{open_node, write_stats_file_logged, Report, ServiceFailure};
@@ -38,6 +39,7 @@ use sepf_node::{
 use crate::clock::ClockMap;
 use crate::config::{BridgeConfig, Role};
 use crate::gate::{CommandGate, Refusal};
+use crate::health::{Change, HealthTable, Latest, FORWARD_EVERY_NS};
 use crate::reduce::{Reducer, TokenBucket};
 use crate::ros_end::RosEnd;
 use crate::wire::{self, CloudHead, LinkCommand, LinkReference, Ping, Pong};
@@ -268,6 +270,10 @@ struct VehicleEnd {
     state_in: Subscriber<VehicleState>,
     reference_in: Subscriber<VelocityReference>,
     cloud_in: Option<CloudSubscriber>,
+    health_in: Subscriber<Heartbeat>,
+    health_latest: Latest,
+    health_out: ZPublisher<'static>,
+    next_health_ns: u64,
     state_out: ZPublisher<'static>,
     reference_out: ZPublisher<'static>,
     cloud_out: ZPublisher<'static>,
@@ -301,6 +307,10 @@ impl VehicleEnd {
             sent: [(NO_SEQ, 0, 0); 64],
             state_in: ctx.subscriber::<VehicleState>()?,
             reference_in: ctx.subscriber::<VelocityReference>()?,
+            health_in: ctx.subscriber::<Heartbeat>()?,
+            health_latest: Latest::default(),
+            health_out: link.publisher("telemetry/health", Priority::DataHigh)?,
+            next_health_ns: 0,
             cloud_in: if cloud {
                 Some(ctx.cloud_subscriber()?)
             } else {
@@ -378,6 +388,16 @@ impl VehicleEnd {
                 self.telemetry_sent += 1;
             }
         }
+        let latest = &mut self.health_latest;
+        let _ = self.health_in.for_each(|hb| latest.keep(hb.msg));
+        if now_ns >= self.next_health_ns {
+            self.next_health_ns = now_ns + FORWARD_EVERY_NS;
+            let (buf, out) = (&mut self.buf, &self.health_out);
+            self.health_latest.take_new(|hb| {
+                wire::encode_health(hb, buf);
+                let _ = out.put(buf.as_slice()).wait();
+            });
+        }
         self.cloud_bucket.refill(now_ns);
         let full_frame = wire::cloud_frame_len(self.reducer.budget().max_points());
         if now_ns >= self.next_cloud_ns && self.cloud_bucket.allows(full_frame) {
@@ -434,6 +454,8 @@ struct GroundEnd {
     state_in: Ring,
     reference_in: Ring,
     cloud_in: Ring,
+    health_in: Ring,
+    health: HealthTable,
     state_out: Publisher<VehicleState>,
     reference_out: Publisher<VelocityReference>,
     cloud_out: CloudPublisher,
@@ -462,6 +484,8 @@ impl GroundEnd {
             state_in: link.subscriber("telemetry/state", 4)?,
             reference_in: link.subscriber("telemetry/reference", 4)?,
             cloud_in: link.subscriber("telemetry/cloud", 2)?,
+            health_in: link.subscriber("telemetry/health", 64)?,
+            health: HealthTable::new(2_000_000_000),
             state_out: ctx.publisher::<VehicleState>()?,
             reference_out: ctx.publisher::<VelocityReference>()?,
             cloud_out: ctx.cloud_publisher(8192)?,
@@ -532,6 +556,14 @@ impl GroundEnd {
             }
             let _ = self.reference_out.publish(reference);
         }
+        while let Ok(Some(s)) = self.health_in.try_recv() {
+            let Ok(hb) = wire::decode_health(&s.payload().to_bytes()) else {
+                link.decode_errors += 1;
+                continue;
+            };
+            self.health.beat(&hb, now, log_health_change);
+        }
+        self.health.sweep(now, log_health_change);
         while let Ok(Some(s)) = self.cloud_in.try_recv() {
             let Ok(head) = wire::decode_cloud(&s.payload().to_bytes(), &mut self.points) else {
                 link.decode_errors += 1;
@@ -563,8 +595,9 @@ impl GroundEnd {
                 format!("{:.1} ms", h.value_at_quantile(0.5) as f64 / 1e3)
             }
         };
+        let (processes, degraded, silent) = self.health.counts();
         format!(
-            "link {}: probe round trip {}, command round trip p50 {}, telemetry age p50 {}, {} commands sent",
+            "link {}: probe round trip {}, command round trip p50 {}, telemetry age p50 {}, {} commands sent; vehicle: {processes} processes, {degraded} degraded, {silent} silent",
             if link.up { "up" } else { "DOWN" },
             link.clock
                 .last_round_trip_ns()
@@ -583,7 +616,20 @@ impl GroundEnd {
             "telemetry_unmapped": self.telemetry_unmapped,
             "command_round_trip_ms": quantiles_ms(&self.command_round_trip),
             "telemetry_age_ms": quantiles_ms(&self.telemetry_age),
+            "vehicle_health": self.health.to_json(monotonic_ns()),
         })
+    }
+}
+
+/// One log line per change of a vehicle process's health.
+fn log_health_change(process: &str, change: Change) {
+    match change {
+        Change::Appeared => tracing::info!("vehicle process {process}: beating"),
+        Change::Recovered => tracing::info!("vehicle process {process}: no longer degraded"),
+        Change::Back => tracing::info!("vehicle process {process}: beating again"),
+        Change::Degraded => tracing::warn!("vehicle process {process}: degraded"),
+        Change::Stopping => tracing::warn!("vehicle process {process}: stopping"),
+        Change::Silent => tracing::warn!("vehicle process {process}: silent (no beat for 2 s)"),
     }
 }
 

@@ -14,7 +14,7 @@
 //! Stamps in a frame are in the *sender's* monotonic clock; the receiver
 //! maps them into its own with [`crate::clock::ClockMap`].
 
-use sepf_msgs::{OperatorCommand, Point, VehicleState, VelocityReference};
+use sepf_msgs::{Heartbeat, OperatorCommand, Point, VehicleState, VelocityReference};
 
 /// The frame magic.
 pub const MAGIC: [u8; 4] = *b"SPFL";
@@ -39,6 +39,8 @@ pub enum Kind {
     Reference = 5,
     /// Vehicle → ground: the cloud, reduced.
     Cloud = 6,
+    /// Vehicle → ground: a vehicle process's newest `stack/health` beat.
+    Health = 7,
 }
 
 impl Kind {
@@ -50,6 +52,7 @@ impl Kind {
             4 => Kind::State,
             5 => Kind::Reference,
             6 => Kind::Cloud,
+            7 => Kind::Health,
             _ => return None,
         })
     }
@@ -260,6 +263,8 @@ unsafe trait Plain: Copy {}
 unsafe impl Plain for VehicleState {}
 // SAFETY: as above.
 unsafe impl Plain for VelocityReference {}
+// SAFETY: as above (its `_reserved` field pads to the 8-byte alignment).
+unsafe impl Plain for Heartbeat {}
 
 fn put_plain<T: Plain>(v: &T, out: &mut Vec<u8>) {
     // SAFETY: `T: Plain` has no padding, so all `size_of::<T>()` bytes of
@@ -286,6 +291,19 @@ pub fn encode_state(s: &VehicleState, out: &mut Vec<u8>) {
 pub fn decode_state(frame: &[u8]) -> Result<VehicleState, DecodeError> {
     let b = body(frame, Kind::State)?;
     exact(Kind::State, b, size_of::<VehicleState>())?;
+    Ok(get_plain(b))
+}
+
+/// A `stack/health` beat of a vehicle process.
+pub fn encode_health(h: &Heartbeat, out: &mut Vec<u8>) {
+    header(Kind::Health, out);
+    put_plain(h, out);
+}
+
+/// Reads a health frame.
+pub fn decode_health(frame: &[u8]) -> Result<Heartbeat, DecodeError> {
+    let b = body(frame, Kind::Health)?;
+    exact(Kind::Health, b, size_of::<Heartbeat>())?;
     Ok(get_plain(b))
 }
 
@@ -441,6 +459,17 @@ mod tests {
         r.encode(&mut buf);
         assert_eq!(LinkReference::decode(&buf), Ok(r));
 
+        let mut hb = Heartbeat {
+            seq: 9,
+            pid: 42,
+            state: 1,
+            flags: sepf_msgs::HEARTBEAT_FLAG_DEGRADED,
+            ..Heartbeat::default()
+        };
+        hb.process_id = sepf_msgs::encode_process_id("filter").unwrap();
+        encode_health(&hb, &mut buf);
+        assert_eq!(decode_health(&buf), Ok(hb));
+
         let pts = [Point::new(1.0, 2.0, 3.0), Point::new(-1.0, 0.5, 0.0)];
         let head = CloudHead {
             seq: 4,
@@ -503,6 +532,7 @@ mod tests {
             let _ = Ping::decode(&bytes);
             let _ = Pong::decode(&bytes);
             let _ = decode_state(&bytes);
+            let _ = decode_health(&bytes);
             let _ = LinkReference::decode(&bytes);
             let _ = decode_cloud(&bytes, &mut Vec::new());
         }
