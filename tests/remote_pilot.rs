@@ -8,22 +8,13 @@
 //! a node in the vehicle's domain reads `filter/reference`, one in the
 //! ground's reads the telemetry republished there.
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use sepf_msgs::{monotonic_ns, ReferenceStatus, VehicleState, VelocityReference};
 use sepf_node::NodeContext;
-use sepf_system_tests::{kill, repo_root, Domain, LiveUp};
+use sepf_system_tests::{free_port, kill, repo_root, Domain, LiveUp};
 use serde_json::Value;
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn shipped(name: &str) -> String {
     std::fs::read_to_string(repo_root().join("deploy/stacks").join(name)).unwrap()
@@ -62,6 +53,42 @@ fn ground_stack(dir: &Path, endpoint: &str) -> PathBuf {
         ],
     );
     write(dir, "ground.toml", &text)
+}
+
+/// The shipped vehicle stack, its bridge listening on loopback `port`,
+/// started in `domain` and ready, and a node watching its references.
+fn start_vehicle(
+    dir: &Path,
+    port: u16,
+    domain: &Domain,
+) -> (
+    LiveUp,
+    NodeContext,
+    sepf_node::Subscriber<VelocityReference>,
+) {
+    let file = write(
+        dir,
+        "vehicle.toml",
+        &replaced(
+            shipped("vehicle-remote.toml"),
+            &[(
+                "tcp/127.0.0.1:7447",
+                format!("tcp/127.0.0.1:{port}").as_str(),
+            )],
+        ),
+    );
+    let mut vehicle = LiveUp::spawn(Some(&file), domain, &dir.join("v"), &[]);
+    assert!(
+        vehicle.wait_ready(
+            &["dynamics", "sensor", "filter", "bridge"],
+            Duration::from_secs(60)
+        ),
+        "vehicle stack not ready:\n{}",
+        vehicle.log()
+    );
+    let watch = NodeContext::new(&domain.name, "watch").unwrap();
+    let refs = watch.subscriber::<VelocityReference>().unwrap();
+    (vehicle, watch, refs)
 }
 
 /// Collects the vehicle's references (with their arrival) while `until`
@@ -125,35 +152,12 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 fn the_pilot_on_the_ground_flies_the_vehicle_and_a_cut_link_brakes_it() {
     let _serial = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
     let vehicle_dom = Domain::new("veh");
     let ground_dom = Domain::new("gnd");
-    let vehicle_file = write(
-        tmp.path(),
-        "vehicle.toml",
-        &replaced(
-            shipped("vehicle-remote.toml"),
-            &[("tcp/127.0.0.1:7447", endpoint.as_str())],
-        ),
-    );
     let ground_file = ground_stack(tmp.path(), &endpoint);
-
-    let mut vehicle = LiveUp::spawn(
-        Some(&vehicle_file),
-        &vehicle_dom,
-        &tmp.path().join("v"),
-        &[],
-    );
-    assert!(
-        vehicle.wait_ready(
-            &["dynamics", "sensor", "filter", "bridge"],
-            Duration::from_secs(60)
-        ),
-        "vehicle stack not ready:\n{}",
-        vehicle.log()
-    );
-    let watch = NodeContext::new(&vehicle_dom.name, "watch").unwrap();
-    let refs = watch.subscriber::<VelocityReference>().unwrap();
+    let (mut vehicle, watch, refs) = start_vehicle(tmp.path(), port, &vehicle_dom);
 
     let mut ground = LiveUp::spawn(Some(&ground_file), &ground_dom, &tmp.path().join("g"), &[]);
     assert!(
@@ -324,34 +328,8 @@ fn through_a_bad_link_commands_are_judged_by_their_stamp_and_a_blocked_link_brak
     let proxy_port = free_port();
     let vehicle_dom = Domain::new("vbad");
     let ground_dom = Domain::new("gbad");
-    let vehicle_file = write(
-        tmp.path(),
-        "vehicle.toml",
-        &replaced(
-            shipped("vehicle-remote.toml"),
-            &[(
-                "tcp/127.0.0.1:7447",
-                format!("tcp/127.0.0.1:{vehicle_port}").as_str(),
-            )],
-        ),
-    );
     let ground_file = ground_stack(tmp.path(), &format!("tcp/127.0.0.1:{proxy_port}"));
-    let mut vehicle = LiveUp::spawn(
-        Some(&vehicle_file),
-        &vehicle_dom,
-        &tmp.path().join("v"),
-        &[],
-    );
-    assert!(
-        vehicle.wait_ready(
-            &["dynamics", "sensor", "filter", "bridge"],
-            Duration::from_secs(60)
-        ),
-        "{}",
-        vehicle.log()
-    );
-    let watch = NodeContext::new(&vehicle_dom.name, "watch").unwrap();
-    let refs = watch.subscriber::<VelocityReference>().unwrap();
+    let (mut vehicle, watch, refs) = start_vehicle(tmp.path(), vehicle_port, &vehicle_dom);
 
     // Mid-way between two fades (8-10, 18-20, 28-30 s, ...).
     const CUT_AT_S: f64 = 35.0;

@@ -12,18 +12,10 @@
 use std::path::Path;
 use std::time::Duration;
 
-use sepf_system_tests::{repo_root, Domain, LiveUp};
+use sepf_system_tests::{free_port, repo_root, Domain, LiveUp};
 use serde_json::Value;
 
 const WHEELS: [(&str, &str); 2] = [("eclipse-zenoh", "1.10.2"), ("rosbags", "0.11.9")];
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn stack(dir: &Path, port: u16) -> std::path::PathBuf {
     let scenario = repo_root().join("tests/fixtures/ros2_forward.toml");

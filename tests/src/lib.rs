@@ -145,6 +145,14 @@ pub fn service(bin: &str) -> Command {
     c
 }
 
+/// A loopback TCP port free now (the OS picks it; the test binds it next).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("bind a loopback port")
+        .port()
+}
+
 /// A domain no other test uses; its files are removed on drop.
 pub struct Domain {
     /// The domain (`rel_<tag>_<12 hex digits>`).

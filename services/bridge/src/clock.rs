@@ -94,13 +94,9 @@ impl ClockMap {
 
     /// The newest probe's round trip, ns.
     pub fn last_round_trip_ns(&self) -> Option<u64> {
-        if self.probes.is_empty() {
-            return None;
-        }
+        // `next` is one past the newest, whether the ring is full or filling.
         let i = (self.next + Self::CAPACITY - 1) % Self::CAPACITY;
-        self.probes
-            .get(i.min(self.probes.len() - 1))
-            .map(|p| p.round_trip_ns)
+        self.probes.get(i).map(|p| p.round_trip_ns)
     }
 
     /// The newest probe's completion, local ns.

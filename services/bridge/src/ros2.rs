@@ -297,6 +297,12 @@ fn read_header<'a>(r: &mut Reader<'a>) -> Result<Header<'a>, CdrError> {
     })
 }
 
+fn write_header(w: &mut Writer<'_>, h: &Header<'_>) {
+    w.i32(h.stamp_ns.div_euclid(1_000_000_000) as i32);
+    w.u32(h.stamp_ns.rem_euclid(1_000_000_000) as u32);
+    w.string(h.frame_id);
+}
+
 /// A `PointCloud2` read: header, layout, and its `data` (borrowed).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PointCloud2Msg<'a> {
@@ -378,11 +384,7 @@ pub fn decode_twist_stamped(payload: &[u8]) -> Result<TwistStampedMsg<'_>, CdrEr
 /// Writes a CDR `geometry_msgs/msg/TwistStamped` into `out`.
 pub fn encode_twist_stamped(msg: &TwistStampedMsg<'_>, out: &mut Vec<u8>) {
     let mut w = Writer::new(out);
-    let sec = msg.header.stamp_ns.div_euclid(1_000_000_000);
-    let nanosec = msg.header.stamp_ns.rem_euclid(1_000_000_000);
-    w.i32(sec as i32);
-    w.u32(nanosec as u32);
-    w.string(msg.header.frame_id);
+    write_header(&mut w, &msg.header);
     for v in msg.linear.iter().chain(msg.angular.iter()) {
         w.f64(*v);
     }
@@ -391,11 +393,7 @@ pub fn encode_twist_stamped(msg: &TwistStampedMsg<'_>, out: &mut Vec<u8>) {
 /// Writes a CDR `sensor_msgs/msg/PointCloud2` (for tests and tools).
 pub fn encode_point_cloud2(msg: &PointCloud2Msg<'_>, out: &mut Vec<u8>) {
     let mut w = Writer::new(out);
-    let sec = msg.header.stamp_ns.div_euclid(1_000_000_000);
-    let nanosec = msg.header.stamp_ns.rem_euclid(1_000_000_000);
-    w.i32(sec as i32);
-    w.u32(nanosec as u32);
-    w.string(msg.header.frame_id);
+    write_header(&mut w, &msg.header);
     let l = &msg.layout;
     w.u32(l.height);
     w.u32(l.width);

@@ -284,35 +284,33 @@ impl RosEnd {
                 got.push(s);
             }
         }
-        {
-            for s in got {
-                self.commands_in += 1;
-                let payload = s.payload().to_bytes();
-                let Ok(t) = ros2::decode_twist_stamped(&payload) else {
-                    self.commands_refused += 1;
-                    continue;
-                };
-                let finite = t
-                    .linear
-                    .iter()
-                    .chain(t.angular.iter())
-                    .all(|v| v.is_finite());
-                if !finite || t.header.frame_id != self.config.body_frame {
-                    self.commands_refused += 1;
-                    continue;
-                }
-                let stamp = self.stamp(t.header.stamp_ns);
-                if let Some(p) = &self.commands {
-                    let _ = p.publish(OperatorCommand {
-                        seq: 0,
-                        stamp_taken_ns: stamp,
-                        stamp_published_ns: 0,
-                        v_in: t.linear.map(|v| v as f32),
-                        yaw_rate: t.angular[2] as f32,
-                        flags: COMMAND_FLAG_VALID,
-                        _reserved: 0,
-                    });
-                }
+        for s in got {
+            self.commands_in += 1;
+            let payload = s.payload().to_bytes();
+            let Ok(t) = ros2::decode_twist_stamped(&payload) else {
+                self.commands_refused += 1;
+                continue;
+            };
+            let finite = t
+                .linear
+                .iter()
+                .chain(t.angular.iter())
+                .all(|v| v.is_finite());
+            if !finite || t.header.frame_id != self.config.body_frame {
+                self.commands_refused += 1;
+                continue;
+            }
+            let stamp = self.stamp(t.header.stamp_ns);
+            if let Some(p) = &self.commands {
+                let _ = p.publish(OperatorCommand {
+                    seq: 0,
+                    stamp_taken_ns: stamp,
+                    stamp_published_ns: 0,
+                    v_in: t.linear.map(|v| v as f32),
+                    yaw_rate: t.angular[2] as f32,
+                    flags: COMMAND_FLAG_VALID,
+                    _reserved: 0,
+                });
             }
         }
         let (wall, mono) = (realtime_ns(), monotonic_ns());
